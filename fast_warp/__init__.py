@@ -1,0 +1,3 @@
+"""fast_warp: FAST humanoid whole-body control on MuJoCo-Warp."""
+
+__version__ = "0.1.0"

@@ -1,0 +1,6 @@
+"""Scene construction and the batched MuJoCo-Warp simulator."""
+
+from fast_warp.sim.batched import BatchedSim, SimConfig
+from fast_warp.sim.scene import SceneConfig, build_model, build_spec
+
+__all__ = ["BatchedSim", "SceneConfig", "SimConfig", "build_model", "build_spec"]

@@ -1,0 +1,144 @@
+"""N G1 worlds on MuJoCo-Warp: one call = one 50 Hz policy step, zero-copy torch views.
+
+On CUDA the substep loop is captured once as a CUDA graph (Warp's mempool on; mujoco-warp's
+arrays are allocated before capture and only updated in place after), so a policy step is a
+single graph launch. On the CPU the same kernels run eagerly (tests, CI).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import mujoco_warp as mjw
+import numpy as np
+import torch
+import warp as wp
+
+from fast_warp import robot
+from fast_warp.sim.scene import SceneConfig, build_model
+
+# Model fields that get a per-world copy so domain randomisation can write them.
+RANDOMISED_MODEL_FIELDS = ("geom_friction", "geom_solref", "body_ipos", "body_invweight0", "dof_invweight0")
+
+
+def default_device() -> str:
+    return "cuda:0" if wp.is_cuda_available() else "cpu"
+
+
+@dataclass
+class SimConfig:
+    num_worlds: int = 16
+    device: str | None = None  # None: CUDA when available, else Warp's CPU device
+    substeps: int = 4  # physics steps per policy step (0.005 s · 4 = 50 Hz)
+    nconmax: int = 48  # contacts per world; a G1 on flat ground peaks near 30 (bench physics --measure)
+    njmax: int = 256  # constraint rows per world (pyramidal cones: 4 rows per condim-3 contact)
+    use_graph: bool = True  # capture the substep loop as a CUDA graph
+    per_world_model: bool = True  # give RANDOMISED_MODEL_FIELDS a world dimension
+    scene: SceneConfig = field(default_factory=SceneConfig)
+
+
+class BatchedSim:
+    """Batched G1 simulation. Torch views (``self.qpos`` …) alias Warp memory: write in place."""
+
+    def __init__(self, cfg: SimConfig | None = None):
+        self.cfg = cfg = cfg or SimConfig()
+        if cfg.num_worlds < 1:
+            raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
+        self.device = wp.get_device(cfg.device or default_device())
+        self.torch_device = torch.device(str(self.device).replace("cuda", "cuda") if self.device.is_cuda else "cpu")
+        self.mjm: mujoco.MjModel = build_model(cfg.scene)
+        self.num_worlds = cfg.num_worlds
+        self.dt = cfg.scene.timestep * cfg.substeps
+        batch = {f: cfg.num_worlds for f in RANDOMISED_MODEL_FIELDS} if cfg.per_world_model else None
+        with wp.ScopedDevice(self.device):
+            if self.device.is_cuda:
+                wp.set_mempool_enabled(self.device, True)
+            self.model = mjw.put_model(self.mjm, batch_sizes=batch)
+            self.data = mjw.make_data(self.mjm, nworld=cfg.num_worlds, nconmax=cfg.nconmax, njmax=cfg.njmax)
+        self._bind_views()
+        self._graph = None
+        self.reset_to_default()
+
+    # ----------------------------------------------------------------------------- views
+    def _bind_views(self) -> None:
+        d, m = self.data, self.model
+        t = wp.to_torch
+        self.qpos, self.qvel, self.ctrl = t(d.qpos), t(d.qvel), t(d.ctrl)
+        self.xpos, self.xquat, self.xipos = t(d.xpos), t(d.xquat), t(d.xipos)  # xquat: wxyz
+        self.cvel, self.subtree_com = t(d.cvel), t(d.subtree_com)
+        self.nacon = t(d.nacon)
+        self.geom_friction, self.geom_solref, self.body_ipos = t(m.geom_friction), t(m.geom_solref), t(m.body_ipos)
+        self.body_mass = t(m.body_mass)
+
+    @property
+    def joint_pos(self) -> torch.Tensor:
+        return self.qpos[:, 7:]
+
+    @property
+    def joint_vel(self) -> torch.Tensor:
+        return self.qvel[:, 6:]
+
+    # ------------------------------------------------------------------------- stepping
+    def _substeps(self) -> None:
+        for _ in range(self.cfg.substeps):
+            mjw.step(self.model, self.data)
+
+    def step(self) -> None:
+        """Advance one policy step (``substeps`` physics steps) with the current ``ctrl``."""
+        with wp.ScopedDevice(self.device):
+            if not (self.device.is_cuda and self.cfg.use_graph):
+                self._substeps()
+                return
+            if self._graph is None:
+                self._substeps()  # warm-up: compiles kernels and lets mujoco-warp allocate
+                with wp.ScopedCapture() as capture:
+                    self._substeps()
+                self._graph = capture.graph
+            wp.capture_launch(self._graph)
+
+    def forward(self) -> None:
+        """Recompute kinematics, contacts and derived quantities for the current state."""
+        with wp.ScopedDevice(self.device):
+            mjw.forward(self.model, self.data)
+
+    # --------------------------------------------------------------------------- resets
+    def reset_to_default(self) -> None:
+        q0 = self.default_qpos()
+        self.qpos[:] = torch.as_tensor(q0, dtype=self.qpos.dtype, device=self.qpos.device)
+        self.qvel.zero_()
+        self.ctrl[:] = torch.as_tensor(robot.DEFAULT_JOINT_POS, dtype=self.ctrl.dtype, device=self.ctrl.device)
+        self.forward()
+
+    def default_qpos(self) -> np.ndarray:
+        q = np.zeros(self.mjm.nq)
+        q[2], q[3] = robot.DEFAULT_ROOT_HEIGHT, 1.0
+        q[7:] = robot.DEFAULT_JOINT_POS
+        return q
+
+    def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Set state of worlds where ``mask`` is true (others untouched), then run forward kinematics.
+
+        ``qpos``/``qvel`` are full (num_worlds, nq/nv) tensors; only masked rows are read.
+        No host sync: masked copies happen on device.
+        """
+        if mask.shape != (self.num_worlds,):
+            raise ValueError(f"mask must have shape ({self.num_worlds},), got {tuple(mask.shape)}")
+        if qpos.shape != self.qpos.shape or qvel.shape != self.qvel.shape:
+            raise ValueError(
+                f"qpos/qvel must be {tuple(self.qpos.shape)}/{tuple(self.qvel.shape)}, "
+                f"got {tuple(qpos.shape)}/{tuple(qvel.shape)}"
+            )
+        m = mask.to(torch.bool).unsqueeze(1)
+        torch.where(m, qpos.to(self.qpos.dtype), self.qpos, out=self.qpos)
+        torch.where(m, qvel.to(self.qvel.dtype), self.qvel, out=self.qvel)
+        self.forward()
+
+    def set_const(self) -> None:
+        """Propagate body_ipos/mass changes to derived model fields (call at reset time only)."""
+        with wp.ScopedDevice(self.device):
+            mjw.set_const(self.model, self.data)
+
+    def finite_mask(self) -> torch.Tensor:
+        """Worlds whose state is finite (NaN/Inf worlds must be reset)."""
+        return torch.isfinite(self.qpos).all(dim=1) & torch.isfinite(self.qvel).all(dim=1)

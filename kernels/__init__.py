@@ -1,0 +1,1 @@
+"""Warp kernels of the tracking task (installed as ``fast_warp.kernels``)."""

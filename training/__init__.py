@@ -1,0 +1,1 @@
+"""PyTorch models, PPO and adaptation (installed as ``fast_warp.training``)."""
