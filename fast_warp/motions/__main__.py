@@ -1,0 +1,100 @@
+"""``python -m fast_warp.motions {convert,inspect,synth}``: motion data tools."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from fast_warp.motions.format import MotionFormatError
+
+DESCRIPTION = """Motion data tools for fast_warp (50 fps G1 motion npz files, docs/motions.md).
+
+  convert  external clips -> annotated motion files (LAFAN1-G1 CSV, TWIST2/GMT pickle,
+           mjlab npz, JSON); trims corrupt end frames, resamples to 50 fps, adds body
+           poses/velocities, CoM, CoP and foot contacts
+  inspect  print duration, contact phases, CoM-CoP distance and root speed; --plot saves a figure
+  synth    generate the bundled synthetic dataset (fast_warp.motions.synth; see its --help)
+"""
+
+
+def _convert(args: argparse.Namespace) -> int:
+    from fast_warp.motions.convert import convert_file
+
+    out = Path(args.out)
+    for path in args.inputs:
+        motion = convert_file(path, args.format, fps_origin=args.fps_origin, max_seconds=args.max_seconds)
+        if args.licence is not None:
+            motion.licence = args.licence
+        target = out / f"{motion.name}.npz"
+        motion.save(target)
+        steps = "; ".join(motion.preprocessing) or "none"
+        print(f"{path} -> {target}: {motion.num_frames} frames, {motion.duration:.2f} s ({steps})")
+    return 0
+
+
+def _inspect(args: argparse.Namespace) -> int:
+    from fast_warp.motions.format import load_motion
+    from fast_warp.motions.inspect import format_stats, plot_motion, summarize
+
+    motion = load_motion(args.file)
+    print(format_stats(summarize(motion), motion))
+    if args.plot:
+        plot_motion(motion, args.plot)
+        print(f"plot written to {args.plot}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m fast_warp.motions",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawTextHelpFormatter,
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    conv = sub.add_parser("convert", help="convert external clips to motion npz files")
+    conv.add_argument("inputs", nargs="+", metavar="INPUT", help="input files (.csv[.gz], .pkl, .npz, .json)")
+    conv.add_argument(
+        "--format",
+        default="auto",
+        choices=("auto", "lafan_csv", "pkl", "npz", "json"),
+        help="input format (auto: by suffix)",
+    )
+    conv.add_argument("--out", required=True, help="output directory (one <name>.npz per input)")
+    conv.add_argument(
+        "--fps-origin",
+        type=float,
+        default=None,
+        help="override the input frame rate (CSV default 30, JSON 50)",
+    )
+    conv.add_argument("--max-seconds", type=float, default=None, help="keep only the first S seconds")
+    conv.add_argument("--licence", default=None, help="licence string to record (overrides the detected one)")
+    conv.set_defaults(run=_convert)
+    insp = sub.add_parser("inspect", help="print statistics of a motion file, optionally plot it")
+    insp.add_argument("file", metavar="FILE")
+    insp.add_argument("--plot", metavar="OUT.png", default=None, help="save a diagnostic figure")
+    insp.set_defaults(run=_inspect)
+    synth = sub.add_parser(
+        "synth", help="generate synthetic motions (arguments go to fast_warp.motions.synth)"
+    )
+    synth.add_argument("synth_args", nargs=argparse.REMAINDER, help="arguments for the synth tool")
+    synth.set_defaults(run=None)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["synth"]:  # hand everything after "synth" over untouched (its own --help too)
+        from fast_warp.motions.synth import main as synth_main
+
+        return synth_main(argv[1:]) or 0
+    args = build_parser().parse_args(argv)
+    try:
+        return args.run(args)
+    except MotionFormatError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,64 @@
+import json
+
+import numpy as np
+
+from fast_warp import robot
+from fast_warp.motions.__main__ import main
+from fast_warp.motions.annotate import annotate
+from fast_warp.motions.inspect import summarize
+
+from .conftest import walking_clip
+
+
+def test_summary_of_standing_and_hopping():
+    n = 50
+    stand = annotate(np.tile([0, 0, robot.DEFAULT_ROOT_HEIGHT], (n, 1)), np.tile([1.0, 0, 0, 0], (n, 1)),
+                     np.tile(robot.DEFAULT_JOINT_POS, (n, 1)), 50.0, name="stand")  # fmt: skip
+    s = summarize(stand)
+    assert (s.double_support, s.single_support, s.flight) == (1.0, 0.0, 0.0)
+    assert s.root_speed_max < 1e-6 and s.com_cop_max < 0.05 and s.frames == n
+    root = np.tile([0, 0, robot.DEFAULT_ROOT_HEIGHT], (n, 1))
+    root[20:30, 2] += 0.3  # in the air for 10 frames
+    hop_motion = annotate(
+        root, np.tile([1.0, 0, 0, 0], (n, 1)), np.tile(robot.DEFAULT_JOINT_POS, (n, 1)), 50.0, name="hop"
+    )
+    assert summarize(hop_motion).flight == 10 / n
+
+
+def test_cli_convert_inspect_and_plot(tmp_path, capsys):
+    root_pos, root_quat, joints = walking_clip(45, fps=30.0)
+    src = tmp_path / "clip.json"
+    src.write_text(json.dumps({"fps": 30, "root_pos": root_pos.tolist(), "root_quat": root_quat.tolist(),
+                               "joint_pos": joints.tolist()}))  # fmt: skip
+    assert main(["convert", str(src), "--out", str(tmp_path / "out")]) == 0
+    assert main(["inspect", str(tmp_path / "out" / "clip.npz"), "--plot", str(tmp_path / "clip.png")]) == 0
+    text = capsys.readouterr().out
+    for needle in (
+        "duration    1.46 s, 74 frames",
+        "contact     single",
+        "CoM-CoP xy  mean",
+        "root speed",
+        "resampled",
+    ):
+        assert needle in text
+    assert (tmp_path / "clip.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_cli_reports_bad_input(tmp_path, capsys):
+    bad = tmp_path / "bad.json"
+    bad.write_text(
+        json.dumps(
+            {"root_pos": [[0, 0, 1]] * 3, "root_quat": [[1, 0, 0, 0]] * 3, "joint_pos": [[0] * 28] * 3}
+        )
+    )
+    assert main(["convert", str(bad), "--out", str(tmp_path)]) == 2
+    assert "'joint_pos' has shape (3, 28)" in capsys.readouterr().err
+
+
+def test_cli_help_names_every_subcommand(capsys):
+    try:
+        main(["--help"])
+    except SystemExit as e:
+        assert e.code == 0
+    text = capsys.readouterr().out
+    assert all(word in text for word in ("convert", "inspect", "synth"))

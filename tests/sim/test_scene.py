@@ -1,0 +1,58 @@
+"""The compiled G1 scene: joints, actuators, gains and options as fast_warp.robot says."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from fast_warp import robot
+from fast_warp.sim.scene import FLOOR_NAME, SceneConfig, build_model
+
+
+@pytest.fixture(scope="module")
+def model() -> mujoco.MjModel:
+    return build_model()
+
+
+def test_joint_and_actuator_order(model):
+    assert model.nu == 29
+    assert tuple(model.joint(i).name for i in range(1, model.njnt)) == robot.JOINT_NAMES
+    for a in range(model.nu):
+        assert model.joint(model.actuator_trnid[a, 0]).name == robot.JOINT_NAMES[a]
+
+
+def test_gains_armature_limits(model):
+    np.testing.assert_allclose(model.actuator_gainprm[:, 0], robot.STIFFNESS)
+    np.testing.assert_allclose(model.actuator_biasprm[:, 1], -robot.STIFFNESS)
+    np.testing.assert_allclose(model.actuator_biasprm[:, 2], -robot.DAMPING)
+    np.testing.assert_allclose(model.actuator_forcerange[:, 1], robot.EFFORT_LIMIT)
+    np.testing.assert_allclose(model.dof_armature[6:], robot.ARMATURE)
+    # independent check of two motors' numbers: 7520-14 hip pitch and the parallel 5020 ankle pair
+    hip = 0.489e-4 * (4.5 * (1 + 48 / 22)) ** 2 + 0.098e-4 * (1 + 48 / 22) ** 2 + 0.533e-4
+    ankle = 2 * (0.139e-4 * ((1 + 46 / 18) * 4.5) ** 2 + 0.017e-4 * 4.5**2 + 0.169e-4)
+    assert model.dof_armature[6] == pytest.approx(hip)
+    assert model.dof_armature[6 + 4] == pytest.approx(ankle)
+    w = 2 * np.pi * 10
+    assert robot.STIFFNESS[0] == pytest.approx(hip * w**2)
+    assert robot.DAMPING[0] == pytest.approx(4.0 * hip * w)
+    np.testing.assert_allclose(robot.ACTION_SCALE, 0.25 * robot.EFFORT_LIMIT / robot.STIFFNESS)
+    assert robot.EFFORT_LIMIT[4] == 50.0 and robot.EFFORT_LIMIT[3] == 139.0
+
+
+def test_options_and_floor(model):
+    assert model.opt.timestep == 0.005
+    assert model.opt.iterations == 10 and model.opt.ls_iterations == 20
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    assert model.geom(FLOOR_NAME).type == mujoco.mjtGeom.mjGEOM_PLANE
+    feet = [i for i in range(model.ngeom) if "foot" in model.geom(i).name]
+    assert len(feet) == 14 and all(model.geom_condim[i] == 3 and model.geom_priority[i] == 1 for i in feet)
+
+
+def test_joint_limits_from_mjcf(model):
+    knee = model.joint("left_knee_joint")
+    np.testing.assert_allclose(knee.range, [-0.087267, 2.8798])
+
+
+def test_no_self_collision_option():
+    m = build_model(SceneConfig(self_collisions=False))
+    robot_geoms = [i for i in range(m.ngeom) if m.geom(i).name.endswith("_collision")]
+    assert all(m.geom_contype[i] == 0 for i in robot_geoms)
