@@ -1,0 +1,61 @@
+"""``python -m fast_warp.export {usd,video} ROLLOUT_OR_MOTION.npz --out PATH``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from fast_warp.export import load_rollout_or_motion
+
+
+def _worlds(text: str) -> list[int]:
+    return [int(w) for w in text.split(",") if w.strip()]
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m fast_warp.export", description=__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    usd = sub.add_parser("usd", help="write an OpenUSD stage (.usd/.usdc binary, .usda text)")
+    vid = sub.add_parser("video", help="render a .gif or .mp4")
+    for p in (usd, vid):
+        p.add_argument("input", help="rollout npz (fast_warp.export) or motion npz (fast_warp.motions)")
+        p.add_argument("--out", required=True)
+        p.add_argument("--no-ghost", action="store_true", help="do not draw the reference")
+    usd.add_argument("--capsules", action="store_true", help="collision primitives instead of visual meshes")
+    usd.add_argument(
+        "--worlds", type=_worlds, default=None, help="comma-separated world indices (default all)"
+    )
+    usd.add_argument("--spacing", type=float, default=1.5, help="m between worlds along +y")
+    vid.add_argument("--world", type=int, default=0)
+    vid.add_argument("--width", type=int, default=640)
+    vid.add_argument("--height", type=int, default=480)
+    vid.add_argument("--fps", type=float, default=None, help="default: the rollout's")
+    vid.add_argument("--start", type=float, default=0.0, help="s")
+    vid.add_argument("--duration", type=float, default=None, help="s (default: to the end)")
+    args = ap.parse_args(argv)
+
+    rollout = load_rollout_or_motion(args.input)
+    t0 = time.perf_counter()
+    if args.cmd == "usd":
+        from fast_warp.export.usd import export_usd
+
+        out = export_usd(
+            rollout, args.out, meshes=not args.capsules, ghost=not args.no_ghost, worlds=args.worlds,
+            spacing=args.spacing,
+        )  # fmt: skip
+    else:
+        from fast_warp.export.video import render_video
+
+        out = render_video(
+            rollout, args.out, width=args.width, height=args.height, fps=args.fps, ghost=not args.no_ghost,
+            world=args.world, start=args.start, duration=args.duration,
+        )  # fmt: skip
+    dt = time.perf_counter() - t0
+    shape = f"{rollout.num_worlds} world(s) × {rollout.num_frames} frames at {rollout.fps:g} fps"
+    print(f"{out}: {shape} in {dt:.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
