@@ -55,11 +55,17 @@ def bench_physics(worlds: list[int], steps: int, device: str | None) -> list[dic
         sim.reset_to_default()
         ours = _time(sim.step, steps, sim.device)
         rows.append(
-            dict(worlds=n, raw_env_sps=n * steps / raw, sim_env_sps=n * steps / ours, substeps=sim.cfg.substeps)
+            dict(
+                worlds=n, raw_env_sps=n * steps / raw, sim_env_sps=n * steps / ours, substeps=sim.cfg.substeps
+            )
         )
         del sim
-    print(f"\nphysics on {wp.get_device(device or None)} ({torch.cuda.get_device_name() if torch.cuda.is_available() else 'cpu'})")
-    print(f"{'worlds':>7} | {'raw mjw env-steps/s':>20} | {'BatchedSim env-steps/s':>23} | {'physics-steps/s':>16} | ratio")
+    print(
+        f"\nphysics on {wp.get_device(device or None)} ({torch.cuda.get_device_name() if torch.cuda.is_available() else 'cpu'})"
+    )
+    print(
+        f"{'worlds':>7} | {'raw mjw env-steps/s':>20} | {'BatchedSim env-steps/s':>23} | {'physics-steps/s':>16} | ratio"
+    )
     for r in rows:
         print(
             f"{r['worlds']:>7} | {r['raw_env_sps']:>20,.0f} | {r['sim_env_sps']:>23,.0f} | "

@@ -80,8 +80,12 @@ class Motor:
     effort_limit: float  # N·m
 
 
-MOTOR_5020 = Motor("5020", _two_stage_planetary((0.139e-4, 0.017e-4, 0.169e-4), (1, 1 + 46 / 18, 1 + 56 / 16)), 25.0)
-MOTOR_7520_14 = Motor("7520-14", _two_stage_planetary((0.489e-4, 0.098e-4, 0.533e-4), (1, 4.5, 1 + 48 / 22)), 88.0)
+MOTOR_5020 = Motor(
+    "5020", _two_stage_planetary((0.139e-4, 0.017e-4, 0.169e-4), (1, 1 + 46 / 18, 1 + 56 / 16)), 25.0
+)
+MOTOR_7520_14 = Motor(
+    "7520-14", _two_stage_planetary((0.489e-4, 0.098e-4, 0.533e-4), (1, 4.5, 1 + 48 / 22)), 88.0
+)
 MOTOR_7520_22 = Motor("7520-22", _two_stage_planetary((0.489e-4, 0.109e-4, 0.738e-4), (1, 4.5, 5.0)), 139.0)
 MOTOR_4010 = Motor("4010", _two_stage_planetary((0.068e-4, 0.0, 0.0), (1, 5.0, 5.0)), 5.0)
 

@@ -19,7 +19,9 @@ import numpy as np
 def read_stl(path: Path) -> tuple[np.ndarray, np.ndarray]:
     data = path.read_bytes()
     (n,) = struct.unpack_from("<I", data, 80)
-    tri = np.frombuffer(data, dtype=np.dtype([("n", "<3f4"), ("v", "<9f4"), ("a", "<u2")]), count=n, offset=84)
+    tri = np.frombuffer(
+        data, dtype=np.dtype([("n", "<3f4"), ("v", "<9f4"), ("a", "<u2")]), count=n, offset=84
+    )
     verts = tri["v"].reshape(-1, 3).astype(np.float64)
     uniq, inverse = np.unique(np.round(verts, 6), axis=0, return_inverse=True)
     return uniq, inverse.reshape(-1, 3)

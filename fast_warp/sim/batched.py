@@ -46,7 +46,9 @@ class BatchedSim:
         if cfg.num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
         self.device = wp.get_device(cfg.device or default_device())
-        self.torch_device = torch.device(str(self.device).replace("cuda", "cuda") if self.device.is_cuda else "cpu")
+        self.torch_device = torch.device(
+            str(self.device).replace("cuda", "cuda") if self.device.is_cuda else "cpu"
+        )
         self.mjm: mujoco.MjModel = build_model(cfg.scene)
         self.num_worlds = cfg.num_worlds
         self.dt = cfg.scene.timestep * cfg.substeps
@@ -57,7 +59,9 @@ class BatchedSim:
             self.model = mjw.put_model(self.mjm, batch_sizes=batch)
             # 10 Newton / 20 line-search iterations is the tracking task's budget by design
             # (BeyondMimic/mjlab): hitting it is expected, not an overflow worth a print per step.
-            self.model.opt.warn_overflow &= ~(int(mjw.OverflowType.ITERATIONS) | int(mjw.OverflowType.LS_ITERATIONS))
+            self.model.opt.warn_overflow &= ~(
+                int(mjw.OverflowType.ITERATIONS) | int(mjw.OverflowType.LS_ITERATIONS)
+            )
             self.data = mjw.make_data(self.mjm, nworld=cfg.num_worlds, nconmax=cfg.nconmax, njmax=cfg.njmax)
         self._bind_views()
         self._graph = None
@@ -71,7 +75,11 @@ class BatchedSim:
         self.xpos, self.xquat, self.xipos = t(d.xpos), t(d.xquat), t(d.xipos)  # xquat: wxyz
         self.cvel, self.subtree_com = t(d.cvel), t(d.subtree_com)
         self.nacon = t(d.nacon)
-        self.geom_friction, self.geom_solref, self.body_ipos = t(m.geom_friction), t(m.geom_solref), t(m.body_ipos)
+        self.geom_friction, self.geom_solref, self.body_ipos = (
+            t(m.geom_friction),
+            t(m.geom_solref),
+            t(m.body_ipos),
+        )
         self.body_mass = t(m.body_mass)
 
     @property
@@ -110,7 +118,9 @@ class BatchedSim:
         q0 = self.default_qpos()
         self.qpos[:] = torch.as_tensor(q0, dtype=self.qpos.dtype, device=self.qpos.device)
         self.qvel.zero_()
-        self.ctrl[:] = torch.as_tensor(robot.DEFAULT_JOINT_POS, dtype=self.ctrl.dtype, device=self.ctrl.device)
+        self.ctrl[:] = torch.as_tensor(
+            robot.DEFAULT_JOINT_POS, dtype=self.ctrl.dtype, device=self.ctrl.device
+        )
         self.forward()
 
     def default_qpos(self) -> np.ndarray:

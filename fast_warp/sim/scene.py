@@ -99,4 +99,6 @@ def check_model(model: mujoco.MjModel) -> None:
 
 
 def geom_ids(model: mujoco.MjModel, pattern: re.Pattern[str]) -> np.ndarray:
-    return np.array([i for i in range(model.ngeom) if pattern.match(model.geom(i).name or "")], dtype=np.int32)
+    return np.array(
+        [i for i in range(model.ngeom) if pattern.match(model.geom(i).name or "")], dtype=np.int32
+    )

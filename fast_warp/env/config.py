@@ -1,0 +1,30 @@
+"""Configuration of the tracking environment (dataclasses; every field is a CLI override)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from fast_warp.kernels.observations import ObsNoiseConfig
+from fast_warp.kernels.randomization import RandomizationConfig
+from fast_warp.kernels.rewards import RewardConfig
+from fast_warp.kernels.sampler import SamplerConfig
+from fast_warp.sim.batched import SimConfig
+
+
+@dataclass
+class EnvConfig:
+    num_worlds: int = 64
+    device: str | None = None  # None: CUDA when available, else Warp's CPU device
+    seed: int = 0
+    # A motion file, a folder of them, or "bundled:stable" / "bundled:lowq" (shipped clips).
+    motions: str = "bundled:stable"
+    episode_length_s: float = 10.0  # episodes also end (successfully) at the clip's last frame
+    com_aware: bool = True  # CoM-aware tracking weight + balance reward (False: the ablation)
+    randomize: bool = True  # domain randomisation and pushes (False: evaluation physics)
+    obs_noise: bool = True  # actor observation noise (False: evaluation)
+    termination_protocol: str = "train"  # "train" | "base_comparison" | "com_ablation" (kernels.terminations)
+    sim: SimConfig = field(default_factory=SimConfig)
+    rewards: RewardConfig = field(default_factory=RewardConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    noise: ObsNoiseConfig = field(default_factory=ObsNoiseConfig)
+    sampler: SamplerConfig = field(default_factory=SamplerConfig)

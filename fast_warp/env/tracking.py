@@ -1,0 +1,305 @@
+"""The FAST motion-tracking environment: N G1 worlds on MuJoCo-Warp as an rsl-rl ``VecEnv``.
+
+One ``step(actions)`` = PD targets q* = q̂ + α·a → 4 physics substeps (one CUDA graph) → task
+kernels (reference advance, body velocities, CoM, contacts/CoP, terminations, rewards with the
+CoM-aware weight) → automatic reset of finished worlds (adaptive sampler, reference-state
+initialisation with noise, per-world randomisation, pushes re-armed) → observations written
+straight into the policy's buffers. Every array lives on the device; torch tensors alias Warp
+memory (``wp.from_torch``/``wp.to_torch``); nothing in the step syncs with the host or loops
+over worlds in Python. Task kernels are launched eagerly after the physics graph: their
+random streams use per-launch counters, and they cost a few percent of the physics step
+(BENCHMARKS.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import mujoco_warp as mjw
+import numpy as np
+import torch
+import warp as wp
+from rsl_rl.env import VecEnv
+from tensordict import TensorDict
+
+from fast_warp import robot
+from fast_warp.env.config import EnvConfig
+from fast_warp.kernels.body_state import compute_body_velocities
+from fast_warp.kernels.com import compute_com
+from fast_warp.kernels.contacts import ContactSensor
+from fast_warp.kernels.observations import (
+    ACTOR_LAYOUT,
+    CRITIC_LAYOUT,
+    ObservationWriter,
+    ObsInputs,
+    layout_dim,
+    layout_to_json,
+)
+from fast_warp.kernels.randomization import DomainRandomizer
+from fast_warp.kernels.reference import ReferenceState, lookup_reference
+from fast_warp.kernels.rewards import REWARD_TERMS, RewardComputer
+from fast_warp.kernels.sampler import AdaptiveSampler
+from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig
+from fast_warp.motions.library import MotionLibrary
+from fast_warp.sim.batched import BatchedSim
+from fast_warp.sim.scene import FOOT_GEOM_RE, geom_ids
+
+BUNDLED_PREFIX = "bundled:"
+SUCCESS_DECAY = 0.99  # per step: the logged success rate averages the last ~100 steps' episodes
+
+
+def resolve_motions(spec: str) -> list[Path]:
+    """Motion files named by ``spec``: a file, a folder of .npz, or ``bundled:stable|lowq``."""
+    if spec.startswith(BUNDLED_PREFIX):
+        from fast_warp.motions.synth import bundled_motion_dir
+
+        path = bundled_motion_dir(spec.removeprefix(BUNDLED_PREFIX))
+    else:
+        path = Path(spec).expanduser()
+    if path.is_dir():
+        files = sorted(path.glob("*.npz"))
+    elif path.is_file():
+        files = [path]
+    else:
+        raise FileNotFoundError(f"motion set {spec!r}: {path} does not exist")
+    if not files:
+        raise ValueError(f"motion set {spec!r} is empty: no .npz files in {path}")
+    return files
+
+
+class TrackingEnv(VecEnv):
+    """Batched G1 motion tracking (FAST). See the module docstring for the step."""
+
+    def __init__(self, cfg: EnvConfig | None = None, motions: MotionLibrary | None = None):
+        self.cfg = cfg = cfg or EnvConfig()
+        if cfg.num_worlds < 1:
+            raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
+        self.sim = sim = BatchedSim(replace(cfg.sim, num_worlds=cfg.num_worlds, device=cfg.device))
+        self.wp_device = sim.device
+        self.device = torch.device("cuda", sim.device.ordinal) if sim.device.is_cuda else torch.device("cpu")
+        self.motions = motions or MotionLibrary.from_files(resolve_motions(cfg.motions), str(sim.device))
+        n = self.num_envs = cfg.num_worlds
+        self.num_actions = robot.NUM_JOINTS
+        self.dt = sim.dt
+        self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
+        self.step_count = 0
+
+        dev, f32 = self.device, torch.float32
+        zeros = lambda *shape, dtype=f32: torch.zeros(*shape, dtype=dtype, device=dev)  # noqa: E731
+        self.actions, self.last_actions = zeros(n, 29), zeros(n, 29)
+        self.default_joint_pos = torch.as_tensor(robot.DEFAULT_JOINT_POS, dtype=f32, device=dev).repeat(n, 1)
+        self.action_scale = torch.as_tensor(robot.ACTION_SCALE, dtype=f32, device=dev)
+        self.clip_id, self.motion_time = zeros(n, dtype=torch.int32), zeros(n)
+        self.clip_durations = torch.as_tensor(self.motions.durations, dtype=f32, device=dev)
+        self.world_duration = zeros(n)  # duration of each world's clip, refreshed at reset
+        self.episode_length_buf = zeros(n, dtype=torch.int32)
+        self.reset_mask, self.failed = zeros(n, dtype=torch.bool), zeros(n, dtype=torch.bool)
+        self.obs_actor, self.obs_critic = (
+            zeros(n, layout_dim(ACTOR_LAYOUT)),
+            zeros(n, layout_dim(CRITIC_LAYOUT)),
+        )
+        self.term_sums = zeros(n, len(REWARD_TERMS))  # per-episode sums for Episode_Reward/*
+        self.nan_resets = zeros((), dtype=torch.long)
+        self._succ, self._eps = zeros(()), zeros(())
+
+        with wp.ScopedDevice(sim.device):
+            self._build_kernels()
+        if cfg.randomize:
+            everyone = wp.from_torch(torch.ones(n, dtype=torch.bool, device=dev))
+            self.randomizer.randomize_com(everyone, sim.model.body_ipos)  # startup: needs set_const
+            sim.set_const()
+        self.reset()
+
+    # ------------------------------------------------------------------------------- setup
+    def _build_kernels(self) -> None:
+        cfg, sim, n = self.cfg, self.sim, self.num_envs
+        self.body_lin_vel = wp.zeros((n, sim.mjm.nbody), dtype=wp.vec3)
+        self.body_ang_vel = wp.zeros((n, sim.mjm.nbody), dtype=wp.vec3)
+        self.com = wp.zeros(n, dtype=wp.vec3)
+        self.contacts = ContactSensor(sim.mjm, n, sim.device)
+        self.ref = ReferenceState.zeros(n, sim.device)
+        self.origin = wp.zeros(n, dtype=wp.vec3)
+        rewards_cfg = replace(cfg.rewards, com_aware=cfg.com_aware, dt=self.dt)
+        self.rewards = RewardComputer(rewards_cfg, sim.mjm, n, sim.device)
+        term_cfg = TerminationConfig.from_protocol(cfg.termination_protocol)
+        self.terminations = TerminationChecker(term_cfg, n, sim.device)
+        self.sampler = AdaptiveSampler(
+            self.motions.host["clip_length"],
+            self.motions.fps,
+            n,
+            replace(cfg.sampler, seed=cfg.seed),
+            sim.device,
+        )
+        self.randomizer = DomainRandomizer(
+            n,
+            geom_ids(sim.mjm, FOOT_GEOM_RE),
+            sim.mjm.body_ipos[robot.body_index(robot.ANCHOR_BODY) + 1],
+            sim.mjm.jnt_range[1:],
+            replace(cfg.randomization, seed=cfg.seed, pushes=cfg.randomization.pushes and cfg.randomize),
+            sim.device,
+        )
+        w = wp.from_torch
+        self.wp_actions, self.wp_last_actions = w(self.actions), w(self.last_actions)
+        self.wp_default_joint_pos = w(self.default_joint_pos)
+        self.wp_clip_id, self.wp_motion_time = w(self.clip_id), w(self.motion_time)
+        self.wp_episode_length = w(self.episode_length_buf)
+        self.wp_world_duration = w(self.world_duration)
+        self.wp_reset_mask, self.wp_failed = w(self.reset_mask), w(self.failed)
+        self.wp_obs_actor, self.wp_obs_critic = w(self.obs_actor), w(self.obs_critic)
+        d, r, c = sim.data, self.ref, self.contacts
+        inputs = ObsInputs(
+            qpos=d.qpos, qvel=d.qvel, xpos=d.xpos, xquat=d.xquat,
+            body_lin_vel=self.body_lin_vel, body_ang_vel=self.body_ang_vel, com=self.com, cop=c.cop,
+            contact=c.foot_contact, last_action=self.wp_actions, default_joint_pos=self.wp_default_joint_pos,
+            ref_joint_pos=r.joint_pos, ref_joint_vel=r.joint_vel, ref_body_pos=r.body_pos_w,
+            ref_body_quat=r.body_quat_w, ref_body_lin_vel=r.body_lin_vel_w, ref_body_ang_vel=r.body_ang_vel_w,
+            ref_com=r.com_w, ref_cop=r.cop_w, ref_contact=r.contact,
+        )  # fmt: skip
+        self.observer = ObservationWriter(inputs, cfg.noise, seed=cfg.seed)
+
+    @property
+    def obs_layouts(self) -> dict[str, str]:
+        """Observation layouts (JSON) of the policy and critic groups, stored with every policy."""
+        return {"policy": layout_to_json(ACTOR_LAYOUT), "critic": layout_to_json(CRITIC_LAYOUT)}
+
+    # ---------------------------------------------------------------------------- VecEnv
+    def get_observations(self) -> TensorDict:
+        return TensorDict({"policy": self.obs_actor, "critic": self.obs_critic}, batch_size=[self.num_envs])
+
+    def reset(self) -> TensorDict:
+        """Reset every world (the runner never calls this: build the env, then hand it over)."""
+        self.reset_mask.fill_(True)
+        self.failed.fill_(False)
+        self.episode_length_buf.zero_()
+        with wp.ScopedDevice(self.wp_device):
+            self._reset_masked(record=False)
+            self._observe()
+        return self.get_observations()
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        if actions.shape != self.actions.shape:
+            raise ValueError(
+                f"actions must have shape {tuple(self.actions.shape)}, got {tuple(actions.shape)}"
+            )
+        self.last_actions.copy_(self.actions)
+        self.actions.copy_(actions)
+        sim = self.sim
+        sim.ctrl.copy_(self.default_joint_pos + self.action_scale * self.actions)
+        with wp.ScopedDevice(self.wp_device):
+            self.randomizer.push(sim.data.qpos, sim.data.qvel, self.dt)
+            sim.step()
+            self.step_count += 1
+            self.episode_length_buf += 1
+            self.motion_time += self.dt
+            self._measure()
+            t = self.terminations
+            t.compute(
+                sim.data.qpos, sim.data.qvel, sim.data.xpos, sim.data.xquat, self.ref, self.wp_episode_length,
+                self.max_episode_length, self.wp_motion_time, self.wp_world_duration, self.dt,
+            )  # fmt: skip
+            self.rewards.compute(
+                sim.data.qpos, sim.data.xpos, sim.data.xquat, self.body_lin_vel, self.body_ang_vel,
+                self.com, self.contacts.cop, self.contacts.foot_contact, self.contacts.undesired_count,
+                self.wp_actions, self.wp_last_actions, t.terminated, self.ref,
+            )  # fmt: skip
+            terminated, time_out = wp.to_torch(t.terminated), wp.to_torch(t.time_out)
+            rewards = wp.to_torch(self.rewards.reward).clone()
+            terms = wp.to_torch(self.rewards.terms)
+            self.term_sums += terms
+            dones = terminated | time_out
+            extras = self._log(terms, dones, terminated, time_out, wp.to_torch(t.nonfinite))
+            self.reset_mask.copy_(dones)
+            self.failed.copy_(terminated)
+            self._reset_masked(record=True)
+            self.sampler.step()
+            self._observe()
+        return self.get_observations(), rewards, dones, extras
+
+    # --------------------------------------------------------------------------- internals
+    def _measure(self) -> None:
+        """Robot-side quantities and the reference at the current motion time."""
+        sim, d = self.sim, self.sim.data
+        compute_body_velocities(d.xpos, d.subtree_com, d.cvel, self.body_lin_vel, self.body_ang_vel)
+        compute_com(sim.model.body_mass, d.xipos, self.com)
+        self.contacts.compute(d, self.com, self.body_lin_vel)
+        lookup_reference(
+            self.motions, self.wp_clip_id, self.wp_motion_time, self.origin, d.xpos, d.xquat, self.ref
+        )
+
+    def _reset_masked(self, record: bool) -> None:
+        """Re-initialise the worlds of ``reset_mask`` from the adaptive sampler (no host sync)."""
+        mask, sim, d = self.wp_reset_mask, self.sim, self.sim.data
+        if record:
+            self.sampler.record(mask, self.wp_failed, self.wp_clip_id, self.wp_motion_time)
+        self.sampler.sample(mask, self.wp_clip_id, self.wp_motion_time)
+        torch.index_select(self.clip_durations, 0, self.clip_id, out=self.world_duration)
+        keep = ~self.reset_mask
+        self.episode_length_buf.mul_(keep)
+        self.term_sums.mul_(keep.unsqueeze(1))
+        self.actions.mul_(keep.unsqueeze(1))
+        self.last_actions.mul_(keep.unsqueeze(1))
+        if self.cfg.randomize:
+            self.randomizer.randomize_contacts(mask, sim.model.geom_friction, sim.model.geom_solref)
+            self.randomizer.randomize_default_joint_pos(mask, self.wp_default_joint_pos)
+            self.randomizer.arm_pushes(mask)
+        lookup_reference(
+            self.motions, self.wp_clip_id, self.wp_motion_time, self.origin, d.xpos, d.xquat, self.ref
+        )
+        r = self.ref
+        self.randomizer.reset_state(
+            mask, r.body_pos_w, r.body_quat_w, r.body_lin_vel_w, r.body_ang_vel_w, r.joint_pos, r.joint_vel,
+            d.qpos, d.qvel, noise=self.cfg.randomize,
+        )  # fmt: skip
+        # Kinematics only (no collision or solve): poses and velocities of the new states for the
+        # observations; contact-derived critic inputs of reset worlds refresh at the next step.
+        mjw.kinematics(sim.model, d)
+        mjw.com_pos(sim.model, d)
+        mjw.com_vel(sim.model, d)
+        self._measure_kinematic()
+
+    def _measure_kinematic(self) -> None:
+        d = self.sim.data
+        compute_body_velocities(d.xpos, d.subtree_com, d.cvel, self.body_lin_vel, self.body_ang_vel)
+        compute_com(self.sim.model.body_mass, d.xipos, self.com)
+        lookup_reference(
+            self.motions, self.wp_clip_id, self.wp_motion_time, self.origin, d.xpos, d.xquat, self.ref
+        )
+
+    def _observe(self) -> None:
+        self.observer.write_actor(self.wp_obs_actor, self.step_count, noise=self.cfg.obs_noise)
+        self.observer.write_critic(self.wp_obs_critic)
+
+    def _log(self, terms, dones, terminated, time_out, nan) -> dict:
+        """Per-term step means, episode sums of finished worlds, and a smoothed success rate."""
+        n_done = dones.sum()
+        denom = n_done.clamp(min=1).to(torch.float32)
+        succ = (time_out & ~terminated).sum().to(torch.float32)
+        self._succ.mul_(SUCCESS_DECAY).add_(succ)
+        self._eps.mul_(SUCCESS_DECAY).add_(n_done.to(torch.float32))
+        self.nan_resets += nan.sum()
+        log: dict[str, torch.Tensor] = {
+            "Episode/success_rate": self._succ / self._eps.clamp(min=1e-6),
+            "Episode/nan_resets": self.nan_resets.to(torch.float32),
+            "Reward/w_track": wp.to_torch(self.rewards.w_track).mean(),
+        }
+        ep = (self.term_sums * dones.unsqueeze(1)).sum(0) / denom
+        step_mean = terms.mean(0)
+        for i, name in enumerate(REWARD_TERMS):
+            log[f"Reward/{name}"] = step_mean[i]
+            log[f"Episode_Reward/{name}"] = ep[i]
+        return {"time_outs": time_out, "log": log}
+
+    def close(self) -> None:
+        pass
+
+    # ------------------------------------------------------------------------------ helpers
+    def motion_names(self) -> list[str]:
+        return list(self.motions.names)
+
+    def __repr__(self) -> str:
+        m = self.motions
+        return (
+            f"TrackingEnv({self.num_envs} worlds on {self.wp_device}, {m.num_clips} motions, "
+            f"{np.sum(m.durations):.1f} s, obs {self.obs_actor.shape[1]}/{self.obs_critic.shape[1]})"
+        )

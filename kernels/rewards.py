@@ -1,0 +1,427 @@
+"""The FAST reward (paper appendix, reward table) with the CoM-aware adaptive tracking weight.
+
+One kernel per world evaluates every term through a named ``@wp.func`` (``reward_<term>``) and writes
+``terms[w, k] = weight_k · dt · value_k`` (``REWARD_TERMS`` order) and ``reward[w] = Σ_k terms[w, k]``.
+Weights are scaled by the policy step ``dt`` (0.02 s) like rsl-rl/mjlab's reward manager
+(``RewardConfig.scale_by_dt``), so the per-step sum is a rate-independent "reward per second · dt".
+
+Tracking terms are exp(−mean squared error / σ²) over ``robot.TRACKED_BODIES`` (bodies) or all 29
+joints. Body position/orientation compare against the anchor-relative targets
+(``ReferenceState.body_pos_relative_w`` / ``body_quat_relative_w``); body velocities and the anchor
+pose are global (world frame, reference with its origin offset). Orientation error is the rotation
+angle ‖log(R_des Rᵀ)‖ (rad). The CoM-aware weight
+
+    w_track = clip(exp(−max(0, d_ref − τ)/κ), w_min, 1),   d_ref = ‖CoM_ref,xy − CoP_ref,xy‖
+
+multiplies the joint position, body position and anchor position terms. The robot-balance penalty
+acts on d = ‖CoM_xy − CoP_xy‖ of the robot (CoP from ``kernels.contacts``; in flight the CoP is the
+CoM projection so d = 0). See docs/rewards.md for every formula and reading.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+import warp as wp
+from fast_warp.kernels.quat import quat_conj, quat_log, quat_mul
+
+from fast_warp import robot
+
+REWARD_TERMS: tuple[str, ...] = (
+    "joint_pos",
+    "body_pos",
+    "body_ori",
+    "body_lin_vel",
+    "body_ang_vel",
+    "anchor_pos",
+    "anchor_ori",
+    "contact_mask",
+    "action_rate",
+    "undesired_contacts",
+    "balance",
+    "termination",
+    "joint_limits",
+)
+NUM_TERMS = len(REWARD_TERMS)
+BALANCE_SHAPES: tuple[str, ...] = ("gaussian", "exp", "paper")  # see balance_penalty
+vec_terms = wp.types.vector(length=NUM_TERMS, dtype=wp.float32)
+
+
+@dataclass
+class RewardConfig:
+    """Weights (before ×dt), Gaussian widths σ and CoM-aware parameters. Units: m, rad, m/s, rad/s."""
+
+    w_joint_pos: float = 1.0
+    w_body_pos: float = 1.0
+    w_body_ori: float = 1.0
+    w_body_lin_vel: float = 1.0
+    w_body_ang_vel: float = 1.0
+    w_anchor_pos: float = 0.5
+    w_anchor_ori: float = 0.5
+    w_contact_mask: float = 1.0
+    w_action_rate: float = -0.1
+    w_undesired_contacts: float = -0.1
+    w_balance: float = -2.0
+    w_termination: float = -1.0
+    w_joint_limits: float = -10.0
+
+    sigma_joint_pos: float = 0.4
+    sigma_body_pos: float = 0.3
+    sigma_body_ori: float = 0.4
+    sigma_body_lin_vel: float = 1.0
+    sigma_body_ang_vel: float = 3.14
+    sigma_anchor_pos: float = 0.3
+    sigma_anchor_ori: float = 0.4
+
+    balance_margin: float = 0.12  # m, CoM–CoP distance tolerated without penalty
+    balance_scale: float = 0.08  # m
+    balance_shape: str = "gaussian"  # one of BALANCE_SHAPES
+
+    com_aware: bool = True  # False: w_track = 1 and no balance penalty (ablation)
+    track_tau: float = 0.12  # m, reference CoM–CoP distance where down-weighting starts
+    track_kappa: float = 0.05  # m, decay length
+    track_w_min: float = 0.2
+
+    soft_limit_factor: float = 0.9  # soft joint limits: this fraction of each range, about its middle
+    dt: float = 0.02  # s, policy step
+    scale_by_dt: bool = True
+
+    def weights(self) -> np.ndarray:
+        """(NUM_TERMS,) effective weights in REWARD_TERMS order (×dt, balance 0 when not com_aware)."""
+        w = np.array([getattr(self, f"w_{t}") for t in REWARD_TERMS], dtype=np.float64)
+        if not self.com_aware:
+            w[REWARD_TERMS.index("balance")] = 0.0
+        return w * (self.dt if self.scale_by_dt else 1.0)
+
+
+@wp.struct
+class RewardParams:
+    weights: vec_terms
+    sigma_joint_pos: float
+    sigma_body_pos: float
+    sigma_body_ori: float
+    sigma_body_lin_vel: float
+    sigma_body_ang_vel: float
+    sigma_anchor_pos: float
+    sigma_anchor_ori: float
+    balance_margin: float
+    balance_scale: float
+    balance_shape: int
+    com_aware: int
+    track_tau: float
+    track_kappa: float
+    track_w_min: float
+
+
+def reward_params(cfg: RewardConfig) -> RewardParams:
+    """Pack a RewardConfig into the kernel's parameter struct."""
+    if cfg.balance_shape not in BALANCE_SHAPES:
+        raise ValueError(f"balance_shape must be one of {BALANCE_SHAPES}, got {cfg.balance_shape!r}")
+    p = RewardParams()
+    p.weights = vec_terms(*cfg.weights().tolist())
+    for name in REWARD_TERMS[:7]:  # the Gaussian tracking terms
+        setattr(p, f"sigma_{name}", float(getattr(cfg, f"sigma_{name}")))
+    p.balance_margin, p.balance_scale = float(cfg.balance_margin), float(cfg.balance_scale)
+    p.balance_shape = BALANCE_SHAPES.index(cfg.balance_shape)
+    p.com_aware = int(cfg.com_aware)
+    p.track_tau, p.track_kappa = float(cfg.track_tau), float(cfg.track_kappa)
+    p.track_w_min = float(cfg.track_w_min)
+    return p
+
+
+def soft_joint_limits(mjm: mujoco.MjModel, factor: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) (29,) rad: each hinge range shrunk to ``factor`` of its width about its middle."""
+    rng = np.asarray(mjm.jnt_range[1:], dtype=np.float64)  # joint 0 is the free joint
+    mid, half = rng.mean(1), 0.5 * (rng[:, 1] - rng[:, 0]) * factor
+    return mid - half, mid + half
+
+
+# ------------------------------------------------------------------------------------------- helpers
+@wp.func
+def gaussian(err_sq: float, sigma: float) -> float:
+    return wp.exp(-err_sq / (sigma * sigma))
+
+
+@wp.func
+def horizontal_distance(a: wp.vec3, b: wp.vec3) -> float:
+    dx = a[0] - b[0]
+    dy = a[1] - b[1]
+    return wp.sqrt(dx * dx + dy * dy)
+
+
+@wp.func
+def com_aware_tracking_weight(ref_com: wp.vec3, ref_cop: wp.vec3, p: RewardParams) -> float:
+    """w_track = clip(exp(−max(0, d_ref − τ)/κ), w_min, 1); 1 when not com_aware."""
+    if p.com_aware == 0:
+        return 1.0
+    d = horizontal_distance(ref_com, ref_cop)
+    return wp.clamp(wp.exp(-wp.max(d - p.track_tau, 0.0) / p.track_kappa), p.track_w_min, 1.0)
+
+
+# ------------------------------------------------------------------------------------------- terms
+@wp.func
+def reward_joint_pos(
+    qpos: wp.array2d(dtype=float), ref_joint_pos: wp.array2d(dtype=float), w: int, sigma: float
+) -> float:
+    """exp(−mean_j (q̂_j − q_j)² / σ²) over all 29 joints (qpos[:, 7:])."""
+    nj = ref_joint_pos.shape[1]
+    e = wp.float32(0.0)
+    for j in range(nj):
+        d = ref_joint_pos[w, j] - qpos[w, 7 + j]
+        e += d * d
+    return gaussian(e / float(nj), sigma)
+
+
+@wp.func
+def reward_body_pos(
+    xpos: wp.array2d(dtype=wp.vec3),
+    ref_pos_rel: wp.array2d(dtype=wp.vec3),
+    tracked: wp.array(dtype=int),
+    w: int,
+    sigma: float,
+) -> float:
+    """exp(−mean_b ‖p̂_rel,b − p_b‖² / σ²) over the tracked bodies (anchor-relative targets)."""
+    e = wp.float32(0.0)
+    for k in range(tracked.shape[0]):
+        b = tracked[k]
+        e += wp.length_sq(ref_pos_rel[w, b] - xpos[w, b + 1])
+    return gaussian(e / float(tracked.shape[0]), sigma)
+
+
+@wp.func
+def reward_body_ori(
+    xquat: wp.array2d(dtype=wp.quat),
+    ref_quat_rel: wp.array2d(dtype=wp.quat),
+    tracked: wp.array(dtype=int),
+    w: int,
+    sigma: float,
+) -> float:
+    """exp(−mean_b ‖log(R̂_b R_bᵀ)‖² / σ²) over the tracked bodies (anchor-relative targets)."""
+    e = wp.float32(0.0)
+    for k in range(tracked.shape[0]):
+        b = tracked[k]
+        e += wp.length_sq(quat_log(quat_mul(ref_quat_rel[w, b], quat_conj(xquat[w, b + 1]))))
+    return gaussian(e / float(tracked.shape[0]), sigma)
+
+
+@wp.func
+def reward_body_vel(
+    vel: wp.array2d(dtype=wp.vec3),
+    ref_vel: wp.array2d(dtype=wp.vec3),
+    tracked: wp.array(dtype=int),
+    w: int,
+    sigma: float,
+) -> float:
+    """exp(−mean_b ‖v̂_b − v_b‖² / σ²), global frame; used for linear and angular velocity."""
+    e = wp.float32(0.0)
+    for k in range(tracked.shape[0]):
+        b = tracked[k]
+        e += wp.length_sq(ref_vel[w, b] - vel[w, b + 1])
+    return gaussian(e / float(tracked.shape[0]), sigma)
+
+
+@wp.func
+def reward_anchor_pos(robot_pos: wp.vec3, ref_pos: wp.vec3, sigma: float) -> float:
+    """exp(−‖p̂_anchor − p_anchor‖² / σ²), global (world frame)."""
+    return gaussian(wp.length_sq(ref_pos - robot_pos), sigma)
+
+
+@wp.func
+def reward_anchor_ori(robot_quat: wp.quat, ref_quat: wp.quat, sigma: float) -> float:
+    """exp(−‖log(R̂_anchor R_anchorᵀ)‖² / σ²), global."""
+    return gaussian(wp.length_sq(quat_log(quat_mul(ref_quat, quat_conj(robot_quat)))), sigma)
+
+
+@wp.func
+def reward_contact_mask(
+    foot_contact: wp.array2d(dtype=float), ref_contact: wp.array2d(dtype=float), w: int
+) -> float:
+    """1 − ‖c_robot − c_ref‖₁ / 2 over the two feet (1: agree, 0: both wrong)."""
+    e = wp.abs(foot_contact[w, 0] - ref_contact[w, 0]) + wp.abs(foot_contact[w, 1] - ref_contact[w, 1])
+    return 1.0 - 0.5 * e
+
+
+@wp.func
+def reward_action_rate(
+    actions: wp.array2d(dtype=float), last_actions: wp.array2d(dtype=float), w: int
+) -> float:
+    """‖a_t − a_{t−1}‖² (policy action space)."""
+    e = wp.float32(0.0)
+    for j in range(actions.shape[1]):
+        d = actions[w, j] - last_actions[w, j]
+        e += d * d
+    return e
+
+
+@wp.func
+def balance_penalty(d: float, margin: float, scale: float, shape: int) -> float:
+    """Penalty on the robot CoM–CoP horizontal distance d (m), e = max(d − margin, 0):
+    shape 0 "gaussian": 1 − exp(−e²/scale²) (0 inside the margin, → 1 far out; default);
+    shape 1 "exp": 1 − exp(−e/scale²); shape 2 "paper": exp(−e/scale²) as the table prints it."""
+    e = wp.max(d - margin, 0.0)
+    s2 = scale * scale
+    if shape == 0:
+        return 1.0 - wp.exp(-e * e / s2)
+    if shape == 1:
+        return 1.0 - wp.exp(-e / s2)
+    return wp.exp(-e / s2)
+
+
+@wp.func
+def reward_joint_limits(
+    qpos: wp.array2d(dtype=float), lower: wp.array(dtype=float), upper: wp.array(dtype=float), w: int
+) -> float:
+    """Σ_j [max(l_j − θ_j, 0) + max(θ_j − u_j, 0)] (rad) against the soft limits."""
+    e = wp.float32(0.0)
+    for j in range(lower.shape[0]):
+        q = qpos[w, 7 + j]
+        e += wp.max(lower[j] - q, 0.0) + wp.max(q - upper[j], 0.0)
+    return e
+
+
+# ------------------------------------------------------------------------------------------- kernel
+@wp.kernel
+def reward_kernel(
+    p: RewardParams,
+    tracked: wp.array(dtype=int),
+    anchor: int,
+    soft_lower: wp.array(dtype=float),
+    soft_upper: wp.array(dtype=float),
+    # robot
+    qpos: wp.array2d(dtype=float),
+    xpos: wp.array2d(dtype=wp.vec3),
+    xquat: wp.array2d(dtype=wp.quat),
+    body_lin_vel: wp.array2d(dtype=wp.vec3),
+    body_ang_vel: wp.array2d(dtype=wp.vec3),
+    com: wp.array(dtype=wp.vec3),
+    cop: wp.array(dtype=wp.vec3),
+    foot_contact: wp.array2d(dtype=float),
+    undesired_count: wp.array(dtype=float),
+    actions: wp.array2d(dtype=float),
+    last_actions: wp.array2d(dtype=float),
+    terminated: wp.array(dtype=wp.bool),
+    # reference
+    ref_joint_pos: wp.array2d(dtype=float),
+    ref_body_pos_w: wp.array2d(dtype=wp.vec3),
+    ref_body_quat_w: wp.array2d(dtype=wp.quat),
+    ref_body_pos_rel: wp.array2d(dtype=wp.vec3),
+    ref_body_quat_rel: wp.array2d(dtype=wp.quat),
+    ref_body_lin_vel: wp.array2d(dtype=wp.vec3),
+    ref_body_ang_vel: wp.array2d(dtype=wp.vec3),
+    ref_com: wp.array(dtype=wp.vec3),
+    ref_cop: wp.array(dtype=wp.vec3),
+    ref_contact: wp.array2d(dtype=float),
+    # out
+    reward: wp.array(dtype=float),
+    terms: wp.array2d(dtype=float),
+    w_track: wp.array(dtype=float),
+):
+    w = wp.tid()
+    wt = com_aware_tracking_weight(ref_com[w], ref_cop[w], p)
+    w_track[w] = wt
+    v = vec_terms()
+    v[0] = wt * reward_joint_pos(qpos, ref_joint_pos, w, p.sigma_joint_pos)
+    v[1] = wt * reward_body_pos(xpos, ref_body_pos_rel, tracked, w, p.sigma_body_pos)
+    v[2] = reward_body_ori(xquat, ref_body_quat_rel, tracked, w, p.sigma_body_ori)
+    v[3] = reward_body_vel(body_lin_vel, ref_body_lin_vel, tracked, w, p.sigma_body_lin_vel)
+    v[4] = reward_body_vel(body_ang_vel, ref_body_ang_vel, tracked, w, p.sigma_body_ang_vel)
+    v[5] = wt * reward_anchor_pos(xpos[w, anchor + 1], ref_body_pos_w[w, anchor], p.sigma_anchor_pos)
+    v[6] = reward_anchor_ori(xquat[w, anchor + 1], ref_body_quat_w[w, anchor], p.sigma_anchor_ori)
+    v[7] = reward_contact_mask(foot_contact, ref_contact, w)
+    v[8] = reward_action_rate(actions, last_actions, w)
+    v[9] = undesired_count[w]
+    d = horizontal_distance(com[w], cop[w])
+    v[10] = balance_penalty(d, p.balance_margin, p.balance_scale, p.balance_shape)
+    if terminated[w]:
+        v[11] = 1.0
+    v[12] = reward_joint_limits(qpos, soft_lower, soft_upper, w)
+    total = wp.float32(0.0)
+    for k in range(NUM_TERMS):
+        t = p.weights[k] * v[k]
+        terms[w, k] = t
+        total += t
+    reward[w] = total
+
+
+class RewardComputer:
+    """Holds the reward parameters and tables; ``compute(...)`` writes ``reward``/``terms``/``w_track``."""
+
+    def __init__(
+        self, cfg: RewardConfig, mjm: mujoco.MjModel, nworld: int, device: wp.context.Devicelike = None
+    ):
+        self.cfg = cfg
+        self.device = wp.get_device(device)
+        self.params = reward_params(cfg)
+        lower, upper = soft_joint_limits(mjm, cfg.soft_limit_factor)
+        with wp.ScopedDevice(self.device):
+            self.tracked = wp.array(robot.body_indices(robot.TRACKED_BODIES), dtype=int)
+            self.soft_lower = wp.array(lower, dtype=float)
+            self.soft_upper = wp.array(upper, dtype=float)
+            self.reward = wp.zeros(nworld, dtype=float)
+            self.terms = wp.zeros((nworld, NUM_TERMS), dtype=float)
+            self.w_track = wp.zeros(nworld, dtype=float)
+        self.anchor = robot.body_index(robot.ANCHOR_BODY)
+
+    def compute(
+        self,
+        qpos: wp.array,
+        xpos: wp.array,
+        xquat: wp.array,
+        body_lin_vel: wp.array,
+        body_ang_vel: wp.array,
+        com: wp.array,
+        cop: wp.array,
+        foot_contact: wp.array,
+        undesired_count: wp.array,
+        actions: wp.array,
+        last_actions: wp.array,
+        terminated: wp.array,
+        ref,
+    ) -> None:
+        """One launch over worlds.
+
+        Args:
+            qpos: (N, 36) float32; xpos, xquat, body_lin_vel, body_ang_vel: (N, 31) vec3/quat
+                (world body first).
+            com, cop: (N,) vec3 robot CoM and CoP (world); foot_contact: (N, 2) float32 0/1;
+            undesired_count: (N,) float32 (``ContactSensor``).
+            actions, last_actions: (N, 29) float32; terminated: (N,) bool (failures, not time-outs).
+            ref: ``kernels.reference.ReferenceState``.
+        """
+        wp.launch(
+            reward_kernel,
+            dim=self.reward.shape[0],
+            inputs=[
+                self.params,
+                self.tracked,
+                self.anchor,
+                self.soft_lower,
+                self.soft_upper,
+                qpos,
+                xpos,
+                xquat,
+                body_lin_vel,
+                body_ang_vel,
+                com,
+                cop,
+                foot_contact,
+                undesired_count,
+                actions,
+                last_actions,
+                terminated,
+                ref.joint_pos,
+                ref.body_pos_w,
+                ref.body_quat_w,
+                ref.body_pos_relative_w,
+                ref.body_quat_relative_w,
+                ref.body_lin_vel_w,
+                ref.body_ang_vel_w,
+                ref.com_w,
+                ref.cop_w,
+                ref.contact,
+            ],  # fmt: skip
+            outputs=[self.reward, self.terms, self.w_track],
+            device=self.device,
+        )

@@ -1,0 +1,147 @@
+"""TrackingEnv on Warp's CPU device: the rsl-rl contract, resets, layout, determinism, NaN handling."""
+
+import numpy as np
+import pytest
+import torch
+
+from fast_warp import robot
+from fast_warp.env import EnvConfig, TrackingEnv
+from fast_warp.kernels.observations import ACTOR_LAYOUT, CRITIC_LAYOUT, layout_dim, layout_slices
+from fast_warp.motions.annotate import annotate
+from fast_warp.motions.library import MotionLibrary
+
+NUM_WORLDS = 8
+
+
+def _clip(name: str, seconds: float, swing: float) -> object:
+    t = np.arange(int(seconds * 50)) / 50.0
+    root_pos = np.zeros((len(t), 3))
+    root_pos[:, 2] = robot.DEFAULT_ROOT_HEIGHT
+    root_quat = np.tile([1.0, 0.0, 0.0, 0.0], (len(t), 1))
+    joints = np.tile(robot.DEFAULT_JOINT_POS, (len(t), 1))
+    joints[:, robot.JOINT_NAMES.index("left_shoulder_pitch_joint")] += swing * np.sin(2 * np.pi * 0.5 * t)
+    return annotate(root_pos, root_quat, joints, 50.0, name=name)
+
+
+@pytest.fixture(scope="module")
+def motion_dir(tmp_path_factory):
+    d = tmp_path_factory.mktemp("motions")
+    _clip("stand", 3.0, 0.0).save(d / "stand.npz")
+    _clip("swing", 2.0, 0.4).save(d / "swing.npz")
+    return d
+
+
+def make_env(motion_dir, **kw) -> TrackingEnv:
+    cfg = EnvConfig(num_worlds=NUM_WORLDS, device="cpu", motions=str(motion_dir), **kw)
+    return TrackingEnv(cfg)
+
+
+@pytest.fixture(scope="module")
+def env(motion_dir):
+    return make_env(motion_dir)
+
+
+def test_vecenv_contract(env):
+    obs = env.get_observations()
+    assert obs["policy"].shape == (NUM_WORLDS, layout_dim(ACTOR_LAYOUT))
+    assert obs["critic"].shape == (NUM_WORLDS, layout_dim(CRITIC_LAYOUT))
+    assert env.num_actions == 29 and env.max_episode_length == 500
+    assert set(env.obs_layouts) == {"policy", "critic"}
+
+
+def test_random_actions_run_reset_and_log(env):
+    gen = torch.Generator().manual_seed(0)
+    total_dones, total_timeouts = 0, 0
+    for _ in range(150):
+        obs, rew, dones, extras = env.step(torch.randn(NUM_WORLDS, 29, generator=gen))
+        assert torch.isfinite(obs["policy"]).all() and torch.isfinite(obs["critic"]).all()
+        assert torch.isfinite(rew).all()
+        total_dones += int(dones.sum())
+        total_timeouts += int(extras["time_outs"].sum())
+        # finished worlds restart their episode
+        assert (env.episode_length_buf[dones] == 0).all()
+    assert total_dones > 0, "random actions must make the G1 fall and the episodes reset"
+    assert "Episode/success_rate" in extras["log"] and "Reward/joint_pos" in extras["log"]
+    assert extras["time_outs"].dtype == torch.bool
+
+
+def test_rewards_equal_sum_of_terms(env):
+    _, rew, _, _ = env.step(torch.zeros(NUM_WORLDS, 29))
+    import warp as wp
+
+    terms = wp.to_torch(env.rewards.terms)
+    torch.testing.assert_close(rew, terms.sum(1), atol=1e-6, rtol=1e-5)
+
+
+def test_observation_layout_matches_state(env):
+    """Joint-position and previous-action slices equal the simulator state they document."""
+    actions = 0.1 * torch.ones(NUM_WORLDS, 29)
+    obs, _, dones, _ = env.step(actions)
+    sl = layout_slices(ACTOR_LAYOUT)
+    critic = obs["critic"][~dones]
+    q_rel = env.sim.joint_pos[~dones] - env.default_joint_pos[~dones]
+    torch.testing.assert_close(critic[:, sl["joint_pos"]], q_rel, atol=1e-5, rtol=0)
+    torch.testing.assert_close(critic[:, sl["last_action"]], actions[~dones], atol=1e-6, rtol=0)
+    torch.testing.assert_close(critic[:, sl["ref_joint_pos"]], wp_torch(env.ref.joint_pos)[~dones])
+
+
+def wp_torch(a):
+    import warp as wp
+
+    return wp.to_torch(a)
+
+
+def test_zero_action_on_standing_reference_stays_up(motion_dir):
+    """Zero action tracks a standing reference for 1 s (PD alone cannot hold the G1 longer:
+    see tests/sim/test_batched_sim.py::test_default_pose_under_pd_stays_up)."""
+    lib = MotionLibrary.from_files([motion_dir / "stand.npz"], "cpu")
+    env = TrackingEnv(
+        EnvConfig(num_worlds=4, device="cpu", motions=str(motion_dir), randomize=False, obs_noise=False), lib
+    )
+    for _ in range(50):
+        _, _, dones, extras = env.step(torch.zeros(4, 29))
+        assert not (dones & ~extras["time_outs"]).any(), "fell: a failure termination"
+    assert (env.sim.qpos[:, 2] > 0.65).all()
+
+
+def test_deterministic_under_seed(motion_dir):
+    outs = []
+    for _ in range(2):
+        env = make_env(motion_dir, seed=3)
+        gen = torch.Generator().manual_seed(1)
+        for _ in range(20):
+            obs, rew, dones, _ = env.step(0.5 * torch.randn(NUM_WORLDS, 29, generator=gen))
+        outs.append((obs["policy"].clone(), rew.clone(), env.clip_id.clone()))
+    torch.testing.assert_close(outs[0][0], outs[1][0], atol=0, rtol=0)
+    torch.testing.assert_close(outs[0][1], outs[1][1], atol=0, rtol=0)
+    assert torch.equal(outs[0][2], outs[1][2])
+
+
+def test_diverging_world_is_reset_alone(motion_dir):
+    a = make_env(motion_dir, seed=5, randomize=False, obs_noise=False)
+    b = make_env(motion_dir, seed=5, randomize=False, obs_noise=False)
+    for env in (a, b):
+        for _ in range(3):
+            env.step(torch.zeros(NUM_WORLDS, 29))
+    a.sim.qvel[2, 10] = float("nan")  # world 2 of env a diverges
+    obs_a, _, dones_a, ex_a = a.step(torch.zeros(NUM_WORLDS, 29))
+    obs_b, _, dones_b, _ = b.step(torch.zeros(NUM_WORLDS, 29))
+    assert bool(dones_a[2]) and int(ex_a["log"]["Episode/nan_resets"]) == 1
+    assert torch.isfinite(a.sim.qpos).all() and torch.isfinite(obs_a["policy"]).all()
+    others = torch.arange(NUM_WORLDS) != 2
+    torch.testing.assert_close(a.sim.qpos[others], b.sim.qpos[others], atol=0, rtol=0)
+    torch.testing.assert_close(obs_a["policy"][others], obs_b["policy"][others], atol=0, rtol=0)
+
+
+def test_bad_configurations(motion_dir, tmp_path):
+    with pytest.raises(ValueError, match="empty"):
+        make_env(tmp_path)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        make_env(tmp_path / "nope")
+    with pytest.raises(ValueError, match="num_worlds"):
+        TrackingEnv(EnvConfig(num_worlds=0, device="cpu", motions=str(motion_dir)))
+    with pytest.raises(ValueError, match="protocol"):
+        make_env(motion_dir, termination_protocol="bogus")
+    env = make_env(motion_dir)
+    with pytest.raises(ValueError, match="actions must have shape"):
+        env.step(torch.zeros(NUM_WORLDS, 12))
