@@ -60,12 +60,11 @@ def bench_physics(worlds: list[int], steps: int, device: str | None) -> list[dic
             )
         )
         del sim
-    print(
-        f"\nphysics on {wp.get_device(device or None)} ({torch.cuda.get_device_name() if torch.cuda.is_available() else 'cpu'})"
-    )
-    print(
-        f"{'worlds':>7} | {'raw mjw env-steps/s':>20} | {'BatchedSim env-steps/s':>23} | {'physics-steps/s':>16} | ratio"
-    )
+    card = torch.cuda.get_device_name() if torch.cuda.is_available() else "cpu"
+    print(f"\nphysics on {wp.get_device(device or None)} ({card})")
+    head = f"{'worlds':>7} | {'raw mjw env-steps/s':>20} | {'BatchedSim env-steps/s':>23}"
+    head += f" | {'physics-steps/s':>16}"
+    print(head + " | ratio")
     for r in rows:
         print(
             f"{r['worlds']:>7} | {r['raw_env_sps']:>20,.0f} | {r['sim_env_sps']:>23,.0f} | "

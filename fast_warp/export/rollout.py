@@ -169,7 +169,7 @@ class Rollout:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
         try:
             with os.fdopen(fd, "wb") as f:
-                np.savez(f, meta=np.array(json.dumps(self.meta())), **arrays)
+                np.savez_compressed(f, meta=np.array(json.dumps(self.meta())), **arrays)
             os.replace(tmp, path)
         except BaseException:
             Path(tmp).unlink(missing_ok=True)
