@@ -22,9 +22,9 @@ from typing import NamedTuple
 
 import numpy as np
 import warp as wp
-from fast_warp.kernels.quat import quat_conj, quat_mul, quat_rotate_inv, quat_to_matrix, yaw_quat
 
 from fast_warp import robot
+from fast_warp.kernels.quat import quat_conj, quat_mul, quat_rotate_inv, quat_to_matrix, yaw_quat
 
 
 class ObsTerm(NamedTuple):

@@ -37,9 +37,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
-from fast_warp.kernels.quat import quat_mul, quat_normalize, quat_rotate_inv
 
 from fast_warp import robot
+from fast_warp.kernels.quat import quat_mul, quat_normalize, quat_rotate_inv
 
 Range = tuple[float, float]
 Range3 = tuple[Range, Range, Range]

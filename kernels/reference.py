@@ -29,9 +29,9 @@ from dataclasses import dataclass, fields
 from typing import Protocol
 
 import warp as wp
-from fast_warp.kernels.quat import quat_conj, quat_mul, quat_rotate, quat_rotate_inv, quat_slerp, yaw_quat
 
 from fast_warp import robot
+from fast_warp.kernels.quat import quat_conj, quat_mul, quat_rotate, quat_rotate_inv, quat_slerp, yaw_quat
 
 NJ = robot.NUM_JOINTS
 NB = robot.NUM_BODIES

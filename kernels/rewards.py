@@ -25,9 +25,9 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 import warp as wp
-from fast_warp.kernels.quat import quat_conj, quat_log, quat_mul
 
 from fast_warp import robot
+from fast_warp.kernels.quat import quat_conj, quat_log, quat_mul
 
 REWARD_TERMS: tuple[str, ...] = (
     "joint_pos",

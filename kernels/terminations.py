@@ -23,9 +23,9 @@ import dataclasses
 from dataclasses import dataclass
 
 import warp as wp
-from fast_warp.kernels.quat import projected_gravity
 
 from fast_warp import robot
+from fast_warp.kernels.quat import projected_gravity
 
 REASON_BITS: dict[str, int] = {
     "root_height": 1,

@@ -165,7 +165,11 @@ class TrackingEnv(VecEnv):
 
     # ---------------------------------------------------------------------------- VecEnv
     def get_observations(self) -> TensorDict:
-        return TensorDict({"policy": self.obs_actor, "critic": self.obs_critic}, batch_size=[self.num_envs])
+        # Copies: the kernels rewrite the buffers in place next step, while rsl-rl keeps this
+        # step's observations until after env.step() (rollout storage).
+        return TensorDict(
+            {"policy": self.obs_actor.clone(), "critic": self.obs_critic.clone()}, batch_size=[self.num_envs]
+        )
 
     def reset(self) -> TensorDict:
         """Reset every world (the runner never calls this: build the env, then hand it over)."""
@@ -174,6 +178,26 @@ class TrackingEnv(VecEnv):
         self.episode_length_buf.zero_()
         with wp.ScopedDevice(self.wp_device):
             self._reset_masked(record=False)
+            self._observe()
+        return self.get_observations()
+
+    def reset_to(self, clip_ids: torch.Tensor, times: torch.Tensor | None = None) -> TensorDict:
+        """Reset every world to a given clip and time (evaluation: world i plays clip_ids[i] from t).
+
+        Later resets (after a world's episode ends) go back to the sampler as usual.
+        """
+        n = self.num_envs
+        clip_ids = torch.as_tensor(clip_ids, device=self.device)
+        if clip_ids.shape != (n,):
+            raise ValueError(f"clip_ids must have shape ({n},), got {tuple(clip_ids.shape)}")
+        if int(clip_ids.min()) < 0 or int(clip_ids.max()) >= self.motions.num_clips:
+            raise ValueError(f"clip_ids must lie in [0, {self.motions.num_clips})")
+        self.clip_id.copy_(clip_ids.to(torch.int32))
+        self.motion_time.copy_(torch.zeros(n, device=self.device) if times is None else times)
+        self.reset_mask.fill_(True)
+        self.failed.fill_(False)
+        with wp.ScopedDevice(self.wp_device):
+            self._reset_masked(record=False, sample=False)
             self._observe()
         return self.get_observations()
 
@@ -227,12 +251,14 @@ class TrackingEnv(VecEnv):
             self.motions, self.wp_clip_id, self.wp_motion_time, self.origin, d.xpos, d.xquat, self.ref
         )
 
-    def _reset_masked(self, record: bool) -> None:
-        """Re-initialise the worlds of ``reset_mask`` from the adaptive sampler (no host sync)."""
+    def _reset_masked(self, record: bool, sample: bool = True) -> None:
+        """Re-initialise the worlds of ``reset_mask`` from the adaptive sampler (no host sync);
+        ``sample=False`` keeps the (clip, time) already in ``clip_id``/``motion_time``."""
         mask, sim, d = self.wp_reset_mask, self.sim, self.sim.data
         if record:
             self.sampler.record(mask, self.wp_failed, self.wp_clip_id, self.wp_motion_time)
-        self.sampler.sample(mask, self.wp_clip_id, self.wp_motion_time)
+        if sample:
+            self.sampler.sample(mask, self.wp_clip_id, self.wp_motion_time)
         torch.index_select(self.clip_durations, 0, self.clip_id, out=self.world_duration)
         keep = ~self.reset_mask
         self.episode_length_buf.mul_(keep)

@@ -7,6 +7,7 @@ single graph launch. On the CPU the same kernels run eagerly (tests, CI).
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import mujoco
@@ -17,6 +18,11 @@ import warp as wp
 
 from fast_warp import robot
 from fast_warp.sim.scene import SceneConfig, build_model
+
+# Warp prints one line per compiled module (hundreds for mujoco-warp): keep progress bars readable.
+# Set FAST_WARP_WARP_VERBOSE=1 to see them.
+if not os.environ.get("FAST_WARP_WARP_VERBOSE"):
+    wp.config.log_level = wp.LOG_WARNING
 
 # Model fields that get a per-world copy so domain randomisation can write them.
 RANDOMISED_MODEL_FIELDS = ("geom_friction", "geom_solref", "body_ipos", "body_invweight0", "dof_invweight0")

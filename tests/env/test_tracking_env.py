@@ -145,3 +145,15 @@ def test_bad_configurations(motion_dir, tmp_path):
     env = make_env(motion_dir)
     with pytest.raises(ValueError, match="actions must have shape"):
         env.step(torch.zeros(NUM_WORLDS, 12))
+
+
+def test_reset_to_clip_starts(env):
+    clips = torch.arange(NUM_WORLDS) % env.motions.num_clips
+    obs = env.reset_to(clips)
+    assert torch.equal(env.clip_id.long(), clips) and (env.motion_time == 0).all()
+    assert (env.episode_length_buf == 0).all() and torch.isfinite(obs["policy"]).all()
+    # the pelvis starts on the reference pelvis (noise-free here only if randomize is off; bound loosely)
+    ref_pelvis = wp_torch(env.ref.body_pos_w)[:, 0]
+    assert (env.sim.qpos[:, :3] - ref_pelvis).norm(dim=1).max() < 0.2
+    with pytest.raises(ValueError, match="clip_ids"):
+        env.reset_to(torch.full((NUM_WORLDS,), 99))

@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import torch
 import warp as wp
+
 from fast_warp.kernels.body_state import compute_body_velocities
 from fast_warp.kernels.com import compute_com
 

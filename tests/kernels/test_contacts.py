@@ -6,11 +6,11 @@ import mujoco
 import numpy as np
 import pytest
 import warp as wp
+
+from fast_warp import robot
 from fast_warp.kernels.body_state import compute_body_velocities
 from fast_warp.kernels.com import compute_com
 from fast_warp.kernels.contacts import ContactSensor, contact_tables
-
-from fast_warp import robot
 
 DEV = "cpu"
 

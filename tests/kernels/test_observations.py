@@ -7,6 +7,8 @@ import json
 import numpy as np
 import pytest
 import warp as wp
+
+from fast_warp import robot
 from fast_warp.kernels.observations import (
     ACTOR_LAYOUT,
     CRITIC_LAYOUT,
@@ -17,8 +19,6 @@ from fast_warp.kernels.observations import (
     layout_slices,
     layout_to_json,
 )
-
-from fast_warp import robot
 
 DEV = "cpu"
 N = 9

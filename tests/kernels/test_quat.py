@@ -5,6 +5,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import warp as wp
+
 from fast_warp.kernels import quat as Q
 
 from .conftest import (

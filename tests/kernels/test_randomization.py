@@ -6,13 +6,13 @@ import mujoco_warp as mjw
 import numpy as np
 import pytest
 import warp as wp
+
+from fast_warp import robot
 from fast_warp.kernels.randomization import (
     DomainRandomizer,
     RandomizationConfig,
     restitution_to_damping_ratio,
 )
-
-from fast_warp import robot
 from fast_warp.sim.batched import RANDOMISED_MODEL_FIELDS
 from fast_warp.sim.scene import FOOT_GEOM_RE, build_model, geom_ids
 

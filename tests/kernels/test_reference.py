@@ -6,10 +6,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import warp as wp
-from fast_warp.kernels.reference import ReferenceState, lookup_reference
 from scipy.spatial.transform import Rotation, Slerp
 
 from fast_warp import robot
+from fast_warp.kernels.reference import ReferenceState, lookup_reference
 
 from .conftest import np_quat_conj, np_quat_mul, np_quat_rotate, np_quat_rotate_inv, np_yaw_quat, random_quats
 

@@ -7,11 +7,11 @@ import dataclasses
 import numpy as np
 import pytest
 import warp as wp
-from fast_warp.kernels.reference import ReferenceState
-from fast_warp.kernels.rewards import REWARD_TERMS, RewardComputer, RewardConfig, soft_joint_limits
 from scipy.spatial.transform import Rotation
 
 from fast_warp import robot
+from fast_warp.kernels.reference import ReferenceState
+from fast_warp.kernels.rewards import REWARD_TERMS, RewardComputer, RewardConfig, soft_joint_limits
 
 from .conftest import np_quat_mul, random_quats
 

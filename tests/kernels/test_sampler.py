@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import warp as wp
+
 from fast_warp.kernels.sampler import AdaptiveSampler, SamplerConfig, segment_table
 
 DEV = "cpu"

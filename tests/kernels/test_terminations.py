@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
-from fast_warp.kernels.reference import ReferenceState
-from fast_warp.kernels.terminations import REASON_BITS, TerminationChecker, TerminationConfig
 
 from fast_warp import robot
+from fast_warp.kernels.reference import ReferenceState
+from fast_warp.kernels.terminations import REASON_BITS, TerminationChecker, TerminationConfig
 
 from .conftest import np_quat_rotate_inv, random_quats
 

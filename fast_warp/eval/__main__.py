@@ -1,0 +1,147 @@
+"""Evaluate a tracking policy on a motion set under a named protocol; print and write the report.
+
+    python -m fast_warp.eval --policy CKPT_OR_ONNX|twist2|unitree_mimic --motions bundled:stable|DIR|FILE
+        --protocol base_comparison [--num-worlds N] [--segment-s S] [--out DIR] [--export-usd PATH]
+        [--device cpu|cuda:0] [--name LABEL]
+
+Our policies (rsl-rl checkpoint or ONNX export) run batched in TrackingEnv (randomisation and
+observation noise off); ``twist2`` and ``unitree_mimic`` run the released controllers on CPU MuJoCo
+with their own gains and observations. Writes results.md/json, per_motion.csv (and the rollout npz
+and USD with --export-usd) under --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from fast_warp.eval.metrics import MotionSetResult, summarize
+from fast_warp.eval.motion_sets import load_motion_set, motion_set_label, npz_motion_spec
+from fast_warp.eval.policies import EXTERNAL_NAMES
+from fast_warp.eval.protocols import PROTOCOLS, describe
+from fast_warp.eval.report import write_report
+
+
+def parse(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(prog="python -m fast_warp.eval", description=__doc__.split("\n")[0])
+    p.add_argument(
+        "--policy", required=True, help=f"checkpoint (.pt), ONNX export (.onnx) or one of {EXTERNAL_NAMES}"
+    )
+    p.add_argument("--motions", default="bundled:stable", help="bundled:NAME, a folder or a file")
+    p.add_argument("--protocol", default="base_comparison", choices=PROTOCOLS)
+    p.add_argument("--num-worlds", type=int, default=64, help="worlds per batch (ours)")
+    p.add_argument("--segment-s", type=float, default=None, help="cut long clips into segments of S seconds")
+    p.add_argument(
+        "--no-com-aware", action="store_true", help="env built for a policy trained without CoM terms"
+    )
+    p.add_argument("--out", default="logs/eval")
+    p.add_argument("--name", default=None, help="method label in the table (default: the policy's name)")
+    p.add_argument("--export-usd", default=None, help="write the rollout as USD here (fast_warp.export.usd)")
+    p.add_argument("--device", default=None)
+    return p.parse_args(argv)
+
+
+def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
+    from fast_warp.env.config import EnvConfig
+    from fast_warp.env.tracking import TrackingEnv, resolve_motions
+    from fast_warp.eval.policies import load_policy
+    from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
+
+    spec = npz_motion_spec(args.motions, out / "motions")
+    n_jobs = len(resolve_motions(spec)) if args.segment_s is None else args.num_worlds
+    cfg = eval_env_config(EnvConfig(), spec, args.protocol, max(1, min(args.num_worlds, n_jobs)), args.device)
+    cfg.com_aware = not args.no_com_aware
+    env = TrackingEnv(cfg)
+    res = evaluate_in_env(
+        None,
+        env,
+        args.segment_s,
+        record=args.export_usd is not None,
+        make_policy=lambda e: load_policy(args.policy, e.get_observations(), e.num_actions, e.device),
+    )
+    name = args.name or Path(args.policy).stem
+    summary = summarize(
+        res.per_motion, res.names, res.frames_total, name, motion_set_label(args.motions), args.protocol
+    )
+    rollout = None
+    if res.trajectories is not None:
+        from fast_warp.export.rollout import Rollout
+
+        t = res.trajectories
+        rollout = Rollout(
+            fps=env.motions.fps, names=[res.names[c] for c in _job_clips(env, args.segment_s)], **t
+        )
+    return summary, rollout
+
+
+def _job_clips(env, segment_s):
+    from fast_warp.eval.rollout_runner import make_plan
+
+    return make_plan(env.motions.host["clip_length"], env.motions.fps, segment_s).clip
+
+
+def run_external_policy(args) -> tuple[MotionSetResult, object]:
+    from fast_warp.eval.cpu_rollout import evaluate_external
+    from fast_warp.eval.external import external_available, make_external
+
+    reason = external_available(args.policy)
+    if reason:
+        raise SystemExit(reason)
+    motions = load_motion_set(args.motions)
+    per_motion, episodes = evaluate_external(make_external(args.policy), motions, args.protocol)
+    frames_total = np.array([m.num_frames - 2 for m in motions])
+    names = [m.name for m in motions]
+    summary = summarize(
+        per_motion,
+        names,
+        frames_total,
+        args.name or args.policy,
+        motion_set_label(args.motions),
+        args.protocol,
+    )
+    rollout = None
+    if args.export_usd:
+        from fast_warp.export.rollout import Rollout
+
+        t = max(e.qpos.shape[0] for e in episodes)
+        pad = lambda a: np.concatenate([a, np.repeat(a[-1:], t - a.shape[0], 0)])  # noqa: E731
+        fields = ("qpos", "body_pos", "body_quat", "com", "cop", "contact")
+        keys = ("qpos", "body_pos_w", "body_quat_w", "com_w", "cop_w", "contact")
+        arrays = {
+            k: np.stack([pad(getattr(e, f)) for e in episodes]) for f, k in zip(fields, keys, strict=True)
+        }
+        frames = [np.minimum(np.arange(t), m.num_frames - 1) for m in motions]
+        arrays["ref_body_pos_w"] = np.stack([m.body_pos_w[f] for m, f in zip(motions, frames, strict=True)])
+        arrays["ref_body_quat_w"] = np.stack([m.body_quat_w[f] for m, f in zip(motions, frames, strict=True)])
+        arrays["ref_qpos"] = np.concatenate(
+            [arrays["ref_body_pos_w"][:, :, 0], arrays["ref_body_quat_w"][:, :, 0],
+             np.stack([m.joint_pos[f] for m, f in zip(motions, frames, strict=True)])], -1
+        )  # fmt: skip
+        rollout = Rollout(fps=motions[0].fps, names=names, **arrays)
+    return summary, rollout
+
+
+def main(argv: list[str] | None = None) -> MotionSetResult:
+    args = parse(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(describe(args.protocol))
+    summary, rollout = run_external_policy(args) if args.policy in EXTERNAL_NAMES else run_ours(args, out)
+    print(write_report([summary], out, metrics=("mpjpe", "mpkpe", "vel", "slip", "mpd")))
+    if rollout is not None:
+        rollout.save(out / "rollout.npz")
+        try:
+            from fast_warp.export.usd import export_usd
+        except ImportError as e:
+            print(f"USD export unavailable ({e}); rollout written to {out / 'rollout.npz'}")
+        else:
+            export_usd(rollout, args.export_usd)
+            print(f"USD written to {args.export_usd}")
+    print(f"report written to {out}")
+    return summary
+
+
+if __name__ == "__main__":
+    main()

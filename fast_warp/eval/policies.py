@@ -1,0 +1,98 @@
+"""Policies the evaluator can run in our batched env: rsl-rl checkpoints and ONNX exports of ours.
+
+``Policy`` protocol: ``reset(mask)`` (worlds whose episode restarts; recurrent state, none here) and
+``act(obs) -> actions`` (the raw action a of the env's ``step``: q* = q̂ + α·a, batched torch on the
+env's device). External released controllers (TWIST2, BeyondMimic/mjlab exports) are in
+``fast_warp.eval.external``: they need their own observations, gains and pose, and run on CPU MuJoCo.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+import torch
+from tensordict import TensorDict
+
+EXTERNAL_NAMES = ("twist2", "unitree_mimic")
+OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
+
+
+@runtime_checkable
+class Policy(Protocol):
+    name: str
+
+    def reset(self, mask: torch.Tensor) -> None: ...
+
+    def act(self, obs: TensorDict) -> torch.Tensor: ...
+
+
+class TorchPolicy:
+    """Any callable actor (an rsl-rl ``MLPModel``/``MoEModel``/residual model) in eval mode."""
+
+    def __init__(self, actor: torch.nn.Module, name: str = "policy"):
+        self.actor, self.name = actor.eval(), name
+
+    def reset(self, mask: torch.Tensor) -> None:
+        if hasattr(self.actor, "reset"):
+            self.actor.reset(mask)
+
+    @torch.no_grad()
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        return self.actor(obs)
+
+
+def checkpoint_actor(
+    path: str | Path, obs: TensorDict, num_actions: int, device: torch.device
+) -> torch.nn.Module:
+    """Rebuild the actor of a fast_warp checkpoint (pretrained or adapted) and load its weights."""
+    from rsl_rl.utils import resolve_class
+
+    from fast_warp.config_cli import from_dict
+    from fast_warp.training.checkpoint import load_checkpoint
+    from fast_warp.training.ppo import TrainConfig, build_train_cfg, train_preset
+
+    data = load_checkpoint(path)
+    cfg = data.get("config") or {}
+    if "train_cfg" in cfg:  # adaptation runs store the full rsl-rl cfg (residual actors included)
+        actor_cfg = cfg["train_cfg"]["actor"]
+    else:
+        train = from_dict(TrainConfig, cfg["train"], strict=False) if "train" in cfg else train_preset("cpu")
+        actor_cfg = build_train_cfg(train)["actor"]
+    actor_class, kwargs = resolve_class(actor_cfg)
+    actor = actor_class(obs, OBS_GROUPS, "actor", num_actions, **kwargs)
+    actor.load_state_dict(data["actor_state_dict"])
+    return actor.to(device).eval()
+
+
+class OnnxPolicy:
+    """One of our ONNX exports (input ``obs`` = the env's ``policy`` group, output raw actions)."""
+
+    def __init__(self, path: str | Path, device: torch.device | str = "cpu"):
+        import onnxruntime as ort
+
+        self.path, self.name, self.device = Path(path), Path(path).stem, torch.device(device)
+        self.session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+        self.input_name = self.session.get_inputs()[0].name
+        self.obs_dim = int(self.session.get_inputs()[0].shape[-1])
+
+    def reset(self, mask: torch.Tensor) -> None:
+        pass
+
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        x = obs["policy"].detach().to("cpu", torch.float32).numpy()
+        if x.shape[-1] != self.obs_dim:
+            raise ValueError(
+                f"{self.path}: expects {self.obs_dim}-d observations, the env gives {x.shape[-1]}"
+            )
+        (a,) = self.session.run(None, {self.input_name: np.ascontiguousarray(x)})
+        return torch.as_tensor(a, device=self.device)
+
+
+def load_policy(spec: str, obs: TensorDict, num_actions: int, device: torch.device) -> Policy:
+    """``*.onnx`` → OnnxPolicy, any other file → rsl-rl checkpoint (TorchPolicy)."""
+    path = Path(spec)
+    if path.suffix == ".onnx":
+        return OnnxPolicy(path, device)
+    return TorchPolicy(checkpoint_actor(path, obs, num_actions, device), name=path.stem)

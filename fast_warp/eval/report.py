@@ -1,0 +1,178 @@
+"""Reports: the paper's Table 1 layout (Markdown + JSON), a per-motion CSV, and plots (matplotlib, Agg).
+
+Table: one row per method, one column group per motion set with Succ (%), then each metric as
+mean ± std over motions, then frames tracked / measurable frames. Plots: training/adaptation
+curves from a run's TensorBoard scalars (or a CSV ``step,tag,value``), and the radar chart of
+adaptation (target set) vs retention (source set), every axis scaled so the best method is 1.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from fast_warp.eval.metrics import METRICS, UNITS, MotionSetResult
+
+TABLE1_METRICS = ("mpjpe", "mpkpe", "vel")
+LABELS = {
+    "succ": "Succ",
+    "mpjpe": "E_mpjpe",
+    "mpkpe": "E_mpkpe",
+    "vel": "E_vel",
+    "slip": "Slip",
+    "mpd": "E_mpd",
+}
+
+
+def _cell(r: MotionSetResult | None, k: str) -> str:
+    if r is None:
+        return "–"
+    if k == "succ":
+        return f"{r.succ:.2f}"
+    if k == "frames":
+        return f"{r.frames_tracked}/{r.frames_total}"
+    return f"{r.mean[k]:.3f} ± {r.std[k]:.3f}"
+
+
+def markdown_table(results: list[MotionSetResult], metrics: tuple[str, ...] = TABLE1_METRICS) -> str:
+    """Methods × motion sets × (Succ, metrics, frames), in order of first appearance."""
+    methods = list(dict.fromkeys(r.method for r in results))
+    sets = list(dict.fromkeys(r.motion_set for r in results))
+    by = {(r.method, r.motion_set): r for r in results}
+    cols = ("succ", *metrics, "frames")
+    head = ["Method"] + [
+        f"{s}: {LABELS.get(c, c)}" + (f" ({UNITS[c]})" if c in UNITS else "") for s in sets for c in cols
+    ]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for m in methods:
+        cells = [_cell(by.get((m, s)), c) for s in sets for c in cols]
+        lines.append("| " + " | ".join([m, *cells]) + " |")
+    protocols = sorted({r.protocol for r in results})
+    lines.append("")
+    lines.append(
+        f"Succ in %, metrics mean ± std over motions over tracked frames; protocol: {', '.join(protocols)}."
+    )
+    return "\n".join(lines)
+
+
+def write_per_motion_csv(results: list[MotionSetResult], path: str | Path) -> Path:
+    path = Path(path)
+    fields = ["method", "motion_set", "protocol", "motion", "success", "frames", "frames_total", *METRICS]
+    with path.open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        for r in results:
+            for row in r.per_motion:
+                w.writerow({"method": r.method, "motion_set": r.motion_set, "protocol": r.protocol, **row})
+    return path
+
+
+def write_report(
+    results: list[MotionSetResult], out: str | Path, metrics: tuple[str, ...] = TABLE1_METRICS
+) -> str:
+    """results.md, results.json and per_motion.csv under ``out``; returns the Markdown table."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = markdown_table(results, metrics)
+    (out / "results.md").write_text(table + "\n")
+    (out / "results.json").write_text(json.dumps([r.to_dict() for r in results], indent=2) + "\n")
+    write_per_motion_csv(results, out / "per_motion.csv")
+    return table
+
+
+def load_results(path: str | Path) -> list[MotionSetResult]:
+    return [MotionSetResult(**d) for d in json.loads(Path(path).read_text())]
+
+
+# ------------------------------------------------------------------------------------ plots
+def read_scalars(
+    source: str | Path, tags: list[str] | None = None
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """{tag: (steps, values)} from a TensorBoard run folder/event file or a CSV ``step,tag,value``."""
+    source = Path(source)
+    out: dict[str, tuple[list, list]] = {}
+    if source.suffix == ".csv":
+        with source.open() as f:
+            for row in csv.DictReader(f):
+                s, v = out.setdefault(row["tag"], ([], []))
+                s.append(float(row["step"])), v.append(float(row["value"]))
+    else:
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+        acc = EventAccumulator(str(source), size_guidance={"scalars": 0})
+        acc.Reload()
+        for tag in acc.Tags()["scalars"]:
+            events = acc.Scalars(tag)
+            out[tag] = ([e.step for e in events], [e.value for e in events])
+    if tags is not None:
+        out = {t: out[t] for t in tags if t in out}
+    return {t: (np.asarray(s), np.asarray(v)) for t, (s, v) in out.items()}
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_curves(runs: dict[str, str | Path], tag: str, path: str | Path, ylabel: str | None = None) -> Path:
+    """One scalar (e.g. ``Episode/success_rate``) of several runs against the iteration."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for label, src in runs.items():
+        data = read_scalars(src, [tag])
+        if tag in data:
+            ax.plot(*data[tag], label=label)
+    ax.set_xlabel("iteration")
+    ax.set_ylabel(ylabel or tag)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def radar_scores(
+    target: dict[str, MotionSetResult],
+    source: dict[str, MotionSetResult],
+    metrics: tuple[str, ...] = TABLE1_METRICS,
+) -> tuple[list[str], dict[str, np.ndarray]]:
+    """Axis labels and per-method scores in (0, 1]: Succ / best Succ, best error / error."""
+    axes, scores = [], {m: [] for m in target}
+    for name, group in (("target", target), ("source", source)):
+        for k in ("succ", *metrics):
+            axes.append(f"{name} {LABELS[k]}")
+            vals = {m: (group[m].succ if k == "succ" else group[m].mean[k]) for m in target}
+            best = max(vals.values()) if k == "succ" else min(vals.values())
+            for m, v in vals.items():
+                s = (v / best if best > 0 else 1.0) if k == "succ" else (best / v if v > 0 else 1.0)
+                scores[m].append(float(np.nan_to_num(s)))
+    return axes, {m: np.asarray(s) for m, s in scores.items()}
+
+
+def plot_radar(
+    target: dict[str, MotionSetResult], source: dict[str, MotionSetResult], path: str | Path
+) -> Path:
+    """The paper's adaptation-vs-retention radar chart (one polygon per method)."""
+    plt = _pyplot()
+    axes, scores = radar_scores(target, source)
+    angles = np.linspace(0, 2 * np.pi, len(axes), endpoint=False)
+    fig = plt.figure(figsize=(6, 6))
+    ax = fig.add_subplot(projection="polar")
+    for m, s in scores.items():
+        ax.plot(np.append(angles, angles[0]), np.append(s, s[0]), label=m)
+        ax.fill(np.append(angles, angles[0]), np.append(s, s[0]), alpha=0.1)
+    ax.set_xticks(angles, axes, fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.legend(loc="upper right", bbox_to_anchor=(1.3, 1.1), fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)

@@ -1,0 +1,106 @@
+"""Train the FAST general motion-tracking policy (MoE actor-critic, PPO) on the G1.
+
+python -m fast_warp.train                      # tiny CPU run on the bundled motions (minutes)
+python -m fast_warp.train --preset gpu         # the paper's setup: 4096 worlds, 12 experts
+python -m fast_warp.train --env.num_worlds 64 --train.learning_rate 5e-4 --max_iterations 50
+python -m fast_warp.train --resume runs/<run>/model_500.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Literal
+
+import torch
+
+from fast_warp import config_cli as cc
+from fast_warp.env import EnvConfig, TrackingEnv
+from fast_warp.training.onnx_export import export_policy_onnx
+from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
+
+PRESETS = ("cpu", "gpu")
+# Env fields each preset sets (applied only where EnvConfig has the field).
+ENV_PRESETS: dict[str, dict[str, object]] = {
+    "cpu": {"num_worlds": 32, "device": "cpu"},
+    "gpu": {"num_worlds": 4096},
+}
+
+
+@dataclass
+class RunConfig:
+    preset: Literal["cpu", "gpu"] = "cpu"  # base defaults: "cpu" tiny run on 2 cores, "gpu" the paper's setup
+    name: str = "g1_tracking"  # run folder is <out>/<YYYYmmdd_HHMMSS>_<name>
+    out: str = "runs"  # parent folder of run folders
+    resume: str | None = None  # checkpoint (.pt) to continue from (models, optimizer, LR, iteration)
+    max_iterations: int | None = None  # shortcut for --train.max_iterations
+    torch_threads: int = 0  # torch CPU threads (0: torch's default; 1 is fastest for tiny models)
+    export_onnx: bool = True  # write policy.onnx (deployable actor) at the end
+    env: EnvConfig = field(default_factory=EnvConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+def default_config(preset: str = "cpu") -> RunConfig:
+    env = cc.apply_overrides(EnvConfig(), ENV_PRESETS[preset], strict=False)
+    return RunConfig(
+        preset=preset, env=env, train=train_preset(preset), torch_threads=1 if preset == "cpu" else 0
+    )
+
+
+def parse(argv: list[str] | None = None) -> RunConfig:
+    """Preset first (it picks the defaults), then every other flag on top."""
+    argv = sys.argv[1:] if argv is None else argv
+    pre = argparse.ArgumentParser(add_help=False, allow_abbrev=False)
+    pre.add_argument("--preset", choices=PRESETS, default="cpu")
+    preset = pre.parse_known_args(argv)[0].preset
+    return cc.parse_args(default_config(preset), argv, description=__doc__, prog="python -m fast_warp.train")
+
+
+def make_env(cfg: EnvConfig) -> TrackingEnv:
+    """The only env-dependent line: TrackingEnv builds and resets itself (the runner never resets)."""
+    return TrackingEnv(cfg)
+
+
+def train(cfg: RunConfig) -> Path:
+    """Run training; returns the run folder (config.json, TensorBoard logs, model_*.pt, policy.onnx)."""
+    tc = cfg.train if cfg.max_iterations is None else replace(cfg.train, max_iterations=cfg.max_iterations)
+    if cfg.torch_threads > 0:
+        torch.set_num_threads(cfg.torch_threads)
+    torch.manual_seed(tc.seed)
+    env = make_env(cfg.env)  # before the run folder, so a bad env config leaves no empty run behind
+    run_dir = Path(cfg.out) / f"{time.strftime('%Y%m%d_%H%M%S')}_{cfg.name}"
+    run_dir.mkdir(parents=True, exist_ok=False)
+    cc.save_json(replace(cfg, train=tc), run_dir / "config.json")
+    device = tc.device or str(env.device)
+    runner = FastRunner(
+        env, build_train_cfg(tc), log_dir=str(run_dir), device=device,
+        run_config=cc.to_dict(replace(cfg, train=tc)), obs_layouts=env.obs_layouts,
+    )  # fmt: skip
+    runner.logger.git_status_repos = [__file__]  # our repo's diff (rsl-rl is a pip install, not a repo)
+    n_params = sum(p.numel() for p in runner.alg.get_policy().parameters())
+    print(f"run {run_dir}\nenv {env}\npreset {cfg.preset}, device {device}, actor params {n_params:,}")
+    if cfg.resume:
+        runner.load(cfg.resume)
+        print(f"resumed from {cfg.resume} at iteration {runner.current_learning_iteration}")
+    runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len)
+    if cfg.export_onnx:
+        meta = {"run": run_dir.name, "checkpoint": Path(runner.last_checkpoint or "").name}
+        path = export_policy_onnx(
+            runner.alg.get_policy(),
+            run_dir / "policy.onnx",
+            obs_layout=env.obs_layouts["policy"],
+            extra_metadata=meta,
+        )
+        print(f"onnx            {path}")
+    return run_dir
+
+
+def main(argv: list[str] | None = None) -> None:
+    train(parse(argv))
+
+
+if __name__ == "__main__":
+    main()

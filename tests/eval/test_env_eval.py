@@ -1,0 +1,52 @@
+"""Batched evaluation in TrackingEnv: plan, per-world bookkeeping, tracked frames (zero-action policy)."""
+
+import numpy as np
+import pytest
+import torch
+
+from fast_warp.eval.policies import TorchPolicy
+from fast_warp.eval.rollout_runner import make_plan
+
+
+def test_make_plan_segments():
+    p = make_plan(np.array([101, 31]), 50.0, segment_s=0.8)
+    assert p.clip.tolist() == [0, 0, 0, 1] and p.steps.tolist() == [40, 40, 20, 30]
+    np.testing.assert_allclose(p.start, [0.0, 0.8, 1.6, 0.0])
+    assert make_plan(np.array([101]), 50.0).steps.tolist() == [100]
+
+
+class Zero(torch.nn.Module):
+    def forward(self, obs):
+        return torch.zeros(obs["policy"].shape[0], 29)
+
+
+@pytest.fixture(scope="module")
+def env():
+    from fast_warp.env.config import EnvConfig
+    from fast_warp.env.tracking import TrackingEnv, resolve_motions
+    from fast_warp.eval.rollout_runner import eval_env_config
+
+    clip = str(resolve_motions("bundled:stable")[0])
+    return TrackingEnv(eval_env_config(EnvConfig(), clip, "base_comparison", 3, "cpu"))
+
+
+def test_short_segments_all_tracked(env):
+    from fast_warp.eval.rollout_runner import evaluate_in_env
+
+    length = int(env.motions.host["clip_length"][0])
+    seg = 0.3  # the default pose holds 0.3 s from any reference state
+    res = evaluate_in_env(TorchPolicy(Zero()), env, segment_s=seg, record=True)
+    plan = make_plan(env.motions.host["clip_length"], 50.0, seg)
+    assert res.per_motion["frames"][0] == res.frames_total[0] == length - 2
+    assert res.per_motion["success"][0]
+    assert 0.0 < res.per_motion["mpjpe"][0] < 1.0 and 0.0 <= res.per_motion["mpkpe"][0] < 0.3
+    assert res.trajectories["qpos"].shape == (len(plan.clip), 15, 36)
+
+
+def test_whole_clip_fails_and_stops(env):
+    from fast_warp.eval.rollout_runner import evaluate_in_env
+
+    res = evaluate_in_env(TorchPolicy(Zero()), env)
+    length = int(env.motions.host["clip_length"][0])
+    assert not res.per_motion["success"][0]  # standing still cannot follow a whole clip
+    assert 0 < res.per_motion["frames"][0] < length - 2

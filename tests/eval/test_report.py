@@ -1,0 +1,49 @@
+"""Report files: Table-1 Markdown/JSON, per-motion CSV, curves from CSV scalars, radar chart."""
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from fast_warp.eval.metrics import summarize
+from fast_warp.eval.report import load_results, plot_curves, plot_radar, radar_scores, write_report
+
+
+def result(method, motion_set, scale, succ):
+    per = {"frames": np.array([10, 20]), "success": np.array(succ)}
+    per.update({k: scale * np.array([1.0, 3.0]) for k in ("mpkpe", "mpjpe", "vel", "slip", "mpd")})
+    return summarize(per, ["a", "b"], np.array([10, 20]), method, motion_set, "base_comparison")
+
+
+def test_table_csv_json(tmp_path):
+    rs = [result("ours", "amass", 0.1, [True, True]), result("twist2", "amass", 0.2, [True, False])]
+    table = write_report(rs, tmp_path)
+    lines = table.splitlines()
+    assert lines[0].startswith("| Method | amass: Succ | amass: E_mpjpe (rad)")
+    assert lines[2] == "| ours | 100.00 | 0.200 ± 0.100 | 0.200 ± 0.100 | 0.200 ± 0.100 | 30/30 |"
+    assert lines[3].startswith("| twist2 | 50.00 | 0.400 ± 0.200")
+    back = load_results(tmp_path / "results.json")
+    assert back[1].succ == 50.0 and back[0].mean["mpkpe"] == pytest.approx(0.2)
+    rows = list(csv.DictReader((tmp_path / "per_motion.csv").open()))
+    assert len(rows) == 4 and rows[3]["motion"] == "b" and rows[3]["success"] == "False"
+    assert json.loads((tmp_path / "results.json").read_text())[0]["frames_tracked"] == 30
+
+
+def test_radar_and_curves(tmp_path):
+    target = {
+        "fast": result("fast", "t", 0.1, [True, True]),
+        "residual": result("residual", "t", 0.2, [True, False]),
+    }
+    source = {
+        "fast": result("fast", "s", 0.2, [True, True]),
+        "residual": result("residual", "s", 0.1, [True, True]),
+    }
+    axes, scores = radar_scores(target, source)
+    assert axes[0] == "target Succ" and len(axes) == 8
+    np.testing.assert_allclose(scores["fast"], [1, 1, 1, 1, 1, 0.5, 0.5, 0.5])
+    np.testing.assert_allclose(scores["residual"], [0.5, 0.5, 0.5, 0.5, 1, 1, 1, 1])
+    assert plot_radar(target, source, tmp_path / "radar.png").stat().st_size > 1000
+    scalars = tmp_path / "run.csv"
+    scalars.write_text("step,tag,value\n0,Episode/success_rate,0.1\n1,Episode/success_rate,0.4\n")
+    assert plot_curves({"fast": scalars}, "Episode/success_rate", tmp_path / "c.png").stat().st_size > 1000

@@ -1,0 +1,50 @@
+"""TWIST2 adapter: the 1432-d observation equals the documented layout element by element."""
+
+import numpy as np
+import pytest
+
+from fast_warp.eval.external import TWIST2_ONNX, Twist2Policy, external_available
+
+pytestmark = pytest.mark.skipif(
+    external_available("twist2") is not None, reason=str(external_available("twist2"))
+)
+
+
+def test_observation_layout(hand_state, hand_ref):
+    p = Twist2Policy()
+    p.reset()
+    p.last_action = np.arange(29) * 0.01
+    obs = p.observation(hand_state, hand_ref)
+    assert obs.shape == (1432,)
+    mimic = np.concatenate([[1.0, 0.0], [0.75], [0.0, 0.0], [0.5], np.full(29, 0.1)])
+    np.testing.assert_allclose(obs[:35], mimic, atol=1e-9)
+    dq = 0.05 * np.linspace(-2.0, 2.0, 29)
+    dq[[4, 5, 10, 11]] = 0.0
+    proprio = np.concatenate(
+        [
+            0.25 * np.array([0.4, -0.8, 1.2]),
+            [0.0, 0.0],
+            np.linspace(-0.5, 0.5, 29) - p.DEFAULT,
+            dq,
+            p.last_action,
+        ]
+    )
+    np.testing.assert_allclose(obs[35:127], proprio, atol=1e-9)
+    obs_t = obs[:127]
+    for h in range(10):  # history filled with the current obs at reset
+        np.testing.assert_array_equal(obs[127 + 127 * h : 127 + 127 * (h + 1)], obs_t)
+    np.testing.assert_array_equal(obs[1397:], obs[:35])
+    # next step: the newest history slot (last) is the previous obs_t, the oldest slots still the reset fill
+    p.last_action = np.zeros(29)
+    obs2 = p.observation(hand_state, hand_ref)
+    np.testing.assert_array_equal(obs2[127 + 127 * 9 : 127 + 127 * 10], obs_t)
+    assert not np.array_equal(obs2[:127], obs_t)
+
+
+def test_gains_and_action_map(hand_state, hand_ref):
+    p = Twist2Policy(TWIST2_ONNX)
+    assert p.gains.kp[3] == 150 and p.gains.kd[19] == 0.2 and p.gains.torque_limit[12] == 150
+    p.reset()
+    target = p.act(hand_state, hand_ref)
+    assert target.shape == (29,) and np.isfinite(target).all()
+    np.testing.assert_allclose(target, p.DEFAULT + 0.5 * np.clip(p.last_action, -10, 10))

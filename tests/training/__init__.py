@@ -1,0 +1,84 @@
+"""Shared test fixture: a tiny, learnable rsl-rl VecEnv (not the product env).
+
+Task: output the hidden target ``tanh(obs @ M)``; reward ``track`` = exp(-|a - target|^2 / A) minus a
+small action-rate term. Episodes time out after ``max_episode_length`` steps or end early when the
+error is large, so dones, time-outs and extras["log"] (per-term means, success rate) all get exercised.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Tiny models on a shared 2-core box run ~10x faster single-threaded (no OpenMP spinning)."""
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+@dataclass
+class ToyEnvConfig:
+    num_worlds: int = 16
+    obs_dim: int = 8
+    num_actions: int = 3
+    episode_length: int = 20
+    seed: int = 0
+    device: str = "cpu"
+    in_place_obs: bool = False  # refresh one observation buffer in place, as TrackingEnv does
+
+
+class ToyEnv:
+    def __init__(self, cfg: ToyEnvConfig) -> None:
+        self.cfg = cfg
+        self.num_envs, self.num_actions, self.device = cfg.num_worlds, cfg.num_actions, cfg.device
+        self.max_episode_length = cfg.episode_length
+        self.gen = torch.Generator().manual_seed(cfg.seed)
+        self.mix = torch.randn(cfg.obs_dim, cfg.num_actions, generator=self.gen)
+        self.episode_length_buf = torch.zeros(self.num_envs, dtype=torch.long)
+        self.obs_layouts = {"policy": '{"x": [0, 8]}', "critic": '{"x": [0, 8], "target": [8, 11]}'}
+        self.last_action = torch.zeros(self.num_envs, cfg.num_actions)
+        self.x = torch.randn(self.num_envs, cfg.obs_dim, generator=self.gen)
+
+    def _target(self) -> torch.Tensor:
+        return torch.tanh(self.x @ self.mix)
+
+    def get_observations(self) -> TensorDict:
+        critic = torch.cat([self.x, self._target()], dim=-1)
+        if self.cfg.in_place_obs:
+            if not hasattr(self, "_buf"):
+                self._buf = TensorDict(
+                    {"policy": self.x.clone(), "critic": critic}, batch_size=[self.num_envs]
+                )
+            self._buf["policy"].copy_(self.x)
+            self._buf["critic"].copy_(critic)
+            return self._buf
+        return TensorDict({"policy": self.x.clone(), "critic": critic}, batch_size=[self.num_envs])
+
+    def step(self, actions: torch.Tensor):
+        err = (actions - self._target()).square().mean(-1)
+        track = torch.exp(-err)
+        rate = 0.01 * (actions - self.last_action).square().mean(-1)
+        rewards = track - rate
+        self.last_action = actions.clone()
+        self.episode_length_buf += 1
+        failed = err > 4.0
+        time_outs = self.episode_length_buf >= self.max_episode_length
+        dones = failed | time_outs
+        extras = {
+            "time_outs": time_outs & ~failed,
+            "log": {"Episode_Reward/track": track.mean(), "Episode_Reward/action_rate": -rate.mean()},
+        }
+        if dones.any():
+            extras["log"]["Metrics/success_rate"] = (~failed[dones]).float().mean()
+        ids = dones.nonzero().flatten()
+        self.episode_length_buf[ids] = 0
+        self.last_action[ids] = 0
+        self.x = torch.randn(self.num_envs, self.cfg.obs_dim, generator=self.gen)
+        return self.get_observations(), rewards, dones.long(), extras

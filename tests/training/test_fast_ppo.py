@@ -1,0 +1,255 @@
+"""AdaptPPO on synthetic rollouts: faithful to rsl-rl's PPO, logs the FAST terms, frozen base, learns."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from rsl_rl.models import MLPModel
+from rsl_rl.storage import RolloutStorage
+from tensordict import TensorDict
+
+from fast_warp.training.checkpoint import save_checkpoint
+from fast_warp.training.fast_ppo import VARIANTS, AdaptConfig, AdaptPPO
+from fast_warp.training.moe import MoEModel
+from fast_warp.training.parseval import hidden_linears, parseval_penalty
+from fast_warp.training.ppo import FastPPO
+from fast_warp.training.residual import ResidualModel, gaussian_kl
+
+N, T, D, A = 32, 8, 24, 6
+GROUPS = {"actor": ["policy"], "critic": ["critic"]}
+GAUSS = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": 0.5}
+BASE_CFG = {
+    "class_name": "fast_warp.training.moe:MoEModel",
+    "hidden_dims": [32, 16],
+    "num_experts": 2,
+    "obs_normalization": True,
+    "distribution_cfg": GAUSS,
+}
+OFFSET = 0.4  # the synthetic task: the best action is the base mean + OFFSET on every joint
+
+
+def obs_batch(g: torch.Generator, n: int = N) -> TensorDict:
+    x = torch.randn(n, D, generator=g)
+    return TensorDict({"policy": x, "critic": x}, batch_size=[n])
+
+
+@pytest.fixture(scope="module")
+def base_ckpt(tmp_path_factory) -> str:
+    torch.manual_seed(0)
+    obs = obs_batch(torch.Generator().manual_seed(0), 256)
+    base = MoEModel(obs, GROUPS, "actor", A, **{k: v for k, v in BASE_CFG.items() if k != "class_name"})
+    base.update_normalization(obs)
+    path = tmp_path_factory.mktemp("base") / "base.pt"
+    state = {"actor_state_dict": base.state_dict(), "critic_state_dict": {}, "optimizer_state_dict": {}}
+    save_checkpoint(path, state, config={}, obs_layouts=None, obs_dims={"actor": D, "critic": D})
+    return str(path)
+
+
+def make_alg(base_ckpt: str, cls=AdaptPPO, seed: int = 1, **coefs) -> AdaptPPO:
+    torch.manual_seed(seed)
+    obs = obs_batch(torch.Generator().manual_seed(0))
+    actor = ResidualModel(obs, GROUPS, "actor", A, BASE_CFG, base_ckpt, hidden_dims=(64, 32, 16))
+    critic = MLPModel(obs, GROUPS, "critic", 1, hidden_dims=(32, 32), obs_normalization=True)
+    storage = RolloutStorage("rl", N, T, obs, [A], "cpu")
+    return cls(actor, critic, storage, num_learning_epochs=2, num_mini_batches=2, device="cpu", **coefs)
+
+
+def task_reward(alg, obs: TensorDict, actions: torch.Tensor) -> torch.Tensor:
+    with torch.no_grad():
+        target = alg._raw_actor.base(obs) + OFFSET
+    return -(actions - target).square().mean(-1)
+
+
+def collect(alg, g: torch.Generator) -> None:
+    """One synthetic rollout through the algorithm's own act/process_env_step, as the runner does."""
+    obs = obs_batch(g)
+    with torch.inference_mode():
+        for _ in range(T):
+            actions = alg.act(obs)
+            rewards = task_reward(alg, obs, actions)
+            obs = obs_batch(g)
+            dones = (torch.rand(N, generator=g) < 0.1).float()
+            alg.process_env_step(obs, rewards, dones, {})
+        alg.compute_returns(obs)
+
+
+def deterministic_task_loss(alg, g: torch.Generator) -> float:
+    obs = obs_batch(g, 512)
+    with torch.no_grad():
+        return -task_reward(alg, obs, alg._raw_actor(obs)).mean().item()
+
+
+def test_adaptation_config_variants():
+    assert VARIANTS == ("frozen", "scratch", "finetune", "residual", "parseval", "kl", "fast")
+    coefs = {v: AdaptConfig(variant=v).coefs() for v in VARIANTS}
+    assert coefs["fast"] == (1e-7, 1e-4) and coefs["residual"] == (0.0, 0.0)
+    assert coefs["parseval"] == (1e-7, 0.0) and coefs["kl"] == (0.0, 1e-4)
+    assert [v for v in VARIANTS if AdaptConfig(variant=v).is_residual] == [
+        "residual",
+        "parseval",
+        "kl",
+        "fast",
+    ]
+    with pytest.raises(ValueError):
+        AdaptConfig(variant="bogus").coefs()
+
+
+def test_terms_need_a_residual_actor():
+    obs = obs_batch(torch.Generator().manual_seed(0))
+    actor = MLPModel(obs, GROUPS, "actor", A, hidden_dims=(8,), distribution_cfg=GAUSS)
+    critic = MLPModel(obs, GROUPS, "critic", 1, hidden_dims=(8,))
+    with pytest.raises(TypeError):
+        AdaptPPO(actor, critic, RolloutStorage("rl", N, T, obs, [A], "cpu"), kl_coef=1e-4)
+
+
+def test_matches_rsl_rl_update_when_terms_are_off(base_ckpt):
+    """λ_p = λ_k = 0 ⇒ the re-implemented update is rsl-rl's PPO.update, bit for bit; λ > 0 changes it."""
+    ours = make_alg(base_ckpt)
+    collect(ours, torch.Generator().manual_seed(2))
+    ref = make_alg(base_ckpt, cls=FastPPO)  # FastPPO.update = rsl-rl PPO.update + statistics
+    ref.storage = copy.deepcopy(ours.storage)
+    reg = make_alg(base_ckpt, parseval_coef=1e-2, kl_coef=10.0)
+    reg.storage = copy.deepcopy(ours.storage)
+    losses = {}
+    for name, alg in (("ours", ours), ("ref", ref), ("reg", reg)):
+        torch.manual_seed(3)  # same minibatch permutation
+        losses[name] = alg.update()
+    for key in ("value", "surrogate", "entropy"):
+        assert losses["ours"][key] == losses["ref"][key], key
+    assert ours.learning_rate == ref.learning_rate
+    params = {name: torch.cat([p.detach().flatten() for p in alg.actor.parameters()]) for name, alg in
+              (("ours", ours), ("ref", ref), ("reg", reg))}  # fmt: skip
+    assert torch.equal(params["ours"], params["ref"])
+    assert not torch.equal(params["ours"], params["reg"])
+
+
+def test_loss_terms_equal_closed_form(base_ckpt):
+    alg = make_alg(base_ckpt, parseval_coef=1e-3, kl_coef=0.5)
+    actor = alg._raw_actor
+    with torch.no_grad():
+        actor.mlp[-1].weight.normal_(0.0, 0.1)
+        actor.distribution.std_param.mul_(1.2)
+        hidden_linears(actor.mlp)[0].weight.mul_(1.1)
+    obs = obs_batch(torch.Generator().manual_seed(4))
+    actor(obs, stochastic_output=True)
+    extra, terms = alg.adaptation_loss()
+    kl = gaussian_kl(
+        actor.output_mean, actor.output_std, actor.base(obs), actor.base_std().expand(N, A)
+    ).mean()
+    parseval = parseval_penalty(actor.mlp, 2.0)
+    assert terms["kl_to_base"].item() == pytest.approx(kl.item(), rel=1e-5)
+    assert terms["parseval_loss"].item() == pytest.approx(parseval.item(), rel=1e-6)
+    assert terms["parseval_loss"].item() > 1.0 and terms["kl_to_base"].item() > 1e-3
+    assert extra.item() == pytest.approx(1e-3 * parseval.item() + 0.5 * kl.item(), rel=1e-5)
+    assert terms["residual_norm"].item() == pytest.approx(actor.residual_mean.norm(dim=-1).mean().item())
+
+
+def test_adaptation_loop_learns_logs_and_keeps_base(base_ckpt):
+    alg = make_alg(base_ckpt, parseval_coef=1e-7, kl_coef=1e-4)
+    alg.train_mode()
+    base_before = {k: v.clone() for k, v in alg._raw_actor.base.state_dict().items()}
+    critic_before = [p.clone() for p in alg.critic.parameters()]
+    g_eval = torch.Generator().manual_seed(5)
+    loss_before = deterministic_task_loss(alg, g_eval)
+    g = torch.Generator().manual_seed(6)
+    history = []
+    for _ in range(25):
+        collect(alg, g)
+        history.append(alg.update())
+    g_eval = torch.Generator().manual_seed(5)
+    loss_after = deterministic_task_loss(alg, g_eval)
+    assert loss_after < 0.5 * loss_before, (loss_before, loss_after)
+    for key in ("parseval_loss", "kl_to_base", "residual_norm", "value", "surrogate", "entropy"):
+        assert key in history[-1]
+    assert history[-1]["residual_norm"] > history[0]["residual_norm"]
+    assert history[-1]["kl_to_base"] > 0.0
+    # the base is bit-identical (weights, normaliser, std); critic and residual moved
+    assert not alg._raw_actor.base.training
+    for k, v in alg._raw_actor.base.state_dict().items():
+        assert torch.equal(v, base_before[k]), k
+    assert any(not torch.equal(a, b) for a, b in zip(critic_before, alg.critic.parameters(), strict=True))
+    assert "kl" in alg.last_stats  # FastPPO's post-update statistics still flow to the runner's logger
+
+
+def test_kl_anchor_limits_drift_and_parseval_restores_orthogonality(base_ckpt):
+    runs = {}
+    for name, coefs in {"free": {}, "anchored": {"kl_coef": 5.0, "parseval_coef": 1e-2}}.items():
+        alg = make_alg(base_ckpt, **coefs)
+        with torch.no_grad():
+            for m in hidden_linears(alg._raw_actor.mlp):
+                m.weight.mul_(1.2)  # start away from Parseval
+        start = parseval_penalty(alg._raw_actor.mlp, 2.0).item()
+        g = torch.Generator().manual_seed(7)
+        for _ in range(8):
+            collect(alg, g)
+            out = alg.update()
+        runs[name] = (start, parseval_penalty(alg._raw_actor.mlp, 2.0).item(), out["residual_norm"])
+    assert runs["anchored"][1] < 0.5 * runs["anchored"][0]
+    assert runs["anchored"][1] < runs["free"][1]
+    assert runs["anchored"][2] < runs["free"][2]
+
+
+def test_variant_train_cfgs():
+    from fast_warp.adapt import variant_train_cfg
+    from fast_warp.training.ppo import train_preset
+
+    train = train_preset("cpu")
+    for variant in VARIANTS[1:]:
+        adapt = AdaptConfig(variant=variant, budget=3)
+        cfg = variant_train_cfg(train, adapt, "base.pt")
+        alg = cfg["algorithm"]
+        assert alg["class_name"] == "fast_warp.training.fast_ppo:AdaptPPO"
+        assert (alg["parseval_coef"], alg["kl_coef"]) == adapt.coefs()
+        if adapt.is_residual:
+            assert cfg["actor"]["class_name"] == "fast_warp.training.residual:ResidualModel"
+            assert cfg["actor"]["base_checkpoint"] == "base.pt"
+            assert cfg["actor"]["base_cfg"]["class_name"] == "fast_warp.training.moe:MoEModel"
+            assert cfg["actor"]["hidden_dims"] == [512, 256, 128]
+        else:
+            assert cfg["actor"]["class_name"] == "fast_warp.training.moe:MoEModel"
+
+
+def test_end_to_end_adaptation_16_worlds(tmp_path):
+    """Pretrained-format base -> `python -m fast_warp.adapt` (FAST, 16 worlds, 2 iterations) -> checks."""
+    import json
+
+    from fast_warp import adapt
+    from fast_warp.config_cli import to_dict
+    from fast_warp.env import EnvConfig, TrackingEnv
+    from fast_warp.training.ppo import FastRunner, build_train_cfg, train_preset
+
+    torch.manual_seed(0)
+    train, env_cfg = train_preset("cpu"), EnvConfig(num_worlds=16, device="cpu")
+    env = TrackingEnv(env_cfg)
+    runner = FastRunner(
+        env, build_train_cfg(train), None, "cpu", {"train": to_dict(train), "env": to_dict(env_cfg)}
+    )
+    base_path = tmp_path / "base.pt"
+    runner.save(str(base_path))
+    out = tmp_path / "adapt"
+    args = ["--base", str(base_path), "--budget", "2", "--num_worlds", "16", "--eval_worlds", "4"]
+    adapt.main(args + ["--eval_steps", "30", "--out", str(out), "--residual_hidden_dims", "64,32,16"])
+
+    rows = json.loads((out / "results.json").read_text())["rows"]
+    assert [r["variant"] for r in rows] == ["base (before)", "fast"]
+    for r in rows:
+        for split in ("target", "source"):
+            assert 0.0 <= r[split]["success_rate"] <= 1.0 and 0 < r[split]["episode_length"] <= 30
+    assert "| fast |" in (out / "comparison.md").read_text()
+    log = (out / "fast" / "train_log.txt").read_text()
+    for key in ("parseval_loss", "kl_to_base", "residual_norm"):
+        assert key in log
+    base, adapted = (
+        torch.load(base_path, weights_only=False),
+        torch.load(rows[1]["checkpoint"], weights_only=False),
+    )
+    for k, v in base["actor_state_dict"].items():  # the base inside the adapted actor is bit-identical
+        assert torch.equal(adapted["actor_state_dict"][f"base.{k}"], v), k
+    assert torch.count_nonzero(adapted["actor_state_dict"]["mlp.6.weight"]) > 0  # the residual learnt
+    critic_moved = [
+        not torch.equal(v, adapted["critic_state_dict"][k]) for k, v in base["critic_state_dict"].items()
+    ]
+    assert any(critic_moved)  # critic initialised from the base's, then fine-tuned
+    assert adapted["config"]["adapt"]["variant"] == "fast"

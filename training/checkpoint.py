@@ -1,0 +1,134 @@
+"""fast_warp checkpoints: rsl-rl's saved state plus everything needed to deploy or resume.
+
+A checkpoint is a ``torch.save`` dict with rsl-rl's keys (``actor_state_dict``, ``critic_state_dict``,
+``optimizer_state_dict``, ``iter``, ``infos``) and ours: ``format_version``, ``config`` (full run config),
+``obs_layouts``, ``obs_dims`` ({"actor", "critic", "actions"}), ``robot`` (joint order, default pose, gains,
+action scale) and ``rng`` (torch RNG states). Writes are atomic: a crash leaves the old file intact.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+import torch
+
+from fast_warp import robot
+
+FORMAT_VERSION = 1
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is missing, unreadable or incompatible with the current setup."""
+
+
+def robot_metadata() -> dict:
+    return {
+        "joint_names": list(robot.JOINT_NAMES),
+        "default_joint_pos": robot.DEFAULT_JOINT_POS.tolist(),
+        "stiffness": robot.STIFFNESS.tolist(),
+        "damping": robot.DAMPING.tolist(),
+        "action_scale": robot.ACTION_SCALE.tolist(),
+    }
+
+
+def atomic_torch_save(obj: object, path: str | os.PathLike) -> Path:
+    """``torch.save`` to a temp file in the same directory, fsync, then ``os.replace`` (atomic on POSIX)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file torch.save's usual mode
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+    # Persist the rename itself (directory entry) so a power loss cannot undo it.
+    with contextlib.suppress(OSError):
+        dir_fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(dir_fd)
+        finally:
+            os.close(dir_fd)
+    return path
+
+
+def save_checkpoint(
+    path: str | os.PathLike,
+    state: dict,
+    *,
+    config: dict,
+    obs_layouts: dict | None,
+    obs_dims: dict[str, int],
+) -> Path:
+    """Atomically write rsl-rl ``state`` (``alg.save()`` + ``iter``/``infos``) with fast_warp metadata."""
+    rng = {"torch": torch.get_rng_state()}
+    if torch.cuda.is_available() and torch.cuda.is_initialized():
+        rng["cuda"] = torch.cuda.get_rng_state_all()
+    data = {
+        **state,
+        "format_version": FORMAT_VERSION,
+        "config": config,
+        "obs_layouts": obs_layouts,
+        "obs_dims": dict(obs_dims),
+        "robot": robot_metadata(),
+        "rng": rng,
+    }
+    return atomic_torch_save(data, path)
+
+
+def load_checkpoint(
+    path: str | os.PathLike, *, expected_obs_dims: dict[str, int] | None = None, map_location: str = "cpu"
+) -> dict:
+    """Load and validate a checkpoint; raises ``CheckpointError`` with a readable reason."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint not found: {path}")
+    try:
+        data = torch.load(path, map_location=map_location, weights_only=False)
+    except Exception as e:  # truncated or foreign file
+        raise CheckpointError(f"cannot read checkpoint {path}: {type(e).__name__}: {e}") from e
+    if not isinstance(data, dict) or "format_version" not in data:
+        raise CheckpointError(f"{path} is not a fast_warp checkpoint (no format_version)")
+    if data["format_version"] != FORMAT_VERSION:
+        raise CheckpointError(
+            f"{path} has checkpoint format {data['format_version']}, this code reads format {FORMAT_VERSION}"
+        )
+    missing = [
+        k
+        for k in ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "obs_dims")
+        if k not in data
+    ]
+    if missing:
+        raise CheckpointError(f"{path} lacks {missing}")
+    if expected_obs_dims is not None:
+        bad = {
+            k: (data["obs_dims"].get(k), v)
+            for k, v in expected_obs_dims.items()
+            if data["obs_dims"].get(k) != v
+        }
+        if bad:
+            detail = ", ".join(f"{k}: checkpoint {a} vs env {b}" for k, (a, b) in bad.items())
+            raise CheckpointError(f"{path} does not match the current env ({detail})")
+    joints = data.get("robot", {}).get("joint_names")
+    if joints is not None and list(joints) != list(robot.JOINT_NAMES):
+        raise CheckpointError(f"{path} was trained with a joint order other than robot.JOINT_NAMES")
+    return data
+
+
+def restore_rng(data: dict) -> None:
+    """Restore the torch RNG states saved with a checkpoint (no-op if absent)."""
+    rng = data.get("rng") or {}
+    if "torch" in rng:
+        torch.set_rng_state(rng["torch"].cpu())
+    if "cuda" in rng and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(rng["cuda"])

@@ -1,0 +1,343 @@
+"""PPO for FAST through rsl-rl-lib 5.5: config dataclasses, presets, the rsl-rl ``train_cfg`` builder,
+a thin PPO subclass (configurable LR bounds, TF32, post-update KL / gate statistics) and a runner
+subclass that replaces rsl-rl's console dump with a tqdm bar and writes atomic checkpoints."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import statistics
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+import torch
+from rsl_rl.algorithms import PPO
+from rsl_rl.runners import OnPolicyRunner
+from rsl_rl.utils.logger import Logger
+from tqdm import tqdm
+
+from fast_warp.training import checkpoint as ckpt
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    kind: Literal["moe", "mlp"] = "moe"  # "mlp" = rsl-rl's plain MLPModel (ablation)
+    num_experts: int = 12  # experts in the mixture
+    hidden_dims: tuple[int, ...] = (512, 256, 128)  # hidden layers of each expert
+    gate_hidden_ratio: float = 0.5  # gate hidden size = ratio * input size
+    activation: str = "elu"  # activation of experts and gate
+    obs_normalization: bool = True  # running mean/std normalisation of the input
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """PPO / runner settings; defaults are the FAST paper's hyper-parameter table."""
+
+    num_steps_per_env: int = 24  # rollout length per env per iteration
+    max_iterations: int = 30000  # learning iterations (not stated in the paper)
+    save_interval: int = 500  # checkpoint every N iterations
+    num_learning_epochs: int = 5  # PPO epochs per iteration
+    num_mini_batches: int = 4  # mini-batches per epoch
+    gamma: float = 0.99  # discount
+    lam: float = 0.95  # GAE lambda
+    clip_param: float = 0.2  # PPO ratio clip (also the value clip)
+    value_loss_coef: float = 1.0  # value loss weight
+    entropy_coef: float = 0.01  # entropy bonus weight
+    learning_rate: float = 1e-3  # initial learning rate
+    schedule: Literal["adaptive", "fixed"] = "adaptive"  # adaptive: scale LR by 1.5 to track desired_kl
+    desired_kl: float = 0.01  # KL target of the adaptive schedule
+    min_lr: float = 1e-5  # lower LR bound of the adaptive schedule
+    max_lr: float = 1e-2  # upper LR bound (rsl-rl caps at 1e-2 itself)
+    max_grad_norm: float = 1.0  # gradient clipping (actor and critic separately)
+    use_clipped_value_loss: bool = True  # clip value updates like the policy ratio
+    init_noise_std: float = 1.0  # initial action std (state-independent, learnt)
+    tf32: bool = True  # allow TF32 matmuls on CUDA (big speed-up for 12 experts)
+    bf16: bool = False  # bf16 autocast for the PPO update (rsl-rl use_mixed_precision)
+    torch_compile_mode: str | None = None  # e.g. "default"; None disables torch.compile
+    init_at_random_ep_len: bool = False  # randomise episode_length_buf at start
+    seed: int = 1  # torch seed for network init and sampling
+    device: str | None = None  # training device; None = the env's device
+    experiment_name: str = "fast_g1"  # rsl-rl experiment name
+    actor: ModelConfig = field(default_factory=ModelConfig)
+    critic: ModelConfig = field(default_factory=ModelConfig)
+
+
+def train_preset(name: str) -> TrainConfig:
+    """ "gpu": the paper's setup; "cpu": a tiny network that learns visibly in minutes on 2 cores."""
+    if name == "gpu":
+        return TrainConfig()
+    if name == "cpu":
+        small = ModelConfig(num_experts=4, hidden_dims=(128, 64, 32))
+        return TrainConfig(max_iterations=20, save_interval=10, actor=small, critic=small, tf32=False)
+    raise ValueError(f"unknown preset {name!r}; choose 'cpu' or 'gpu'")
+
+
+def _model_cfg(m: ModelConfig) -> dict:
+    cfg = {
+        "hidden_dims": list(m.hidden_dims),
+        "activation": m.activation,
+        "obs_normalization": m.obs_normalization,
+    }
+    if m.kind == "mlp":
+        return {"class_name": "rsl_rl.models:MLPModel", **cfg}
+    return {
+        "class_name": "fast_warp.training.moe:MoEModel",
+        "num_experts": m.num_experts,
+        "gate_hidden_ratio": m.gate_hidden_ratio,
+        **cfg,
+    }
+
+
+def build_train_cfg(cfg: TrainConfig) -> dict:
+    """The rsl-rl 5.5 ``train_cfg`` dict for ``OnPolicyRunner`` (actor on "policy", critic on "critic")."""
+    actor = _model_cfg(cfg.actor)
+    actor["distribution_cfg"] = {
+        "class_name": "rsl_rl.modules.distribution:GaussianDistribution",
+        "init_std": cfg.init_noise_std,
+        "std_type": "scalar",
+    }
+    return {
+        "num_steps_per_env": cfg.num_steps_per_env,
+        "max_iterations": cfg.max_iterations,
+        "save_interval": cfg.save_interval,
+        "experiment_name": cfg.experiment_name,
+        "logger": "tensorboard",
+        "check_for_nan": True,
+        "torch_compile_mode": cfg.torch_compile_mode,
+        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "actor": actor,
+        "critic": _model_cfg(cfg.critic),
+        "algorithm": {
+            "class_name": "fast_warp.training.ppo:FastPPO",
+            "num_learning_epochs": cfg.num_learning_epochs,
+            "num_mini_batches": cfg.num_mini_batches,
+            "clip_param": cfg.clip_param,
+            "gamma": cfg.gamma,
+            "lam": cfg.lam,
+            "value_loss_coef": cfg.value_loss_coef,
+            "entropy_coef": cfg.entropy_coef,
+            "learning_rate": cfg.learning_rate,
+            "max_grad_norm": cfg.max_grad_norm,
+            "use_clipped_value_loss": cfg.use_clipped_value_loss,
+            "schedule": cfg.schedule,
+            "desired_kl": cfg.desired_kl,
+            "min_lr": cfg.min_lr,
+            "max_lr": cfg.max_lr,
+            "use_mixed_precision": cfg.bf16,
+            "tf32": cfg.tf32,
+        },
+    }
+
+
+class FastPPO(PPO):
+    """rsl-rl PPO plus: LR clamped to [min_lr, max_lr], TF32 on CUDA, observations copied at ``act()``
+    (safe with envs that refresh buffers in place) and ``last_stats`` (post-update KL, normaliser
+    update included, and gate statistics) after every ``update()``.
+
+    rsl-rl's adaptive schedule hard-codes its bounds to [1e-5, 1e-2] (the paper's values). Rather than
+    fork ``update()``, ``learning_rate`` is a property whose setter clamps, so the value rsl-rl writes
+    into the optimizer's param groups is already bounded; effective range = intersection of both.
+    """
+
+    def __init__(
+        self, *args, min_lr: float = 1e-5, max_lr: float = 1e-2, tf32: bool = True, **kwargs
+    ) -> None:
+        self._lr_bounds = (min_lr, max_lr)
+        super().__init__(*args, **kwargs)
+        if tf32 and torch.device(self.device).type == "cuda":
+            torch.set_float32_matmul_precision("high")
+        self.last_stats: dict[str, float] = {}
+
+    @property
+    def learning_rate(self) -> float:
+        return self._learning_rate
+
+    @learning_rate.setter
+    def learning_rate(self, value: float) -> None:
+        self._learning_rate = min(max(float(value), self._lr_bounds[0]), self._lr_bounds[1])
+
+    def act(self, obs):
+        actions = super().act(obs)
+        # rsl-rl keeps a reference to obs until process_env_step() copies it into storage, i.e. after
+        # env.step(). An env that refreshes its observation buffers in place (TrackingEnv's Warp
+        # kernels do) would otherwise have s_{t+1} stored in place of s_t.
+        self.transition.observations = obs.clone()
+        return actions
+
+    def update(self) -> dict[str, float]:
+        loss_dict = super().update()
+        self.last_stats = self.rollout_stats()
+        return loss_dict
+
+    @torch.no_grad()
+    def rollout_stats(self, max_samples: int = 8192) -> dict[str, float]:
+        """KL(old || new) of the policy over (a sample of) the rollout just learnt from, and gate stats.
+
+        ``storage.clear()`` only rewinds the cursor, so the rollout is still there after ``update()``.
+        """
+        st, actor = self.storage, self._raw_actor
+        n = st.num_envs * st.num_transitions_per_env
+        idx = torch.randperm(n, device=self.device)[:max_samples]
+        obs = st.observations.flatten(0, 1)[idx]
+        old = tuple(p.flatten(0, 1)[idx] for p in st.distribution_params)
+        actor(obs, stochastic_output=True)
+        stats = {"kl": actor.get_kl_divergence(old, actor.output_distribution_params).mean().item()}
+        for name, model in (("actor", actor), ("critic", self._raw_critic)):
+            if hasattr(model, "gate_stats"):
+                stats.update({f"{name}_{k}": v for k, v in model.gate_stats(obs).items()})
+        return stats
+
+
+class ProgressLogger(Logger):
+    """rsl-rl's Logger (TensorBoard scalars incl. every extras["log"] key) with a tqdm bar instead of the
+    per-iteration console block; the block goes to ``<log_dir>/train_log.txt`` instead."""
+
+    def __init__(self, *args, alg: FastPPO, **kwargs) -> None:
+        super().__init__(*args, **kwargs)
+        self.alg = alg
+        self.bar: tqdm | None = None
+        self.history: list[dict[str, float]] = []
+
+    def _success_rate(self) -> float | None:
+        vals = [
+            float(torch.as_tensor(v, dtype=torch.float).mean())
+            for ep in self.ep_extras
+            for k, v in ep.items()
+            if "success" in k.lower()
+        ]
+        return statistics.mean(vals) if vals else None
+
+    def log(
+        self, it: int, start_it: int, total_it: int, collect_time: float, learn_time: float, **kwargs
+    ) -> None:
+        if self.writer is None:
+            return
+        success = self._success_rate()  # before super().log() clears ep_extras
+        block = io.StringIO()
+        with contextlib.redirect_stdout(block):
+            super().log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time,
+                        learn_time=learn_time, **kwargs)  # fmt: skip
+        with open(os.path.join(self.log_dir, "train_log.txt"), "a") as f:
+            f.write(block.getvalue())
+        row = {
+            "iteration": it,
+            "steps_per_s": self.cfg["num_steps_per_env"] * self.num_envs / (collect_time + learn_time),
+            "lr": self.alg.learning_rate,
+            **self.alg.last_stats,
+        }
+        if self.rewbuffer:
+            row["reward"] = statistics.mean(self.rewbuffer)
+            row["ep_len"] = statistics.mean(self.lenbuffer)
+        if success is not None:
+            row["success"] = success
+        for k, v in self.alg.last_stats.items():
+            self.writer.add_scalar("Policy/kl" if k == "kl" else f"MoE/{k}", v, it)
+        self.history.append(row)
+        if self.bar is None:
+            self.bar = tqdm(total=total_it - start_it, desc="train", unit="it", dynamic_ncols=True)
+        self.bar.set_postfix_str(self._postfix(row), refresh=False)
+        self.bar.update(1)
+
+    @staticmethod
+    def _postfix(row: dict[str, float]) -> str:
+        parts = [f"it {row['iteration']}", f"{row['steps_per_s']:.0f} st/s"]
+        if "reward" in row:
+            parts += [f"rew {row['reward']:.2f}", f"len {row['ep_len']:.0f}"]
+        if "success" in row:
+            parts.append(f"succ {row['success']:.2f}")
+        parts += [f"lr {row['lr']:.1e}", f"kl {row.get('kl', float('nan')):.4f}"]
+        return " | ".join(parts)
+
+    def close_bar(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
+
+    def summary(self) -> str:
+        if not self.history:
+            return "no iterations logged"
+        first, last = self.history[0], self.history[-1]
+        lines = [
+            f"iterations      {first['iteration']} .. {last['iteration']} ({len(self.history)})",
+            f"env steps       {self.tot_timesteps:,} in {self.tot_time:.1f} s "
+            f"({self.tot_timesteps / max(self.tot_time, 1e-9):,.0f} steps/s)",
+        ]
+        rewards = [r["reward"] for r in self.history if "reward" in r]
+        if rewards:
+            lines.append(f"mean reward     {rewards[0]:.3f} -> {rewards[-1]:.3f} (best {max(rewards):.3f})")
+            lines.append(f"episode length  {last.get('ep_len', float('nan')):.1f}")
+        if "success" in last:
+            lines.append(f"success rate    {last['success']:.3f}")
+        lines.append(f"learning rate   {last['lr']:.2e}, KL {last.get('kl', float('nan')):.4f}")
+        if "actor_gate_entropy" in last:
+            lines.append(f"actor gate H    {last['actor_gate_entropy']:.3f} nats")
+        return "\n".join(lines)
+
+
+class FastRunner(OnPolicyRunner):
+    """OnPolicyRunner with the tqdm ``ProgressLogger`` and validated, atomic fast_warp checkpoints.
+
+    ``run_config`` (the full JSON-able run config) and ``obs_layouts`` are stored in every checkpoint.
+    """
+
+    alg: FastPPO
+
+    def __init__(
+        self,
+        env,
+        train_cfg: dict,
+        log_dir: str | None = None,
+        device: str = "cpu",
+        run_config: dict | None = None,
+        obs_layouts: dict | None = None,
+    ) -> None:
+        super().__init__(env, train_cfg, log_dir, device)
+        self.run_config = run_config or {"train_cfg": train_cfg}
+        self.obs_layouts = obs_layouts
+        self.last_checkpoint: str | None = None
+        self.logger = ProgressLogger(
+            log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
+            is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
+            gpu_global_rank=self.gpu_global_rank, device=self.device, alg=self.alg,
+        )  # fmt: skip
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        start = time.time()
+        try:
+            super().learn(num_learning_iterations, init_at_random_ep_len)
+        finally:
+            self.logger.close_bar()
+            if self.logger.writer is not None:
+                self.logger.writer.flush()  # rsl-rl never flushes a TensorBoard SummaryWriter
+        if self.logger.writer is not None:
+            print(f"\n=== training summary ({time.time() - start:.1f} s wall) ===\n{self.logger.summary()}")
+            print(f"checkpoint      {self.last_checkpoint}")
+
+    def obs_dims(self) -> dict[str, int]:
+        a, c = self.alg.get_policy(), self.alg._raw_critic
+        return {"actor": a.obs_dim, "critic": c.obs_dim, "actions": self.env.num_actions}
+
+    def save(self, path: str, infos: dict | None = None) -> None:
+        state = self.alg.save()
+        state["iter"] = self.current_learning_iteration
+        state["infos"] = infos
+        ckpt.save_checkpoint(
+            path, state, config=self.run_config, obs_layouts=self.obs_layouts, obs_dims=self.obs_dims()
+        )
+        self.last_checkpoint = path
+        self.logger.save_model(path, self.current_learning_iteration)
+
+    def load(
+        self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
+    ):
+        """Validate (format, obs dims, joint order) then restore models, optimizer, LR, RNG and iteration.
+        Training continues at the iteration after the saved one."""
+        data = ckpt.load_checkpoint(
+            path, expected_obs_dims=self.obs_dims(), map_location=map_location or self.device
+        )
+        if self.alg.load(data, load_cfg, strict):
+            self.current_learning_iteration = data["iter"] + 1
+        ckpt.restore_rng(data)
+        return data.get("infos")
