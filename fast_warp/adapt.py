@@ -1,6 +1,6 @@
 """Fast adaptation of a pretrained tracking policy to new motions (FAST, docs/adaptation.md).
 
-    python -m fast_warp.adapt                        # FAST: bundled base_cpu.pt -> bundled lowq motions
+    python -m fast_warp.adapt                        # FAST: bundled base.pt -> bundled lowq motions
     python -m fast_warp.adapt --variant all          # all seven variants, same budget and seed, + table
     python -m fast_warp.adapt --base CKPT --motions TARGET [--source SOURCE] [--variant V] [--budget N]
 
@@ -28,7 +28,7 @@ from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.fast_ppo import VARIANTS, AdaptConfig
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
 
-BUNDLED_BASE = Path(__file__).resolve().parent / "data" / "checkpoints" / "base_cpu.pt"
+BUNDLED_BASE = Path(__file__).resolve().parent / "data" / "checkpoints" / "base.pt"
 OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
 PRESETS = {  # per preset: training worlds, evaluation worlds, PPO iterations per variant
     "cpu": {"num_worlds": 64, "eval_worlds": 16, "budget": 10},
@@ -42,7 +42,7 @@ class AdaptRun(AdaptConfig):
 
     variant: Literal["frozen", "scratch", "finetune", "residual", "parseval", "kl", "fast", "all"] = "fast"
     budget: int | None = None  # PPO iterations per variant; none: the preset's
-    base: str | None = None  # pretraining checkpoint; none: the bundled base_cpu.pt
+    base: str | None = None  # pretraining checkpoint; none: the bundled base.pt
     motions: str = "bundled:lowq"  # target motions: file, folder or bundled:NAME
     source: str = "bundled:stable"  # source motions, for retention
     preset: Literal["cpu", "gpu"] = "cpu"  # sizes below default to the preset's

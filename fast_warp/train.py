@@ -25,7 +25,7 @@ from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, tra
 PRESETS = ("cpu", "gpu")
 # Env fields each preset sets (applied only where EnvConfig has the field).
 ENV_PRESETS: dict[str, dict[str, object]] = {
-    "cpu": {"num_worlds": 32, "device": "cpu"},
+    "cpu": {"num_worlds": 64, "device": "cpu"},
     "gpu": {"num_worlds": 4096},
 }
 
@@ -37,6 +37,7 @@ class RunConfig:
     out: str = "runs"  # parent folder of run folders
     resume: str | None = None  # checkpoint (.pt) to continue from (models, optimizer, LR, iteration)
     max_iterations: int | None = None  # shortcut for --train.max_iterations
+    max_minutes: float | None = None  # wall-clock budget: stop + checkpoint after the iteration crossing it
     torch_threads: int = 0  # torch CPU threads (0: torch's default; 1 is fastest for tiny models)
     export_onnx: bool = True  # write policy.onnx (deployable actor) at the end
     env: EnvConfig = field(default_factory=EnvConfig)
@@ -85,7 +86,8 @@ def train(cfg: RunConfig) -> Path:
     if cfg.resume:
         runner.load(cfg.resume)
         print(f"resumed from {cfg.resume} at iteration {runner.current_learning_iteration}")
-    runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len)
+    max_s = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
+    runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len, max_seconds=max_s)
     if cfg.export_onnx:
         meta = {"run": run_dir.name, "checkpoint": Path(runner.last_checkpoint or "").name}
         path = export_policy_onnx(

@@ -108,6 +108,8 @@ def load_checkpoint(
         for k in ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "obs_dims")
         if k not in data
     ]
+    data["actor_state_dict"] = _as_float32(data.get("actor_state_dict"))
+    data["critic_state_dict"] = _as_float32(data.get("critic_state_dict"))
     if missing:
         raise CheckpointError(f"{path} lacks {missing}")
     if expected_obs_dims is not None:
@@ -125,10 +127,51 @@ def load_checkpoint(
     return data
 
 
+def _as_float32(state: dict | None) -> dict | None:
+    """Slim (fp16) checkpoints store half-precision weights; models run in float32."""
+    if state is None:
+        return None
+    return {k: v.float() if torch.is_tensor(v) and v.dtype == torch.float16 else v for k, v in state.items()}
+
+
+def slim_checkpoint(path: str | os.PathLike, out: str | os.PathLike) -> Path:
+    """Write a deployable copy of a checkpoint: fp16 weights, no Adam moments (≈ 1/6 of the size).
+
+    Everything else is kept (config, layouts, robot metadata, iteration); the optimizer entry keeps
+    only its learning rate, which adaptation starts from. Resuming from a slim checkpoint restarts Adam.
+    """
+    data = load_checkpoint(path)
+    for key in ("actor_state_dict", "critic_state_dict"):
+        data[key] = {k: v.half() if v.is_floating_point() else v for k, v in data[key].items()}
+    lr = data["optimizer_state_dict"]["param_groups"][0]["lr"]
+    data["optimizer_state_dict"] = {"state": {}, "param_groups": [{"lr": lr}]}
+    data["slim"] = True
+    data.pop("rng", None)
+    return atomic_torch_save(data, out)
+
+
 def restore_rng(data: dict) -> None:
     """Restore the torch RNG states saved with a checkpoint (no-op if absent)."""
     rng = data.get("rng") or {}
     if "torch" in rng:
         torch.set_rng_state(rng["torch"].cpu())
     if "cuda" in rng and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(rng["cuda"])
+        torch.cuda.set_rng_state_all([s.cpu() for s in rng["cuda"]])
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m fast_warp.training.checkpoint slim IN.pt OUT.pt``: fp16 copy without Adam state."""
+    import argparse
+
+    ap = argparse.ArgumentParser(description=main.__doc__)
+    ap.add_argument("command", choices=["slim"])
+    ap.add_argument("src")
+    ap.add_argument("dst")
+    args = ap.parse_args(argv)
+    out = slim_checkpoint(args.src, args.dst)
+    size = lambda p: f"{Path(p).stat().st_size / 1e6:.1f} MB"  # noqa: E731
+    print(f"{args.src} ({size(args.src)}) -> {out} ({size(out)})")
+
+
+if __name__ == "__main__":
+    main()

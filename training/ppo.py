@@ -69,8 +69,13 @@ def train_preset(name: str) -> TrainConfig:
     if name == "gpu":
         return TrainConfig()
     if name == "cpu":
+        # Small MoE, 2 mini-batches of 768 samples (64 worlds x 24 steps), a calmer initial std (0.5):
+        # with the paper's 1.0 the untrained G1 falls within ~0.4 s and 2 cores learn little in minutes.
         small = ModelConfig(num_experts=4, hidden_dims=(128, 64, 32))
-        return TrainConfig(max_iterations=20, save_interval=10, actor=small, critic=small, tf32=False)
+        return TrainConfig(
+            max_iterations=60, save_interval=20, num_mini_batches=2, init_noise_std=0.5,
+            actor=small, critic=small, tf32=False,
+        )  # fmt: skip
     raise ValueError(f"unknown preset {name!r}; choose 'cpu' or 'gpu'")
 
 
@@ -199,6 +204,7 @@ class ProgressLogger(Logger):
         self.alg = alg
         self.bar: tqdm | None = None
         self.history: list[dict[str, float]] = []
+        self.deadline: float | None = None  # wall-clock end of the run (time.time()), set by learn()
 
     def _success_rate(self) -> float | None:
         vals = [
@@ -239,6 +245,8 @@ class ProgressLogger(Logger):
             self.bar = tqdm(total=total_it - start_it, desc="train", unit="it", dynamic_ncols=True)
         self.bar.set_postfix_str(self._postfix(row), refresh=False)
         self.bar.update(1)
+        if self.deadline is not None and time.time() >= self.deadline:
+            raise TimeBudgetReached
 
     @staticmethod
     def _postfix(row: dict[str, float]) -> str:
@@ -276,6 +284,10 @@ class ProgressLogger(Logger):
         return "\n".join(lines)
 
 
+class TimeBudgetReached(Exception):
+    """Raised by the logger after the iteration that crossed ``FastRunner.learn``'s time budget."""
+
+
 class FastRunner(OnPolicyRunner):
     """OnPolicyRunner with the tqdm ``ProgressLogger`` and validated, atomic fast_warp checkpoints.
 
@@ -303,10 +315,20 @@ class FastRunner(OnPolicyRunner):
             gpu_global_rank=self.gpu_global_rank, device=self.device, alg=self.alg,
         )  # fmt: skip
 
-    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+    def learn(
+        self,
+        num_learning_iterations: int,
+        init_at_random_ep_len: bool = False,
+        max_seconds: float | None = None,
+    ) -> None:
+        """rsl-rl's loop; ``max_seconds`` stops after the iteration that crosses the wall-clock budget
+        and saves a checkpoint there (for fixed-length jobs such as one GPU call)."""
         start = time.time()
+        self.logger.deadline = None if max_seconds is None else start + max_seconds
         try:
             super().learn(num_learning_iterations, init_at_random_ep_len)
+        except TimeBudgetReached:
+            self.save(os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt"))
         finally:
             self.logger.close_bar()
             if self.logger.writer is not None:
@@ -337,6 +359,12 @@ class FastRunner(OnPolicyRunner):
         data = ckpt.load_checkpoint(
             path, expected_obs_dims=self.obs_dims(), map_location=map_location or self.device
         )
+        if data.get("slim") and (load_cfg is None or load_cfg.get("optimizer")):
+            load_cfg = {
+                **(load_cfg or {"actor": True, "critic": True, "iteration": True}),
+                "optimizer": False,
+            }
+            self.alg.learning_rate = data["optimizer_state_dict"]["param_groups"][0]["lr"]
         if self.alg.load(data, load_cfg, strict):
             self.current_learning_iteration = data["iter"] + 1
         ckpt.restore_rng(data)

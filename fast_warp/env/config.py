@@ -16,6 +16,7 @@ class EnvConfig:
     num_worlds: int = 64
     device: str | None = None  # None: CUDA when available, else Warp's CPU device
     seed: int = 0
+    backend: str = "mujoco_warp"  # physics: "mujoco_warp" | "newton" (fast_warp.sim.backend.BACKENDS)
     # A motion file, a folder of them, or "bundled:stable" / "bundled:lowq" (shipped clips).
     motions: str = "bundled:stable"
     episode_length_s: float = 10.0  # episodes also end (successfully) at the clip's last frame

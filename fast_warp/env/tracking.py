@@ -42,7 +42,7 @@ from fast_warp.kernels.rewards import REWARD_TERMS, RewardComputer
 from fast_warp.kernels.sampler import AdaptiveSampler
 from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig
 from fast_warp.motions.library import MotionLibrary
-from fast_warp.sim.batched import BatchedSim
+from fast_warp.sim.backend import make_sim
 from fast_warp.sim.scene import FOOT_GEOM_RE, geom_ids
 
 BUNDLED_PREFIX = "bundled:"
@@ -75,9 +75,14 @@ class TrackingEnv(VecEnv):
         self.cfg = cfg = cfg or EnvConfig()
         if cfg.num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
-        self.sim = sim = BatchedSim(replace(cfg.sim, num_worlds=cfg.num_worlds, device=cfg.device))
+        self.sim = sim = make_sim(replace(cfg.sim, num_worlds=cfg.num_worlds, device=cfg.device), cfg.backend)
         self.wp_device = sim.device
         self.device = torch.device("cuda", sim.device.ordinal) if sim.device.is_cuda else torch.device("cpu")
+        if sim.device.is_cuda:
+            # One stream for Warp and torch: the step mixes Warp kernels with torch ops on the same
+            # buffers, so they must be ordered; Warp's stream (not the legacy default stream) also
+            # allows the physics graph capture.
+            torch.cuda.set_stream(wp.stream_to_torch(sim.device.stream))
         self.motions = motions or MotionLibrary.from_files(resolve_motions(cfg.motions), str(sim.device))
         n = self.num_envs = cfg.num_worlds
         self.num_actions = robot.NUM_JOINTS

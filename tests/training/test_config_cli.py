@@ -122,7 +122,7 @@ def test_train_cli_presets_and_overrides(tmp_path):
     from fast_warp import train
 
     cpu = train.parse([])
-    assert cpu.preset == "cpu" and cpu.env.num_worlds == 32 and cpu.train.actor.num_experts == 4
+    assert cpu.preset == "cpu" and cpu.env.num_worlds == 64 and cpu.train.actor.num_experts == 4
     gpu = train.parse(["--preset", "gpu", "--env.num_worlds", "1024", "--train.bf16"])
     assert gpu.env.num_worlds == 1024 and gpu.train.bf16 and gpu.train.actor.hidden_dims == (512, 256, 128)
     assert gpu.train.actor.num_experts == 12 and gpu.train.num_steps_per_env == 24

@@ -55,7 +55,7 @@ def test_train_cfg_has_paper_defaults():
         assert (cfg[m]["num_experts"], cfg[m]["hidden_dims"]) == (12, [512, 256, 128])
     assert cfg["obs_groups"] == {"actor": ["policy"], "critic": ["critic"]}
     cpu = train_preset("cpu")
-    assert cpu.actor.num_experts < 12 and cpu.max_iterations <= 50
+    assert cpu.actor.num_experts < 12 and cpu.max_iterations <= 100
     with pytest.raises(ValueError):
         train_preset("tpu")
 

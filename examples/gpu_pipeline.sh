@@ -1,0 +1,67 @@
+#!/usr/bin/env bash
+# The whole FAST story on one GPU, in stages that each fit one 10-minute call of the GPU machine:
+#
+#   examples/gpu_pipeline.sh bench   # physics / env / task-kernel / Newton throughput tables
+#   examples/gpu_pipeline.sh train   # pretrain the gpu preset on the bundled stable motions
+#   examples/gpu_pipeline.sh adapt   # FAST and the unregularised residual on the low-quality set, eval, USD
+#   examples/gpu_pipeline.sh all     # the three in a row (a machine without a per-call limit)
+#
+# Results go to $OUT (default ./gpu_results): at most 8 small files, so they come back from the
+# GPU machine. Runs live in $RUNS (default ~/fast_warp_runs) between stages.
+set -euo pipefail
+OUT=${OUT:-gpu_results}
+RUNS=${RUNS:-$HOME/fast_warp_runs}
+TRAIN_MIN=${TRAIN_MIN:-6}          # pretraining wall-clock budget (minutes)
+ADAPT_ITERS=${ADAPT_ITERS:-120}    # PPO iterations per adaptation variant
+mkdir -p "$OUT" "$RUNS"
+export PYTHONUNBUFFERED=1 GIT_PYTHON_REFRESH=quiet
+
+bench() {
+  run() { "$@" || echo "FAILED ($?): $*"; }
+  {
+    run python -m fast_warp.bench physics --worlds 4096,8192 --steps 200
+    run python -m fast_warp.bench env --worlds 4096,8192 --steps 200
+    run python -m fast_warp.bench task --worlds 4096,8192 --steps 100
+    run python -m fast_warp.bench newton --worlds 4096 --steps 200
+    # smoke test of the training stack on this device (2 iterations), before the long run
+    run python -m fast_warp.train --preset gpu --env.num_worlds 512 --max_iterations 2 --out "$RUNS/smoke" \
+      --export_onnx false
+  } 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/bench.log"
+}
+
+train() {
+  python -m fast_warp.train --preset gpu --max_minutes "$TRAIN_MIN" --out "$RUNS" --name gpu_base \
+    2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/train.log"
+  run=$(ls -d "$RUNS"/*_gpu_base | tail -1)
+  ckpt=$(ls -t "$run"/model_*.pt | head -1)
+  python -m fast_warp.training.checkpoint slim "$ckpt" "$OUT/base_gpu.pt"
+  cp "$run"/events.out.tfevents.* "$OUT/train.tfevents"
+  echo "$ckpt" > "$RUNS/base_checkpoint"
+}
+
+adapt() {
+  base=$(cat "$RUNS/base_checkpoint")
+  for v in fast residual; do
+    python -m fast_warp.adapt --preset gpu --base "$base" --variant "$v" --budget "$ADAPT_ITERS" \
+      --out "$RUNS/adapt_$v" 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee -a "$OUT/adapt.log"
+  done
+  cat "$RUNS"/adapt_*/comparison.md > "$OUT/adapt.md"
+  for name in base fast residual; do
+    p=$base; [ "$name" = base ] || p="$RUNS/adapt_$name/$name/adapted.pt"
+    for m in lowq stable; do
+      python -m fast_warp.eval --policy "$p" --name "$name" --motions "bundled:$m" --protocol train \
+        --out "$RUNS/eval/${name}_$m" 2>&1 | tail -n 3 >> "$OUT/eval.log"
+    done
+  done
+  cat "$RUNS"/eval/*/results.md > "$OUT/eval.md"
+  python -m fast_warp.eval --policy "$RUNS/adapt_fast/fast/adapted.pt" --motions bundled:lowq --protocol train \
+    --out "$RUNS/eval_usd" --export-usd "$OUT/fast_lowq.usd" > /dev/null 2>&1 || echo "usd export failed" >> "$OUT/eval.log"
+}
+
+case "${1:-all}" in
+  bench) bench ;;
+  train) train ;;
+  adapt) adapt ;;
+  all) bench; train; adapt ;;
+  *) echo "usage: $0 bench|train|adapt|all" >&2; exit 2 ;;
+esac

@@ -1,0 +1,323 @@
+"""Task-side benchmarks: our Warp task kernels vs their eager-PyTorch twin, and full env-step throughput.
+
+    python -m fast_warp.bench task [--worlds 4096,8192] [--steps 100]
+    python -m fast_warp.bench env  [--worlds 4096,8192] [--steps 200]
+
+``task``: per env step, the task kernels TrackingEnv runs after the physics (body velocities, CoM,
+contacts/CoP, reference lookup, terminations, rewards, observations, and the push + reset path on
+``RESET_FRACTION`` of the worlds: sampler record/sample, randomisation, reference-state init,
+re-measure) against ``fast_warp.torch_twin.TorchTwin`` (the same computation in eager PyTorch), both
+relative to ``BatchedSim.step`` timed on the same state in the same process. mujoco-warp's
+re-kinematics of the reset path (``mjw.kinematics``/``com_pos``/``com_vel``, identical for both)
+is timed apart. ``env``: ``TrackingEnv.step`` with random actions beside ``BatchedSim.step`` alone.
+Both print Markdown tables for BENCHMARKS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from collections.abc import Callable
+
+import mujoco_warp as mjw
+import torch
+import warp as wp
+
+from fast_warp.env import EnvConfig, TrackingEnv
+from fast_warp.kernels.body_state import compute_body_velocities
+from fast_warp.kernels.com import compute_com
+from fast_warp.kernels.reference import lookup_reference
+from fast_warp.torch_twin import TorchTwin
+
+GROUPS = ("body_vel", "com", "contacts", "reference", "terminations", "rewards", "observations", "reset")
+RESET_FRACTION = 0.02  # worlds reset per step: ~1/50 (4–5 s clips, random starts, early falls)
+WARMUP_ENV_STEPS = 10  # random-action env steps before timing (graph capture, contacts settle)
+
+
+def _sync(device: wp.context.Device) -> None:
+    wp.synchronize_device(device)
+    if device.is_cuda:
+        torch.cuda.synchronize()
+
+
+def _time_ms(fn: Callable[[], object], steps: int, device: wp.context.Device, warmup: int = 3) -> float:
+    """Mean wall time (ms) of ``fn`` over ``steps`` calls; only the final sync is inside the clock."""
+    with wp.ScopedDevice(device):
+        for _ in range(warmup):
+            fn()
+        _sync(device)
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            fn()
+        _sync(device)
+    return 1e3 * (time.perf_counter() - t0) / steps
+
+
+def _make_env(n: int, device: str | None, seed: int = 0) -> TrackingEnv:
+    env = TrackingEnv(EnvConfig(num_worlds=n, device=device, seed=seed))
+    gen = torch.Generator(device=env.device).manual_seed(seed)
+    for _ in range(WARMUP_ENV_STEPS):
+        env.step(torch.randn(n, env.num_actions, device=env.device, generator=gen))
+    return env
+
+
+def _physics_ms(env: TrackingEnv, steps: int) -> float:
+    """BatchedSim.step on the env's current state, which is restored afterwards (forward recomputes it)."""
+    sim = env.sim
+    saved = sim.qpos.clone(), sim.qvel.clone()
+    ms = _time_ms(sim.step, steps, sim.device)
+    sim.qpos.copy_(saved[0])
+    sim.qvel.copy_(saved[1])
+    sim.forward()
+    return ms
+
+
+def _reset_mask(n: int, device: torch.device, seed: int = 0) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(seed)
+    k = max(1, round(RESET_FRACTION * n))
+    mask = torch.zeros(n, dtype=torch.bool)
+    mask[torch.randperm(n, generator=gen)[:k]] = True
+    return mask.to(device)
+
+
+def kernel_groups(env: TrackingEnv, mask: torch.Tensor) -> dict[str, Callable[[], None]]:
+    """The task kernels of one TrackingEnv.step, by group (same launches and arguments as the env)."""
+    sim, d, ref = env.sim, env.sim.data, env.ref
+    failed = mask.clone()
+    wmask, wfailed = wp.from_torch(mask), wp.from_torch(failed)
+    t, c, rw = env.terminations, env.contacts, env.rewards
+
+    def terminations():
+        t.compute(
+            d.qpos, d.qvel, d.xpos, d.xquat, ref, env.wp_episode_length, env.max_episode_length,
+            env.wp_motion_time, env.wp_world_duration, env.dt,
+        )  # fmt: skip
+
+    def rewards():
+        rw.compute(
+            d.qpos, d.xpos, d.xquat, env.body_lin_vel, env.body_ang_vel, env.com, c.cop, c.foot_contact,
+            c.undesired_count, env.wp_actions, env.wp_last_actions, t.terminated, ref,
+        )  # fmt: skip
+
+    def reset():
+        # Pre-physics push, then TrackingEnv._reset_masked(record=True) without mujoco-warp's
+        # re-kinematics (timed apart), then the sampler's step.
+        rz = env.randomizer
+        rz.push(d.qpos, d.qvel, env.dt)
+        env.sampler.record(wmask, wfailed, env.wp_clip_id, env.wp_motion_time)
+        env.sampler.sample(wmask, env.wp_clip_id, env.wp_motion_time)
+        torch.index_select(env.clip_durations, 0, env.clip_id, out=env.world_duration)
+        keep = ~mask
+        env.episode_length_buf.mul_(keep)
+        env.term_sums.mul_(keep.unsqueeze(1))
+        env.actions.mul_(keep.unsqueeze(1))
+        env.last_actions.mul_(keep.unsqueeze(1))
+        if env.cfg.randomize:
+            rz.randomize_contacts(wmask, sim.model.geom_friction, sim.model.geom_solref)
+            rz.randomize_default_joint_pos(wmask, env.wp_default_joint_pos)
+            rz.arm_pushes(wmask)
+        lookup_reference(env.motions, env.wp_clip_id, env.wp_motion_time, env.origin, d.xpos, d.xquat, ref)
+        rz.reset_state(
+            wmask, ref.body_pos_w, ref.body_quat_w, ref.body_lin_vel_w, ref.body_ang_vel_w, ref.joint_pos,
+            ref.joint_vel, d.qpos, d.qvel, noise=env.cfg.randomize,
+        )  # fmt: skip
+        env._measure_kinematic()
+        env.sampler.step()
+
+    return {
+        "body_vel": lambda: compute_body_velocities(
+            d.xpos, d.subtree_com, d.cvel, env.body_lin_vel, env.body_ang_vel
+        ),
+        "com": lambda: compute_com(sim.model.body_mass, d.xipos, env.com),
+        "contacts": lambda: c.compute(d, env.com, env.body_lin_vel),
+        "reference": lambda: lookup_reference(
+            env.motions, env.wp_clip_id, env.wp_motion_time, env.origin, d.xpos, d.xquat, ref
+        ),
+        "terminations": terminations,
+        "rewards": rewards,
+        "observations": env._observe,
+        "reset": reset,
+    }
+
+
+def twin_groups(tw: TorchTwin, mask: torch.Tensor) -> dict[str, Callable[[], object]]:
+    """The twin's computation by the same groups; later groups read inputs measured once up front."""
+    env, failed = tw.env, mask.clone()
+    m = tw.measure()
+    ref, lin, ang, com = m["ref"], m["body_lin_vel"], m["body_ang_vel"], m["com"]
+    term = tw.terminations(
+        tw.qpos, tw.qvel, tw.xpos, tw.xquat, ref, tw.episode_length_buf, env.max_episode_length,
+        tw.motion_time, tw.world_duration,
+    )  # fmt: skip
+
+    def rewards():
+        return tw.rewards(
+            tw.qpos, tw.xpos, tw.xquat, lin, ang, com, m["cop"], m["foot_contact"], m["undesired_count"],
+            tw.actions, tw.last_actions, term["terminated"], ref,
+        )  # fmt: skip
+
+    def observations():
+        actor = tw.actor_obs(
+            tw.qpos, tw.qvel, tw.xpos, tw.xquat, lin, ang, tw.actions, tw.default_joint_pos, ref
+        )
+        critic = tw.critic_obs(actor, tw.xpos, tw.xquat, com, m["cop"], m["foot_contact"], ref)
+        if env.cfg.obs_noise:
+            actor = actor + (2.0 * torch.rand_like(actor) - 1.0) * tw.noise_scale
+        return actor, critic
+
+    def reset():
+        tw.push(tw.qpos, tw.qvel)
+        tw.reset(mask, failed)
+        tw.sampler_steps += 1
+        if tw.sampler_steps % max(1, tw.scfg.update_every) == 0:
+            tw.sampler_update()
+
+    return {
+        "body_vel": lambda: tw.body_velocities(tw.xpos, tw.subtree_com, tw.cvel),
+        "com": lambda: tw.com(tw.body_mass, tw.xipos),
+        "contacts": lambda: tw.contacts(com, lin),
+        "reference": lambda: tw.reference(tw.clip_id, tw.motion_time, tw.origin, tw.xpos, tw.xquat),
+        "terminations": lambda: tw.terminations(
+            tw.qpos,
+            tw.qvel,
+            tw.xpos,
+            tw.xquat,
+            ref,
+            tw.episode_length_buf,
+            env.max_episode_length,
+            tw.motion_time,
+            tw.world_duration,
+        ),
+        "rewards": rewards,
+        "observations": observations,
+        "reset": reset,
+    }
+
+
+def _kernel_step(env: TrackingEnv, groups: dict, actions: torch.Tensor) -> Callable[[], None]:
+    """All task kernels of one step in env order, with the env's per-step bookkeeping."""
+
+    def step():
+        env.last_actions.copy_(env.actions)
+        env.actions.copy_(actions)
+        env.episode_length_buf += 1
+        env.motion_time += env.dt
+        for g in GROUPS:
+            groups[g]()
+
+    return step
+
+
+def _table(head: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(head) + " |", "|" + "---:|" * len(head)]
+    return "\n".join(lines + ["| " + " | ".join(r) + " |" for r in rows])
+
+
+def _card(device: wp.context.Device) -> str:
+    return torch.cuda.get_device_name(device.ordinal) if device.is_cuda else "cpu"
+
+
+def _task_row(n: int, steps: int, device: str | None) -> dict:
+    env = _make_env(n, device)
+    dev, mask, sim = env.wp_device, _reset_mask(n, env.device), env.sim
+    actions = 0.3 * torch.randn(n, env.num_actions, device=env.device)
+    row = dict(worlds=n, physics_ms=_physics_ms(env, steps))
+    tw = TorchTwin(env)
+    kg, tg = kernel_groups(env, mask), twin_groups(tw, mask)
+    for g in GROUPS:
+        row[f"{g}_kernels_ms"] = _time_ms(kg[g], steps, dev)
+        row[f"{g}_twin_ms"] = _time_ms(tg[g], steps, dev)
+        row[f"{g}_speedup"] = row[f"{g}_twin_ms"] / row[f"{g}_kernels_ms"]
+    row["kernels_ms"] = _time_ms(_kernel_step(env, kg, actions), steps, dev)
+    row["twin_ms"] = _time_ms(lambda: tw.step_task(actions, mask), steps, dev)
+
+    def rekinematics():
+        mjw.kinematics(sim.model, sim.data)
+        mjw.com_pos(sim.model, sim.data)
+        mjw.com_vel(sim.model, sim.data)
+
+    row["rekinematics_ms"] = _time_ms(rekinematics, steps, dev)
+    for k in ("kernels", "twin"):
+        row[f"{k}_pct"] = 100.0 * row[f"{k}_ms"] / row["physics_ms"]
+    row["speedup"] = row["twin_ms"] / row["kernels_ms"]
+    return row
+
+
+def bench_task(worlds: list[int], steps: int = 100, device: str | None = None) -> list[dict]:
+    """Task kernels vs the PyTorch twin per env step, both relative to the physics step."""
+    rows = [_task_row(n, steps, device) for n in worlds]
+    dev = wp.get_device(device or None)
+    print(
+        f"\ntask kernels vs PyTorch twin on {dev} ({_card(dev)}), {steps} steps, reset {RESET_FRACTION:.0%}"
+    )
+    head = [
+        "worlds",
+        "physics ms/step",
+        "kernels ms/step (% phys)",
+        "torch twin ms/step (% phys)",
+        "speed-up",
+    ]
+    head += [f"{g} ×" for g in GROUPS]
+    body = [
+        [f"{r['worlds']}", f"{r['physics_ms']:.3f}", f"{r['kernels_ms']:.3f} ({r['kernels_pct']:.1f} %)",
+         f"{r['twin_ms']:.3f} ({r['twin_pct']:.1f} %)", f"{r['speedup']:.1f}×"]
+        + [f"{r[f'{g}_speedup']:.1f}" for g in GROUPS]
+        for r in rows
+    ]  # fmt: skip
+    print(_table(head, body))
+    print("\nper group, ms/step (kernels / twin); reset re-kinematics (mujoco-warp, both paths) apart")
+    head = ["worlds"] + list(GROUPS) + ["mjw re-kinematics"]
+    body = [
+        [f"{r['worlds']}"]
+        + [f"{r[f'{g}_kernels_ms']:.3f} / {r[f'{g}_twin_ms']:.3f}" for g in GROUPS]
+        + [f"{r['rekinematics_ms']:.3f}"]
+        for r in rows
+    ]
+    print(_table(head, body))
+    return rows
+
+
+def _env_row(n: int, steps: int, device: str | None) -> dict:
+    env = _make_env(n, device)
+    pool = [torch.randn(n, env.num_actions, device=env.device) for _ in range(8)]
+    count = iter(range(1 << 62))
+    env_ms = _time_ms(lambda: env.step(pool[next(count) % len(pool)]), steps, env.wp_device)
+    phys_ms = _time_ms(env.sim.step, steps, env.wp_device)
+    return dict(
+        worlds=n, env_ms=env_ms, physics_ms=phys_ms, env_sps=1e3 * n / env_ms, physics_sps=1e3 * n / phys_ms,
+        overhead_pct=100.0 * (env_ms - phys_ms) / phys_ms,
+    )  # fmt: skip
+
+
+def bench_env(worlds: list[int], steps: int = 200, device: str | None = None) -> list[dict]:
+    """TrackingEnv.step throughput with random actions beside BatchedSim.step alone (same process)."""
+    rows = [_env_row(n, steps, device) for n in worlds]
+    dev = wp.get_device(device or None)
+    print(f"\nTrackingEnv.step vs BatchedSim.step on {dev} ({_card(dev)}), {steps} steps, random actions")
+    head = ["worlds", "TrackingEnv env-steps/s", "BatchedSim env-steps/s", "env ms/step", "physics ms/step"]
+    head.append("tracking overhead")
+    body = [
+        [f"{r['worlds']}", f"{r['env_sps']:,.0f}", f"{r['physics_sps']:,.0f}", f"{r['env_ms']:.3f}",
+         f"{r['physics_ms']:.3f}", f"{r['overhead_pct']:.1f} %"]
+        for r in rows
+    ]  # fmt: skip
+    print(_table(head, body))
+    return rows
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("what", choices=["task", "env"])
+    ap.add_argument("--worlds", default="4096,8192", help="comma-separated world counts")
+    ap.add_argument("--steps", type=int, default=None, help="steps timed per size (task 100, env 200)")
+    ap.add_argument("--device", default=None, help="warp device (default: cuda if available)")
+    args = ap.parse_args(argv)
+    worlds = [int(w) for w in args.worlds.split(",")]
+    if args.what == "task":
+        bench_task(worlds, args.steps or 100, args.device)
+    else:
+        bench_env(worlds, args.steps or 200, args.device)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,46 @@
+from fast_warp.teleop.states import State, StateConfig, StateMachine
+
+MS = 1_000_000
+
+
+def _run(machine, events):
+    """events: list of (time ms, fresh, new_stream); the last frame time follows the fresh ticks."""
+    last, out = None, []
+    for t, fresh, new in events:
+        if fresh:
+            last = t * MS
+        out.append(machine.update(t * MS, fresh, last, new))
+    return out
+
+
+def test_full_cycle():
+    m = StateMachine(StateConfig(stale_timeout_s=0.1, safe_blend_s=0.1, recover_blend_s=0.06))
+    ev = [(0, False, False), (20, True, True)]  # WAITING, then the first frame opens a stream
+    ev += [(t, True, False) for t in range(40, 120, 20)]  # RECOVERING (60 ms) → TRACKING
+    ev += [(120, False, False), (140, True, False)]  # one dropped frame: HOLDING → TRACKING
+    ev += [(t, False, False) for t in range(160, 420, 20)]  # silence: HOLDING → STALE → SAFE_STAND
+    ev += [(t, True, t == 420) for t in range(420, 520, 20)]  # restart: RECOVERING → TRACKING
+    states = _run(m, ev)
+    assert states[0] is State.WAITING and states[1] is State.RECOVERING
+    assert states[4] is State.TRACKING and states[6] is State.HOLDING and states[7] is State.TRACKING
+    seq = [(a.value, b.value) for _, a, b in m.transitions]
+    assert seq == [
+        ("WAITING", "RECOVERING"), ("RECOVERING", "TRACKING"), ("TRACKING", "HOLDING"),
+        ("HOLDING", "TRACKING"), ("TRACKING", "HOLDING"), ("HOLDING", "STALE"),
+        ("STALE", "SAFE_STAND"), ("SAFE_STAND", "RECOVERING"), ("RECOVERING", "TRACKING"),
+    ]  # fmt: skip
+    stale_at = next(t for t, a, b in m.transitions if b is State.STALE)
+    assert stale_at > 140 * MS + 0.1e9  # only after the timeout since the last frame
+
+
+def test_new_stream_while_tracking_recovers_and_waiting_holds_without_frames():
+    m = StateMachine(StateConfig(recover_blend_s=0.0))
+    assert _run(m, [(t, False, False) for t in range(0, 2000, 20)])[-1] is State.WAITING
+    states = _run(m, [(2000, True, True), (2020, True, False), (2040, True, True), (2060, True, False)])
+    assert states == [State.RECOVERING, State.TRACKING, State.RECOVERING, State.TRACKING]
+
+
+def test_recovering_goes_stale_if_the_stream_stops_again():
+    m = StateMachine(StateConfig(stale_timeout_s=0.1, recover_blend_s=1.0))
+    states = _run(m, [(0, True, True)] + [(t, False, False) for t in range(20, 200, 20)])
+    assert states[0] is State.RECOVERING and states[-1] is State.STALE

@@ -1,0 +1,33 @@
+"""The task and env benchmarks run end to end on the CPU (4 worlds, 2 steps) and print their tables."""
+
+import pytest
+import warp as wp
+
+from fast_warp.bench_task import GROUPS, bench_env, bench_task, main
+
+
+@pytest.fixture(autouse=True)
+def _quiet():
+    wp.config.quiet = True
+
+
+def test_bench_task_runs(capsys):
+    rows = bench_task([4], steps=2, device="cpu")
+    (r,) = rows
+    keys = {"worlds", "physics_ms", "kernels_ms", "twin_ms", "kernels_pct", "twin_pct", "speedup"}
+    keys |= {f"{g}_{k}" for g in GROUPS for k in ("kernels_ms", "twin_ms", "speedup")}
+    assert keys <= set(r) and r["worlds"] == 4
+    assert all(r[k] > 0 for k in keys - {"worlds"})
+    out = capsys.readouterr().out
+    assert "| worlds | physics ms/step | kernels ms/step (% phys) | torch twin ms/step (% phys) |" in out
+    assert all(f"{g} ×" in out for g in GROUPS) and "mjw re-kinematics" in out
+
+
+def test_bench_env_runs(capsys):
+    main(["env", "--worlds", "4", "--steps", "2", "--device", "cpu"])
+    out = capsys.readouterr().out
+    assert (
+        "| worlds | TrackingEnv env-steps/s | BatchedSim env-steps/s |" in out and "tracking overhead" in out
+    )
+    (r,) = bench_env([4], steps=2, device="cpu")
+    assert r["env_sps"] > 0 and r["physics_sps"] > 0 and r["overhead_pct"] > -100.0
