@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from fast_warp import robot
+from fast_warp.npz_io import atomic_savez
 
 ROLLOUT_FORMAT = "fast_warp.rollout"
 ROLLOUT_SCHEMA_VERSION = 1
@@ -163,17 +162,8 @@ class Rollout:
     def save(self, path: str | os.PathLike) -> None:
         """Validate, then write atomically (temp file in the same folder + os.replace)."""
         self.validate()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
         arrays = {n: getattr(self, n) for n in ARRAY_FIELDS if getattr(self, n) is not None}
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez_compressed(f, meta=np.array(json.dumps(self.meta())), **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_savez(path, self.meta(), arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> Rollout:

@@ -8,13 +8,13 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from fast_warp import robot
+from fast_warp.npz_io import atomic_savez
 
 SCHEMA_VERSION = 1
 QUAT_NORM_TOL = 1e-3
@@ -130,17 +130,7 @@ class Motion:
     def save(self, path: str | os.PathLike) -> None:
         """Validate, then write atomically (temp file in the same folder + os.replace)."""
         self.validate()
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        arrays = {name: getattr(self, name) for name in ARRAY_FIELDS}
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez_compressed(f, meta=np.array(json.dumps(self.meta())), **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        atomic_savez(path, self.meta(), {name: getattr(self, name) for name in ARRAY_FIELDS})
 
 
 def _read_meta(data, where: str) -> dict:

@@ -120,28 +120,10 @@ class NewtonSim:
             if not np.allclose(getattr(got, f), getattr(mjm, f), rtol=1e-5, atol=1e-7):
                 raise RuntimeError(f"Newton's MuJoCo model differs from ours in {f}")
 
-    # ----------------------------------------------------------------------------- views
-    def _bind_views(self) -> None:
-        d, m = self.data, self.model
-        t = wp.to_torch
-        self.qpos, self.qvel, self.ctrl = t(d.qpos), t(d.qvel), t(d.ctrl)
-        self.xpos, self.xquat, self.xipos = t(d.xpos), t(d.xquat), t(d.xipos)  # xquat: wxyz
-        self.cvel, self.subtree_com = t(d.cvel), t(d.subtree_com)
-        self.nacon = t(d.nacon)
-        self.geom_friction, self.geom_solref, self.body_ipos = (
-            t(m.geom_friction),
-            t(m.geom_solref),
-            t(m.body_ipos),
-        )
-        self.body_mass = t(m.body_mass)
-
-    @property
-    def joint_pos(self) -> torch.Tensor:
-        return self.qpos[:, 7:]
-
-    @property
-    def joint_vel(self) -> torch.Tensor:
-        return self.qvel[:, 6:]
+    # Same views and accessors as BatchedSim: both alias a mujoco-warp Model/Data.
+    _bind_views = BatchedSim._bind_views
+    joint_pos = BatchedSim.joint_pos
+    joint_vel = BatchedSim.joint_vel
 
     def newton_body_q(self) -> torch.Tensor:
         """Newton's body poses (num_worlds, 30, 7): position + xyzw quaternion, Newton body order."""
