@@ -22,6 +22,7 @@ from fast_warp.eval.motion_sets import load_motion_set, motion_set_label, npz_mo
 from fast_warp.eval.policies import EXTERNAL_NAMES
 from fast_warp.eval.protocols import PROTOCOLS, describe
 from fast_warp.eval.report import write_report
+from fast_warp.sim.backend import BACKENDS
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
@@ -40,6 +41,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--name", default=None, help="method label in the table (default: the policy's name)")
     p.add_argument("--export-usd", default=None, help="write the rollout as USD here (fast_warp.export.usd)")
     p.add_argument("--device", default=None)
+    p.add_argument("--backend", default="mujoco_warp", choices=BACKENDS, help="physics backend")
     return p.parse_args(argv)
 
 
@@ -53,6 +55,7 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
     n_jobs = len(resolve_motions(spec)) if args.segment_s is None else args.num_worlds
     cfg = eval_env_config(EnvConfig(), spec, args.protocol, max(1, min(args.num_worlds, n_jobs)), args.device)
     cfg.com_aware = not args.no_com_aware
+    cfg.backend = args.backend
     env = TrackingEnv(cfg)
     res = evaluate_in_env(
         None,
