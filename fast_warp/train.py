@@ -4,6 +4,7 @@ python -m fast_warp.train                      # tiny CPU run on the bundled mot
 python -m fast_warp.train --preset gpu         # the paper's setup: 4096 worlds, 12 experts
 python -m fast_warp.train --env.num_worlds 64 --train.learning_rate 5e-4 --max_iterations 50
 python -m fast_warp.train --resume runs/<run>/model_500.pt
+torchrun --standalone --nproc-per-node 2 -m fast_warp.train --preset gpu --env.num_worlds 8192  # 2 GPUs
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from typing import Literal
 import torch
 
 from fast_warp import config_cli as cc
+from fast_warp import distributed
 from fast_warp.env import EnvConfig, TrackingEnv
 from fast_warp.training.onnx_export import export_policy_onnx
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
@@ -70,25 +72,36 @@ def train(cfg: RunConfig) -> Path:
     tc = cfg.train if cfg.max_iterations is None else replace(cfg.train, max_iterations=cfg.max_iterations)
     if cfg.torch_threads > 0:
         torch.set_num_threads(cfg.torch_threads)
-    torch.manual_seed(tc.seed)
-    env = make_env(cfg.env)  # before the run folder, so a bad env config leaves no empty run behind
+    # torchrun (WORLD_SIZE > 1): process group up; this rank's worlds (num_worlds is the total), device, seeds
+    dctx = distributed.init_from_env(cfg)
+    main_rank = dctx is None or dctx.is_main
+    rank_cfg, rank_tc = (cfg, tc) if dctx is None else dctx.localize(cfg, tc)
+    torch.manual_seed(rank_tc.seed)
+    env = make_env(rank_cfg.env)  # before the run folder, so a bad env config leaves no empty run behind
+    if dctx is not None:
+        dctx.attach(env)  # adaptive sampling from the failure statistics of all ranks
     run_dir = Path(cfg.out) / f"{time.strftime('%Y%m%d_%H%M%S')}_{cfg.name}"
-    run_dir.mkdir(parents=True, exist_ok=False)
-    cc.save_json(replace(cfg, train=tc), run_dir / "config.json")
-    device = tc.device or str(env.device)
-    runner = FastRunner(
+    if main_rank:  # config.json keeps the user's config (total worlds, base seeds)
+        run_dir.mkdir(parents=True, exist_ok=False)
+        cc.save_json(replace(cfg, train=tc), run_dir / "config.json")
+    if dctx is not None:
+        run_dir = dctx.broadcast(run_dir)  # rank 0's folder; the other ranks write nothing
+        dctx.write_info(run_dir, rank_cfg.env.num_worlds)
+    device = rank_tc.device or str(env.device)
+    runner = (FastRunner if dctx is None else distributed.DistributedRunner)(
         env, build_train_cfg(tc), log_dir=str(run_dir), device=device,
         run_config=cc.to_dict(replace(cfg, train=tc)), obs_layouts=env.obs_layouts,
     )  # fmt: skip
     runner.logger.git_status_repos = [__file__]  # our repo's diff (rsl-rl is a pip install, not a repo)
     n_params = sum(p.numel() for p in runner.alg.get_policy().parameters())
-    print(f"run {run_dir}\nenv {env}\npreset {cfg.preset}, device {device}, actor params {n_params:,}")
+    if main_rank:
+        print(f"run {run_dir}\nenv {env}\npreset {cfg.preset}, device {device}, actor params {n_params:,}")
     if cfg.resume:
         runner.load(cfg.resume)
         print(f"resumed from {cfg.resume} at iteration {runner.current_learning_iteration}")
     max_s = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
     runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len, max_seconds=max_s)
-    if cfg.export_onnx:
+    if cfg.export_onnx and main_rank:
         meta = {"run": run_dir.name, "checkpoint": Path(runner.last_checkpoint or "").name}
         path = export_policy_onnx(
             runner.alg.get_policy(),
@@ -97,6 +110,8 @@ def train(cfg: RunConfig) -> Path:
             extra_metadata=meta,
         )
         print(f"onnx            {path}")
+    if dctx is not None:
+        dctx.close()
     return run_dir
 
 

@@ -21,6 +21,7 @@ With ``enabled=False`` both distributions stay uniform (ablation); counts are st
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -258,6 +259,9 @@ class AdaptiveSampler:
         self.start_time = zeros(N)
         self._steps = 0
         self._draws = 0
+        # Called with the sampler at the start of every update(), before the window counts are folded in
+        # (multi-GPU: fast_warp.distributed.SamplerSync sums them over ranks). None: local counts only.
+        self.pre_update: Callable[[AdaptiveSampler], None] | None = None
         self.update()
 
     # ---------------------------------------------------------------------------- device ops
@@ -275,6 +279,8 @@ class AdaptiveSampler:
 
     def update(self) -> None:
         """Fold the window counts into the smoothed rates and rebuild both distributions."""
+        if self.pre_update is not None:
+            self.pre_update(self)
         c = self.cfg
         ins = [
             self.seg_offset,

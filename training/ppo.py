@@ -227,9 +227,10 @@ class ProgressLogger(Logger):
                         learn_time=learn_time, **kwargs)  # fmt: skip
         with open(os.path.join(self.log_dir, "train_log.txt"), "a") as f:
             f.write(block.getvalue())
+        steps = self.cfg["num_steps_per_env"] * self.num_envs * self.gpu_world_size  # all ranks (1 if single)
         row = {
             "iteration": it,
-            "steps_per_s": self.cfg["num_steps_per_env"] * self.num_envs / (collect_time + learn_time),
+            "steps_per_s": steps / (collect_time + learn_time),
             "lr": self.alg.learning_rate,
             **self.alg.last_stats,
         }
