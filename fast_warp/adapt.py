@@ -5,8 +5,10 @@
     python -m fast_warp.adapt --base CKPT --motions TARGET [--source SOURCE] [--variant V] [--budget N]
 
 Every variant trains on the target motions for the same number of PPO iterations from the same seed.
-Target performance and retention on the source motions are measured before (the base) and after, by a
-deterministic rollout from a reset, without domain randomisation or observation noise.
+Target performance and retention on the source motions are measured before (the base) and after with
+``fast_warp.eval``'s batched evaluator: one world per clip from its first frame, no randomisation or
+observation noise, the ``--eval_protocol`` terminations; the paper's Succ, E_mpjpe, E_mpkpe, E_vel, Slip,
+E_mpd and frames tracked (docs/evaluation.md).
 """
 
 from __future__ import annotations
@@ -18,19 +20,28 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+import numpy as np
 import torch
 from rsl_rl.utils import resolve_class
 
 from fast_warp.config_cli import from_dict, parse_args, to_dict
 from fast_warp.env.config import EnvConfig
 from fast_warp.env.tracking import TrackingEnv
+from fast_warp.eval.metrics import MotionSetResult, summarize
+from fast_warp.eval.motion_sets import load_motion_set, motion_set_label, npz_motion_spec
+from fast_warp.eval.policies import TorchPolicy
+from fast_warp.eval.protocols import PROTOCOLS
+from fast_warp.eval.report import markdown_table, write_per_motion_csv
+from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
+from fast_warp.motions.format import ARRAY_FIELDS
 from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.fast_ppo import VARIANTS, AdaptConfig
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
 
 BUNDLED_BASE = Path(__file__).resolve().parent / "data" / "checkpoints" / "base.pt"
 OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
-PRESETS = {  # per preset: training worlds, evaluation worlds, PPO iterations per variant
+EVAL_METRICS = ("mpjpe", "mpkpe", "vel", "slip", "mpd")
+PRESETS = {  # per preset: training worlds, evaluation worlds (at most one per clip), PPO iterations
     "cpu": {"num_worlds": 64, "eval_worlds": 16, "budget": 10},
     "gpu": {"num_worlds": 4096, "eval_worlds": 1024, "budget": 500},
 }
@@ -47,42 +58,52 @@ class AdaptRun(AdaptConfig):
     source: str = "bundled:stable"  # source motions, for retention
     preset: Literal["cpu", "gpu"] = "cpu"  # sizes below default to the preset's
     num_worlds: int | None = None  # training worlds
-    eval_worlds: int | None = None  # evaluation worlds per motion set
-    eval_steps: int | None = None  # evaluation rollout length; none: one full episode
+    eval_worlds: int | None = None  # evaluation worlds per batch (at most one per clip)
+    eval_steps: int | None = None  # evaluate the first N policy steps of every clip; none: whole clips
+    eval_protocol: str = "train"  # evaluation terminations (fast_warp.eval.protocols)
     learning_rate: float | None = None  # initial PPO LR; none: the base run's final (adaptive) LR
     device: str | None = None  # none: CUDA when available, else CPU
     out: str = "logs/adapt"  # output folder
 
 
 # --------------------------------------------------------------------------------- evaluation
-@torch.no_grad()
-def evaluate(env: TrackingEnv, policy: torch.nn.Module, steps: int | None = None) -> dict[str, float]:
-    """Deterministic rollout of every world's first episode from a reset, for at most ``steps`` steps.
+def eval_motions(spec: str, steps: int | None, workdir: Path) -> str:
+    """A motion spec for the evaluation env: ``spec`` itself, raw clips converted into ``workdir``, or,
+    with ``steps``, copies of every clip cut to its first ``steps`` policy steps (``steps + 1`` frames)."""
+    if steps is None:
+        return npz_motion_spec(spec, workdir)
+    workdir.mkdir(parents=True, exist_ok=True)
+    for m in load_motion_set(spec):
+        n = min(m.num_frames, steps + 1)
+        cut = dataclasses.replace(m, **{f: getattr(m, f)[:n] for f in ARRAY_FIELDS})
+        cut.preprocessing = [*m.preprocessing, f"adapt: first {n} frames"]
+        cut.save(workdir / f"{m.name}.npz")
+    return str(workdir)
 
-    A world succeeds unless its episode ends by a failure termination (time-outs, the clip's end and
-    still running at the end of the window all count as success). Length and return are of that episode.
-    """
-    steps = steps or int(env.max_episode_length)
-    obs = env.reset()
-    n = env.num_envs
-    alive = torch.ones(n, dtype=torch.bool, device=env.device)
-    failed = torch.zeros_like(alive)
-    length = torch.zeros(n, device=env.device)
-    ret = torch.zeros(n, device=env.device)
-    for _ in range(steps):
-        obs, rewards, dones, extras = env.step(policy(obs.to(env.device)))
-        ret += rewards * alive
-        length += alive
-        ended = alive & dones.bool()
-        failed |= ended & ~extras["time_outs"].bool()
-        alive &= ~ended
-        if not alive.any():
-            break
-    return {
-        "success_rate": 1.0 - failed.float().mean().item(),
-        "episode_length": length.mean().item(),
-        "episode_return": ret.mean().item(),
-    }
+
+class MotionSetEvaluator:
+    """``fast_warp.eval``'s batched evaluation of one motion set: one world per clip from its first frame
+    (batches of at most ``max_worlds``), no randomisation or observation noise, the adaptive sampler off,
+    ``protocol``'s terminations. The env is built once; every policy starts from the same states."""
+
+    def __init__(self, base_cfg: EnvConfig, spec: str, label: str, protocol: str, max_worlds: int):
+        from fast_warp.env.tracking import resolve_motions
+
+        num_clips = len(resolve_motions(spec))
+        cfg = eval_env_config(base_cfg, spec, protocol, max(1, min(max_worlds, num_clips)), base_cfg.device)
+        self.env, self.label, self.protocol = TrackingEnv(cfg), label, protocol
+
+    def __call__(self, policy: torch.nn.Module, method: str) -> MotionSetResult:
+        res = evaluate_in_env(TorchPolicy(policy, method), self.env)
+        return summarize(res.per_motion, res.names, res.frames_total, method, self.label, self.protocol)
+
+
+def result_line(r: MotionSetResult) -> str:
+    m = r.mean
+    return (
+        f"Succ {r.succ:6.2f} %  E_mpjpe {m['mpjpe']:.3f}  E_mpkpe {m['mpkpe']:.3f}  E_vel {m['vel']:.3f}  "
+        f"Slip {m['slip']:.3f}  E_mpd {m['mpd']:.3f}  frames {r.frames_tracked}/{r.frames_total}"
+    )
 
 
 # --------------------------------------------------------------------------------- models
@@ -146,17 +167,11 @@ def adapt_variant(
 
 # --------------------------------------------------------------------------------- CLI
 def comparison_table(rows: list[dict]) -> str:
-    """Markdown table: target and source metrics before (base) and after adaptation."""
-    keys = [
-        (split, k)
-        for split in ("target", "source")
-        for k in ("success_rate", "episode_length", "episode_return")
-    ]
-    head = "| variant | " + " | ".join(f"{split} {k.replace('_', ' ')}" for split, k in keys) + " |"
-    lines = [head, "|---" * (len(keys) + 1) + "|"]
-    for r in rows:
-        lines.append(f"| {r['variant']} | " + " | ".join(f"{r[split][k]:.3f}" for split, k in keys) + " |")
-    return "\n".join(lines)
+    """Markdown table in the paper's layout: per variant, target and source Succ (%), E_mpjpe, E_mpkpe,
+    E_vel, Slip, E_mpd (mean ± std over motions) and frames tracked, before (base) and after."""
+    results = [r[split] for r in rows for split in ("target", "source")]
+    return markdown_table([r if isinstance(r, MotionSetResult) else MotionSetResult(**r) for r in results],
+                          EVAL_METRICS)  # fmt: skip
 
 
 def run(args: AdaptRun) -> list[dict]:
@@ -174,28 +189,32 @@ def run(args: AdaptRun) -> list[dict]:
     train_cfg = dataclasses.replace(
         env_cfg, motions=args.motions, num_worlds=args.num_worlds or preset["num_worlds"]
     )
-    # Evaluation physics (no randomisation/noise), uniform reset sampling that does not learn from the
-    # evaluation's failures, and a fresh env per measurement: every policy sees the same initial states.
-    eval_cfg = dataclasses.replace(
-        env_cfg,
-        num_worlds=args.eval_worlds or preset["eval_worlds"],
-        randomize=False,
-        obs_noise=False,
-        sampler=dataclasses.replace(env_cfg.sampler, enabled=False),
-    )
-
-    def measure(policy: torch.nn.Module) -> dict[str, dict[str, float]]:
-        sets = {"target": args.motions, "source": args.source}
-        return {
-            name: evaluate(TrackingEnv(dataclasses.replace(eval_cfg, motions=m)), policy, args.eval_steps)
-            for name, m in sets.items()
-        }
-
+    if args.eval_protocol not in PROTOCOLS:
+        raise SystemExit(f"--eval_protocol {args.eval_protocol!r}: choose one of {', '.join(PROTOCOLS)}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    # fast_warp.eval's evaluation of the target (adaptation) and source (retention) sets, with the base
+    # run's env settings (CoM terms, gains) and the evaluation physics.
+    evaluators = {
+        split: MotionSetEvaluator(
+            env_cfg,
+            eval_motions(spec, args.eval_steps, out / "eval_motions" / split),
+            f"{split} {motion_set_label(spec)}",
+            args.eval_protocol,
+            args.eval_worlds or preset["eval_worlds"],
+        )
+        for split, spec in (("target", args.motions), ("source", args.source))
+    }
+
+    def measure(policy: torch.nn.Module, method: str) -> dict[str, MotionSetResult]:
+        return {split: evaluate(policy, method) for split, evaluate in evaluators.items()}
+
+    def report(name: str, res: dict[str, MotionSetResult]) -> None:
+        print(f"{name:14s}target {result_line(res['target'])}\n{'':14s}source {result_line(res['source'])}")
+
     env = TrackingEnv(train_cfg)
-    before = measure(base_policy(env, train, data))
-    print(f"base    target {before['target']}\n        source {before['source']}")
+    before = measure(base_policy(env, train, data), "base (before)")
+    report("base (before)", before)
     rows = [{"variant": "base (before)", **before}]
     variants = VARIANTS if args.variant == "all" else (args.variant,)
     budget = args.budget if args.budget is not None else preset["budget"]
@@ -204,20 +223,29 @@ def run(args: AdaptRun) -> list[dict]:
         adapt = AdaptConfig(**{**settings, "variant": variant, "budget": budget})
         start = time.time()
         if variant == "frozen":
-            after, ckpt = before, base_path
+            after, ckpt = {k: dataclasses.replace(v, method=variant) for k, v in before.items()}, base_path
         else:
             env = TrackingEnv(train_cfg)  # fresh: the adaptive sampler must not carry another variant's stats
             runner = adapt_variant(env, train, adapt, base_path, out / variant)
             ckpt = str(out / variant / "adapted.pt")
             runner.save(ckpt)
-            after = measure(runner.alg.get_policy().eval())
+            after = measure(runner.alg.get_policy().eval(), variant)
         rows.append({"variant": variant, **after, "checkpoint": ckpt, "wall_s": time.time() - start})
-        print(f"{variant:8s}target {after['target']}\n        source {after['source']}")
+        report(variant, after)
     table = comparison_table(rows)
-    (out / "results.json").write_text(json.dumps({"args": to_dict(args), "rows": rows}, indent=2) + "\n")
+    serial = [{k: v.to_dict() if isinstance(v, MotionSetResult) else v for k, v in r.items()} for r in rows]
+    text = json.dumps({"args": to_dict(args), "rows": serial}, indent=2, default=_json_default)
+    (out / "results.json").write_text(text + "\n")
     (out / "comparison.md").write_text(table + "\n")
+    write_per_motion_csv([r[split] for r in rows for split in ("target", "source")], out / "per_motion.csv")
     print(table)
     return rows
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    raise TypeError(f"not JSON serialisable: {type(x).__name__}")
 
 
 def main(argv: list[str] | None = None) -> None:

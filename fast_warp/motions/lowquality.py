@@ -3,8 +3,10 @@
 Degradations, applied in this order to the root trajectory and joints: temporal glitches
 (repeated and dropped frames, a slow time warp), a constant lean error (pelvis tilt), unstable
 CoM (the whole body tipped about the ground point under its CoM, pushing the CoM toward and
-past the support edge), a root height offset (floating or sinking feet), foot skating (a slow
-horizontal root drift that slides planted feet) and band-limited jitter on joints and root.
+past the support edge), a root height offset (floating feet), foot skating (a slow horizontal root
+drift that slides planted feet) and band-limited jitter on joints and root; finally the floor fix
+lifts the root wherever a sole would sink below the floor. Magnitudes and the measurements behind
+them (the bundled base tracks ~40 % of the clips): docs/dataset.md.
 """
 
 from __future__ import annotations
@@ -20,20 +22,21 @@ from fast_warp.motions.ik import quat_from_rotvec, quat_mul, quat_rotate
 
 @dataclass
 class LowQualityConfig:
-    joint_jitter: float = 0.025  # rad, std of band-limited joint noise
+    joint_jitter: float = 0.01  # rad, std of band-limited joint noise
     root_jitter: float = 0.01  # m, std of root position noise
     root_rot_jitter: float = 0.02  # rad, std of root rotation noise
-    jitter_cutoff_hz: float = 5.0
+    jitter_cutoff_hz: float = 2.5
     skate_speed: float = 0.1  # m/s, std of the horizontal root drift velocity
     skate_cutoff_hz: float = 0.8
     repeat_prob: float = 0.03  # per frame: the frame repeats its predecessor
     drop_prob: float = 0.03  # per frame: one source frame is skipped
     time_warp: float = 0.1  # std of the relative playback-speed wobble
     time_warp_cutoff_hz: float = 0.5
-    height_offset: tuple[float, float] = (-0.03, 0.04)  # m, uniform
-    lean: float = 0.06  # rad, std of each horizontal component of a constant pelvis tilt
-    com_push: float = 0.12  # rad, peak whole-body tip about the ground under the CoM
-    com_push_windows: int = 2  # number of tipping episodes, 0.8-1.6 s each
+    height_offset: tuple[float, float] = (0.0, 0.04)  # m, uniform: floating feet (sinking: floor_fix)
+    lean: float = 0.1  # rad, std of each horizontal component of a constant pelvis tilt
+    com_push: float = 0.25  # rad, peak whole-body tip about the ground under the CoM
+    com_push_windows: int = 3  # number of tipping episodes, 0.8-1.6 s each
+    floor_fix: bool = True  # lift the root where a sole would go below the clean clip's lowest point
 
 
 def band_limited_noise(
@@ -67,8 +70,14 @@ def glitch_times(num: int, fps: float, cfg: LowQualityConfig, rng: np.random.Gen
     return np.minimum(src, num - 1)
 
 
+def lowest_sole_point(root_pos: np.ndarray, root_quat: np.ndarray, joint_pos: np.ndarray) -> np.ndarray:
+    """(T,) height of the lowest point of either foot."""
+    return forward_kinematics(root_pos, root_quat, joint_pos)[3][..., 2].reshape(root_pos.shape[0], -1).min(1)
+
+
 def degrade(kin: Kinematics, cfg: LowQualityConfig, rng: np.random.Generator) -> Kinematics:
     num, fps = kin.num_frames, kin.fps
+    floor = min(0.0, float(lowest_sole_point(kin.root_pos, kin.root_quat, kin.joint_pos).min()))
     pos, quat, joints = _resample_at(kin, glitch_times(num, fps, cfg, rng))
 
     lean = np.r_[rng.normal(0.0, cfg.lean, 2), 0.0]
@@ -102,11 +111,14 @@ def degrade(kin: Kinematics, cfg: LowQualityConfig, rng: np.random.Generator) ->
     )
     lo, hi = joint_limits()
     joints = np.clip(joints, lo, hi)
+    if cfg.floor_fix:  # no sole below the floor: a reference cannot stand in the ground
+        pos[:, 2] += np.maximum(floor - lowest_sole_point(pos, quat, joints), 0.0)
 
     note = (
-        f"lowquality v1: repeat {cfg.repeat_prob:g} / drop {cfg.drop_prob:g} / warp {cfg.time_warp:g}, "
+        f"lowquality v2: repeat {cfg.repeat_prob:g} / drop {cfg.drop_prob:g} / warp {cfg.time_warp:g}, "
         f"lean {np.degrees(np.linalg.norm(lean)):.1f} deg, "
         f"CoM push {cfg.com_push:g} rad x{cfg.com_push_windows}, height offset, "
-        f"skate {cfg.skate_speed:g} m/s, jitter {cfg.joint_jitter:g} rad / {cfg.root_jitter:g} m"
+        f"skate {cfg.skate_speed:g} m/s, jitter {cfg.joint_jitter:g} rad / {cfg.root_jitter:g} m "
+        f"< {cfg.jitter_cutoff_hz:g} Hz" + (", floor fix" if cfg.floor_fix else "")
     )
     return Kinematics(kin.name, pos, quat, joints, fps, [*kin.preprocessing, note])

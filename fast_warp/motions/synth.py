@@ -487,7 +487,7 @@ def generate_lowq_motion(kin: Kinematics, seed: int = DEFAULT_SEED) -> Motion:
     from fast_warp.motions.lowquality import LowQualityConfig, degrade
 
     bad = degrade(kin, LowQualityConfig(), clip_rng(seed, kin.name, stream=1))
-    return bad.annotate(source=SOURCE + " + lowquality v1", licence=LICENCE, name=f"{kin.name}_lowq")
+    return bad.annotate(source=SOURCE + " + lowquality v2", licence=LICENCE, name=f"{kin.name}_lowq")
 
 
 def main(argv: list[str] | None = None) -> None:

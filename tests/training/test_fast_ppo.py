@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 
+import numpy as np
 import pytest
 import torch
 from rsl_rl.models import MLPModel
@@ -229,15 +230,30 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     base_path = tmp_path / "base.pt"
     runner.save(str(base_path))
     out = tmp_path / "adapt"
-    args = ["--base", str(base_path), "--budget", "2", "--num_worlds", "16", "--eval_worlds", "4"]
+    args = ["--base", str(base_path), "--budget", "2", "--num_worlds", "16", "--eval_worlds", "16"]
     adapt.main(args + ["--eval_steps", "30", "--out", str(out), "--residual_hidden_dims", "64,32,16"])
 
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [r["variant"] for r in rows] == ["base (before)", "fast"]
-    for r in rows:
-        for split in ("target", "source"):
-            assert 0.0 <= r[split]["success_rate"] <= 1.0 and 0 < r[split]["episode_length"] <= 30
-    assert "| fast |" in (out / "comparison.md").read_text()
+    for r in rows:  # fast_warp.eval's batched evaluator: one world per clip, its first 30 steps
+        for split, label in (("target", "target lowq"), ("source", "source stable")):
+            res = r[split]
+            assert res["motion_set"] == label
+            assert res["num_motions"] == 13 and res["protocol"] == "train"
+            assert res["frames_total"] == 13 * 29  # 30 steps per clip, the env resets on the last one
+            assert 0 < res["frames_tracked"] <= res["frames_total"]
+            frames = [m["frames"] for m in res["per_motion"]]
+            assert sum(frames) == res["frames_tracked"] and max(frames) <= 29
+            success = [m["success"] for m in res["per_motion"]]
+            assert res["succ"] == pytest.approx(100.0 * np.mean(success))
+            assert all(m["frames"] == 29 for m in res["per_motion"] if m["success"])
+            for k in ("mpjpe", "mpkpe", "vel", "slip", "mpd"):
+                assert np.isfinite(res["mean"][k]) and res["mean"][k] >= 0.0, (split, k)
+    table = (out / "comparison.md").read_text()
+    assert "| fast |" in table and "| base (before) |" in table
+    for col in ("target lowq: Succ", "source stable: E_mpjpe (rad)", "E_mpkpe", "E_vel", "Slip", "E_mpd"):
+        assert col in table
+    assert len((out / "per_motion.csv").read_text().splitlines()) == 1 + 2 * 2 * 13
     log = (out / "fast" / "train_log.txt").read_text()
     for key in ("parseval_loss", "kl_to_base", "residual_norm"):
         assert key in log
