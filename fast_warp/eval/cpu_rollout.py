@@ -11,10 +11,17 @@ sees reference frame ``start + k``. After each policy step the protocol's failur
 Measured quantities: bodies from ``xpos``/``xquat``; root velocity ``qvel[0:3]``; feet in contact
 when the foot–floor normal force exceeds 5 N (as ``kernels.contacts``); CoP = force-weighted mean
 of the foot–floor contact points; CoM = ``subtree_com`` of the pelvis.
+
+A reference whose start frame turns the root faster than ``START_ROOT_ANG_SPEED_WARN`` is almost
+certainly a corrupt recording frame (TWIST2's 0807_yanjie_walk_001/005/007 begin with a 14–18 rad/s
+root jump between their first two frames, which the converter's root-position test does not catch).
+Starting in such a state kicks the robot by tens of degrees in yaw; controllers that never observe
+the absolute heading (TWIST2) keep the offset and walk off the reference, so ``run_external`` warns.
 """
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import mujoco
@@ -30,6 +37,7 @@ from fast_warp.motions.format import Motion
 from fast_warp.sim.scene import FLOOR_NAME, build_model
 
 FOOT_FORCE_THRESHOLD = 5.0  # N
+START_ROOT_ANG_SPEED_WARN = 10.0  # rad/s; inside the ten TWIST2 walking clips the root turns at <= 6.1 rad/s
 _FEET = [robot.body_index(b) + 1 for b in robot.FEET_BODIES]  # MuJoCo body ids
 
 
@@ -161,6 +169,13 @@ def run_external(
     world = CpuWorld(policy.gains, model)
     cfg = protocol_config(protocol) if isinstance(protocol, str) else protocol
     n = motion.num_frames - 1 - start if num_steps is None else min(num_steps, motion.num_frames - 1 - start)
+    w0 = float(np.linalg.norm(motion.body_ang_vel_w[start, 0]))
+    if w0 > START_ROOT_ANG_SPEED_WARN:
+        warnings.warn(
+            f"{motion.name}: reference frame {start} turns the root at {w0:.1f} rad/s "
+            f"(> {START_ROOT_ANG_SPEED_WARN:g}): likely a corrupt first frame; the rollout starts there",
+            stacklevel=2,
+        )
     world.reset_to(motion, start)
     policy.reset()
     acc = MetricAccumulator(1)

@@ -32,6 +32,9 @@ GMT_23_JOINTS: tuple[str, ...] = robot.JOINT_NAMES[:19] + robot.JOINT_NAMES[22:2
 class ConvertConfig:
     max_root_speed: float = 15.0  # m/s; a larger root jump between frames is corrupt (0.5 m/frame at 30 fps)
     max_edge_frames: int = 5  # corrupt frames trimmed at either end; more, or any inside, is an error
+    # rad/s; an end frame whose root turns faster is corrupt (the TWIST2 walks 001/005/007 start with
+    # a 14-18 rad/s turn; elsewhere in those clips the root stays below 7.5 rad/s). Inner frames may spin.
+    max_edge_root_ang_speed: float = 10.0
     contact: ContactConfig = field(default_factory=ContactConfig)
 
 
@@ -275,8 +278,15 @@ def trim_corrupt_frames(clip: RawClip, cfg: ConvertConfig) -> RawClip:
     jumps = np.linalg.norm(np.diff(clip.root_pos, axis=0), axis=1)
     bound = cfg.max_root_speed / clip.fps
     bad = np.flatnonzero(~(jumps <= bound))  # NaN counts as bad
-    lead = bad[bad < cfg.max_edge_frames]
-    trail = bad[bad >= num_frames - 1 - cfg.max_edge_frames]
+    dots = np.abs(np.sum(clip.root_quat[1:] * clip.root_quat[:-1], axis=1))
+    turn_speed = 2.0 * np.arccos(np.clip(dots, 0.0, 1.0)) * clip.fps  # rad/s between frames
+    edge = np.arange(num_frames - 1)
+    edge = (edge < cfg.max_edge_frames) | (edge >= num_frames - 1 - cfg.max_edge_frames)
+    spins = np.flatnonzero(edge & ~(turn_speed <= cfg.max_edge_root_ang_speed))
+    lead = np.union1d(bad[bad < cfg.max_edge_frames], spins[spins < cfg.max_edge_frames])
+    trail = np.union1d(
+        bad[bad >= num_frames - 1 - cfg.max_edge_frames], spins[spins >= num_frames - 1 - cfg.max_edge_frames]
+    )
     start = int(lead.max()) + 1 if lead.size else 0
     end = int(trail.min()) + 1 if trail.size else num_frames
     inner = bad[(bad >= start) & (bad < end - 1)]
@@ -290,10 +300,14 @@ def trim_corrupt_frames(clip: RawClip, cfg: ConvertConfig) -> RawClip:
         return clip
     steps = list(clip.preprocessing)
     if start:
-        steps.append(f"trimmed {start} leading corrupt frame(s) (root jump > {bound:.2f} m/frame)")
+        steps.append(
+            f"trimmed {start} leading corrupt frame(s) (root jump > {bound:.2f} m/frame "
+            f"or turn > {cfg.max_edge_root_ang_speed:g} rad/s)"
+        )
     if end < num_frames:
         steps.append(
-            f"trimmed {num_frames - end} trailing corrupt frame(s) (root jump > {bound:.2f} m/frame)"
+            f"trimmed {num_frames - end} trailing corrupt frame(s) (root jump > {bound:.2f} m/frame "
+            f"or turn > {cfg.max_edge_root_ang_speed:g} rad/s)"
         )
     sl = slice(start, end)
     return RawClip(

@@ -48,3 +48,33 @@ def test_gains_and_action_map(hand_state, hand_ref):
     target = p.act(hand_state, hand_ref)
     assert target.shape == (29,) and np.isfinite(target).all()
     np.testing.assert_allclose(target, p.DEFAULT + 0.5 * np.clip(p.last_action, -10, 10))
+
+
+WALK_001 = TWIST2_ONNX.parent / "motions" / "0807_yanjie_walk_001.pkl"
+
+
+def _yaw(q: np.ndarray) -> float:
+    w, x, y, z = q
+    return float(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+
+
+@pytest.mark.skipif(not WALK_001.is_file(), reason=f"missing {WALK_001}")
+def test_walk_001_keeps_heading():
+    """TWIST2 on its own clip keeps the reference heading for 4 s (a wrong yaw-rate sign fails at ~3 s).
+
+    Frames 0-1 of the converted clip interpolate a corrupt first recording frame (root turns 16 rad/s),
+    so the rollout starts at frame 2; starting at frame 0 warns.
+    """
+    from fast_warp.eval.cpu_rollout import run_external
+    from fast_warp.motions.convert import convert_file
+
+    motion = convert_file(WALK_001, max_seconds=4.5)
+    p = Twist2Policy()
+    with pytest.warns(UserWarning, match="corrupt first frame"):
+        run_external(p, motion, start=0, num_steps=1)
+    ep = run_external(p, motion, start=2, num_steps=200)
+    assert ep.failed_at is None and ep.steps == 200
+    dyaw = np.angle(np.exp(1j * (_yaw(ep.qpos[-1, 3:7]) - _yaw(motion.body_quat_w[202, 0]))))
+    assert abs(np.degrees(dyaw)) < 15.0
+    assert np.linalg.norm(ep.qpos[-1, :2] - motion.body_pos_w[202, 0, :2]) < 1.0
+    assert ep.metrics["mpjpe"][0] < 0.08

@@ -123,9 +123,10 @@ def test_hostile_pickle_is_refused_and_nothing_runs(tmp_path):
     assert not marker.exists()
 
 
-def _pickle_clip(tmp_path, root_pos, name="walk.pkl"):
+def _pickle_clip(tmp_path, root_pos, name="walk.pkl", root_rot=None):
     n = len(root_pos)
-    clip = {"fps": 30.0, "root_pos": root_pos, "root_rot": np.tile([0, 0, 0, 1.0], (n, 1)),
+    root_rot = np.tile([0, 0, 0, 1.0], (n, 1)) if root_rot is None else root_rot
+    clip = {"fps": 30.0, "root_pos": root_pos, "root_rot": root_rot,
             "dof_pos": np.tile(robot.DEFAULT_JOINT_POS, (n, 1))}  # fmt: skip
     path = tmp_path / name
     path.write_bytes(pickle.dumps(clip))
@@ -139,14 +140,38 @@ def test_corrupt_leading_and_trailing_frames_are_trimmed_inner_jumps_refused(tmp
     root_pos[-1] += [0.0, 2.0, 0.0]
     m = convert_file(_pickle_clip(tmp_path, root_pos))
     assert m.preprocessing[:2] == [
-        "trimmed 2 leading corrupt frame(s) (root jump > 0.50 m/frame)",
-        "trimmed 1 trailing corrupt frame(s) (root jump > 0.50 m/frame)",
+        "trimmed 2 leading corrupt frame(s) (root jump > 0.50 m/frame or turn > 10 rad/s)",
+        "trimmed 1 trailing corrupt frame(s) (root jump > 0.50 m/frame or turn > 10 rad/s)",
     ]
     np.testing.assert_allclose(m.body_pos_w[0, PELVIS], root_pos[2], atol=1e-6)
     root_pos = walking_clip(30, fps=30.0)[0]
     root_pos[15:] += [0.0, 0.0, 1.0]
     with pytest.raises(MotionFormatError, match="between frames 14 and 15"):
         convert_file(_pickle_clip(tmp_path, root_pos, "jump.pkl"))
+
+
+def _yaw_xyzw(yaw: np.ndarray) -> np.ndarray:
+    return np.stack([np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2), np.cos(yaw / 2)], axis=1)
+
+
+def test_fast_turning_end_frame_is_trimmed_but_inner_spins_kept(tmp_path):
+    root_pos = walking_clip(40, fps=30.0)[0]
+    yaw = np.zeros(40)
+    yaw[0] = 0.6  # 0.6 rad in one frame at 30 fps = 18 rad/s: a corrupt first frame
+    m = convert_file(_pickle_clip(tmp_path, root_pos, root_rot=_yaw_xyzw(yaw)))
+    assert m.preprocessing[0].startswith("trimmed 1 leading corrupt frame(s)")
+    yaw = np.zeros(40)
+    yaw[20:] = np.linspace(0.0, 6.0, 20)  # a real 9 rad/s spin in the middle of the clip
+    yaw[20:22] += 0.4  # and one 12+ rad/s step inside: not an edge, so kept
+    m = convert_file(_pickle_clip(tmp_path, root_pos, "spin.pkl", _yaw_xyzw(yaw)))
+    assert not any("trimmed" in p for p in m.preprocessing)
+
+
+def test_real_twist2_walk_001_drops_its_fast_turning_first_frame():
+    m = convert_file(external("twist2/motions/0807_yanjie_walk_001.pkl"))
+    assert m.preprocessing[0].startswith("trimmed 1 leading corrupt frame(s)")
+    ang = np.linalg.norm(m.body_ang_vel_w[:, PELVIS], axis=1)
+    assert ang.max() < 8.0  # the raw first frame turns at 16 rad/s
 
 
 def test_real_twist2_walk_004_drops_its_corrupt_start():
