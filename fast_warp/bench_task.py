@@ -9,7 +9,9 @@ contacts/CoP, reference lookup, terminations, rewards, observations, and the pus
 re-measure) against ``fast_warp.torch_twin.TorchTwin`` (the same computation in eager PyTorch), both
 relative to ``BatchedSim.step`` timed on the same state in the same process. mujoco-warp's
 re-kinematics of the reset path (``mjw.kinematics``/``com_pos``/``com_vel``, identical for both)
-is timed apart. ``env``: ``TrackingEnv.step`` with random actions beside ``BatchedSim.step`` alone.
+is timed apart. ``env``: ``TrackingEnv.step`` with random actions beside ``BatchedSim.step`` alone,
+with the whole env step captured as one CUDA graph (``EnvConfig.capture_graph=True``; off by default until measured on a GPU) and
+eager (``capture_graph=False``: physics graph only, task kernels launched one by one).
 Both print Markdown tables for BENCHMARKS.md.
 """
 
@@ -26,6 +28,7 @@ import warp as wp
 from fast_warp.env import EnvConfig, TrackingEnv
 from fast_warp.kernels.body_state import compute_body_velocities
 from fast_warp.kernels.com import compute_com
+from fast_warp.kernels.randomization import advance_counter
 from fast_warp.kernels.reference import lookup_reference
 from fast_warp.torch_twin import TorchTwin
 
@@ -53,8 +56,8 @@ def _time_ms(fn: Callable[[], object], steps: int, device: wp.context.Device, wa
     return 1e3 * (time.perf_counter() - t0) / steps
 
 
-def _make_env(n: int, device: str | None, seed: int = 0) -> TrackingEnv:
-    env = TrackingEnv(EnvConfig(num_worlds=n, device=device, seed=seed))
+def _make_env(n: int, device: str | None, seed: int = 0, capture: bool = True) -> TrackingEnv:
+    env = TrackingEnv(EnvConfig(num_worlds=n, device=device, seed=seed, capture_graph=capture))
     gen = torch.Generator(device=env.device).manual_seed(seed)
     for _ in range(WARMUP_ENV_STEPS):
         env.step(torch.randn(n, env.num_actions, device=env.device, generator=gen))
@@ -101,13 +104,13 @@ def kernel_groups(env: TrackingEnv, mask: torch.Tensor) -> dict[str, Callable[[]
 
     def reset():
         # Pre-physics push, then TrackingEnv._reset_masked(record=True) without mujoco-warp's
-        # re-kinematics (timed apart), then the sampler's step.
+        # re-kinematics (timed apart), then the sampler's step (the env runs it after the step's graph).
         rz = env.randomizer
         rz.push(d.qpos, d.qvel, env.dt)
         env.sampler.record(wmask, wfailed, env.wp_clip_id, env.wp_motion_time)
         env.sampler.sample(wmask, env.wp_clip_id, env.wp_motion_time)
         torch.index_select(env.clip_durations, 0, env.clip_id, out=env.world_duration)
-        keep = ~mask
+        keep = torch.logical_not(mask, out=env._keep)
         env.episode_length_buf.mul_(keep)
         env.term_sums.mul_(keep.unsqueeze(1))
         env.actions.mul_(keep.unsqueeze(1))
@@ -200,6 +203,7 @@ def _kernel_step(env: TrackingEnv, groups: dict, actions: torch.Tensor) -> Calla
     def step():
         env.last_actions.copy_(env.actions)
         env.actions.copy_(actions)
+        advance_counter(env.step_counter)
         env.episode_length_buf += 1
         env.motion_time += env.dt
         for g in GROUPS:
@@ -277,28 +281,43 @@ def bench_task(worlds: list[int], steps: int = 100, device: str | None = None) -
     return rows
 
 
+def _env_ms(env: TrackingEnv, steps: int) -> float:
+    pool = [torch.randn(env.num_envs, env.num_actions, device=env.device) for _ in range(8)]
+    count = iter(range(1 << 62))
+    return _time_ms(lambda: env.step(pool[next(count) % len(pool)]), steps, env.wp_device)
+
+
 def _env_row(n: int, steps: int, device: str | None) -> dict:
     env = _make_env(n, device)
-    pool = [torch.randn(n, env.num_actions, device=env.device) for _ in range(8)]
-    count = iter(range(1 << 62))
-    env_ms = _time_ms(lambda: env.step(pool[next(count) % len(pool)]), steps, env.wp_device)
+    env_ms = _env_ms(env, steps)
     phys_ms = _time_ms(env.sim.step, steps, env.wp_device)
+    graph = env.use_graph
+    del env
+    eager_ms = _env_ms(_make_env(n, device, capture=False), steps)
     return dict(
-        worlds=n, env_ms=env_ms, physics_ms=phys_ms, env_sps=1e3 * n / env_ms, physics_sps=1e3 * n / phys_ms,
+        worlds=n, env_ms=env_ms, eager_env_ms=eager_ms, physics_ms=phys_ms, env_sps=1e3 * n / env_ms,
+        eager_env_sps=1e3 * n / eager_ms, physics_sps=1e3 * n / phys_ms,
         overhead_pct=100.0 * (env_ms - phys_ms) / phys_ms,
+        eager_overhead_pct=100.0 * (eager_ms - phys_ms) / phys_ms, graph=graph,
     )  # fmt: skip
 
 
 def bench_env(worlds: list[int], steps: int = 200, device: str | None = None) -> list[dict]:
-    """TrackingEnv.step throughput with random actions beside BatchedSim.step alone (same process)."""
+    """TrackingEnv.step throughput with random actions beside BatchedSim.step alone (same process),
+    whole-step CUDA graph (EnvConfig.capture_graph) and eager."""
     rows = [_env_row(n, steps, device) for n in worlds]
     dev = wp.get_device(device or None)
-    print(f"\nTrackingEnv.step vs BatchedSim.step on {dev} ({_card(dev)}), {steps} steps, random actions")
+    mode = "one CUDA graph per env step" if rows[0]["graph"] else "eager (no env graph on this device)"
+    print(
+        f"\nTrackingEnv.step vs BatchedSim.step on {dev} ({_card(dev)}), {steps} steps, random actions; "
+        f"TrackingEnv: {mode}, eager: capture_graph=False"
+    )
     head = ["worlds", "TrackingEnv env-steps/s", "BatchedSim env-steps/s", "env ms/step", "physics ms/step"]
-    head.append("tracking overhead")
+    head += ["tracking overhead", "eager env ms/step", "eager overhead", "graph speed-up"]
     body = [
         [f"{r['worlds']}", f"{r['env_sps']:,.0f}", f"{r['physics_sps']:,.0f}", f"{r['env_ms']:.3f}",
-         f"{r['physics_ms']:.3f}", f"{r['overhead_pct']:.1f} %"]
+         f"{r['physics_ms']:.3f}", f"{r['overhead_pct']:.1f} %", f"{r['eager_env_ms']:.3f}",
+         f"{r['eager_overhead_pct']:.1f} %", f"{r['eager_env_ms'] / r['env_ms']:.2f}×"]
         for r in rows
     ]  # fmt: skip
     print(_table(head, body))

@@ -25,6 +25,7 @@ import warp as wp
 
 from fast_warp import robot
 from fast_warp.kernels.quat import quat_conj, quat_mul, quat_rotate_inv, quat_to_matrix, yaw_quat
+from fast_warp.kernels.randomization import make_counter
 
 
 class ObsTerm(NamedTuple):
@@ -276,7 +277,7 @@ def actor_obs_kernel(
     noise_scale: wp.array(dtype=float),
     noise_on: int,
     seed: int,
-    step: int,
+    step: wp.array(dtype=wp.int32),
     out: wp.array2d(dtype=float),
 ):
     """One world per thread: ACTOR_LAYOUT row, plus U[−a, a] noise per column when noise_on."""
@@ -287,7 +288,7 @@ def actor_obs_kernel(
         ref_com, ref_cop, keypoints, anchor, out,
     )  # fmt: skip
     if noise_on != 0:
-        state = wp.rand_init(wp.randi(wp.rand_init(seed, step)), i)  # distinct stream per (step, world)
+        state = wp.rand_init(wp.randi(wp.rand_init(seed, step[0])), i)  # a stream per (step, world)
         for c in range(d):
             a = noise_scale[c]
             if a > 0.0:
@@ -385,13 +386,20 @@ class ObservationWriter:
         if out.shape != (self.num_worlds, dim):
             raise ValueError(f"out must have shape ({self.num_worlds}, {dim}), got {out.shape}")
 
-    def write_actor(self, out: wp.array, step: int, noise: bool = True) -> None:
-        """Actor rows; ``step`` (env step counter) selects the noise draw, ``noise=False`` for eval."""
+    def write_actor(self, out: wp.array, step: wp.array | int, noise: bool = True) -> None:
+        """Actor rows; ``step`` (env step counter) selects the noise draw, ``noise=False`` for eval.
+
+        ``step``: a (1,) int32 device array (``randomization.make_counter``; the env's step counter,
+        read on the device, so the launch can be graph-captured) or a Python int (eager use only:
+        copied into a fresh array, masked to 31 bits).
+        """
         self._check(out, self.actor_dim)
+        if not isinstance(step, wp.array):
+            step = make_counter(out.device, step)
         wp.launch(
             actor_obs_kernel,
             dim=self.num_worlds,
-            inputs=[*self._common(), self.noise_scale, int(noise), self.seed, int(step) & 0x7FFFFFFF],
+            inputs=[*self._common(), self.noise_scale, int(noise), self.seed, step],
             outputs=[out],
             device=out.device,
         )

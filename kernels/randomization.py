@@ -27,7 +27,10 @@ extrinsic-XYZ Euler convention, velocities in world), joints = reference + U noi
 joint range; joint velocities from the reference.
 
 Random streams: ``rand_init(randi(rand_init(seed + salt·1000003, counter)), world)``, with a
-per-call counter, so draws are reproducible, differ per call and per world, and per kernel.
+per-call counter, so draws are reproducible, differ per call and per world, and per kernel. The
+counter lives on the device (``DomainRandomizer.calls``, a (1,) int32 array): every launcher first
+runs ``advance_counter`` (one thread, counter + 1 mod 2³¹) and its kernel reads ``counter[0]``, so
+the launch arguments never change and a captured CUDA graph draws fresh numbers at every replay.
 """
 
 from __future__ import annotations
@@ -71,6 +74,30 @@ def restitution_to_damping_ratio(e: np.ndarray | float) -> np.ndarray:
     e = np.asarray(e, dtype=np.float64)
     ln = np.log(np.where(e > 0, e, 1.0))
     return np.where(e > 0, -ln / np.sqrt(math.pi**2 + ln**2), 1.0)
+
+
+# ------------------------------------------------------------------------------------ device counters
+COUNTER_MAX = wp.constant(0x7FFFFFFF)  # counters run 1, 2, …, 2³¹ − 1, 0, 1, … (ints masked to 31 bits)
+
+
+@wp.kernel
+def advance_counter_kernel(counter: wp.array(dtype=wp.int32)):
+    """One thread: counter[0] ← (counter[0] + 1) mod 2³¹."""
+    c = counter[0]
+    if c >= COUNTER_MAX:
+        counter[0] = 0
+    else:
+        counter[0] = c + 1
+
+
+def make_counter(device: str | wp.context.Device | None = None, value: int = 0) -> wp.array:
+    """A (1,) int32 device counter for random streams (``value`` masked to 31 bits)."""
+    return wp.array([int(value) & COUNTER_MAX], dtype=wp.int32, device=device)
+
+
+def advance_counter(counter: wp.array) -> None:
+    """counter[0] += 1 (mod 2³¹) on the device: no host state, so it can be graph-captured."""
+    wp.launch(advance_counter_kernel, dim=1, inputs=[counter], device=counter.device)
 
 
 # ------------------------------------------------------------------------------------ device helpers
@@ -121,7 +148,7 @@ def _rand3(seed: int, lo: wp.vec3, hi: wp.vec3) -> wp.vec3:
 def contact_kernel(
     mask: wp.array(dtype=wp.bool),
     seed: int,
-    counter: int,
+    counter: wp.array(dtype=wp.int32),
     foot_geoms: wp.array(dtype=int),
     mu_s: wp.vec2,
     mu_d: wp.vec2,
@@ -134,7 +161,7 @@ def contact_kernel(
     w = wp.tid()
     if not mask[w]:
         return
-    st = world_rng(seed, 1, counter, w)
+    st = world_rng(seed, 1, counter[0], w)
     a = wp.randf(st, mu_s[0], mu_s[1])
     b = wp.randf(st, mu_d[0], mu_d[1])
     e = wp.randf(st, restitution[0], restitution[1])
@@ -155,7 +182,7 @@ def contact_kernel(
 def com_offset_kernel(
     mask: wp.array(dtype=wp.bool),
     seed: int,
-    counter: int,
+    counter: wp.array(dtype=wp.int32),
     body: int,
     nominal: wp.vec3,
     lo: wp.vec3,
@@ -166,7 +193,7 @@ def com_offset_kernel(
     w = wp.tid()
     if not mask[w]:
         return
-    st = world_rng(seed, 2, counter, w)
+    st = world_rng(seed, 2, counter[0], w)
     body_ipos[w, body] = nominal + _rand3(wp.randi(st), lo, hi)
 
 
@@ -174,7 +201,7 @@ def com_offset_kernel(
 def joint_offset_kernel(
     mask: wp.array(dtype=wp.bool),
     seed: int,
-    counter: int,
+    counter: wp.array(dtype=wp.int32),
     nominal: wp.array(dtype=float),
     lo: float,
     hi: float,
@@ -184,7 +211,7 @@ def joint_offset_kernel(
     w = wp.tid()
     if not mask[w]:
         return
-    st = world_rng(seed, 3, counter, w)
+    st = world_rng(seed, 3, counter[0], w)
     for j in range(nominal.shape[0]):
         default_joint_pos[w, j] = nominal[j] + wp.randf(st, lo, hi)
 
@@ -193,7 +220,7 @@ def joint_offset_kernel(
 def arm_push_kernel(
     mask: wp.array(dtype=wp.bool),
     seed: int,
-    counter: int,
+    counter: wp.array(dtype=wp.int32),
     interval: wp.vec2,
     timer: wp.array(dtype=float),
 ):
@@ -201,14 +228,14 @@ def arm_push_kernel(
     w = wp.tid()
     if not mask[w]:
         return
-    st = world_rng(seed, 4, counter, w)
+    st = world_rng(seed, 4, counter[0], w)
     timer[w] = wp.randf(st, interval[0], interval[1])
 
 
 @wp.kernel
 def push_kernel(
     seed: int,
-    counter: int,
+    counter: wp.array(dtype=wp.int32),
     dt: float,
     interval: wp.vec2,
     lin_lo: wp.vec3,
@@ -227,7 +254,7 @@ def push_kernel(
     if t > 0.0:
         timer[w] = t
         return
-    st = world_rng(seed, 5, counter, w)
+    st = world_rng(seed, 5, counter[0], w)
     dv = _rand3(wp.randi(st), lin_lo, lin_hi)
     dw = _rand3(wp.randi(st), ang_lo, ang_hi)
     timer[w] = t + wp.randf(st, interval[0], interval[1])
@@ -243,7 +270,7 @@ def push_kernel(
 def reset_state_kernel(
     mask: wp.array(dtype=wp.bool),
     seed: int,
-    counter: int,
+    counter: wp.array(dtype=wp.int32),
     pos_lo: wp.vec3,
     pos_hi: wp.vec3,
     rpy_lo: wp.vec3,
@@ -268,7 +295,7 @@ def reset_state_kernel(
     w = wp.tid()
     if not mask[w]:
         return
-    st = world_rng(seed, 6, counter, w)
+    st = world_rng(seed, 6, counter[0], w)
     dp = _rand3(wp.randi(st), pos_lo, pos_hi)
     rpy = _rand3(wp.randi(st), rpy_lo, rpy_hi)
     dv = _rand3(wp.randi(st), lin_lo, lin_hi)
@@ -329,11 +356,12 @@ class DomainRandomizer:
         self.joint_range = wp.array(np.asarray(joint_range, np.float32), dtype=wp.vec2, device=d)
         self.push_timer = wp.zeros(self.num_worlds, dtype=float, device=d)
         self.pushed = wp.zeros(self.num_worlds, dtype=wp.int32, device=d)  # 1 where pushed this step
-        self._calls = 0
+        self.calls = make_counter(d)  # device launch counter of the random streams (module docstring)
 
-    def _next(self) -> int:
-        self._calls += 1
-        return self._calls & 0x7FFFFFFF
+    def _next(self) -> wp.array:
+        """Advance the device counter (one launch) and return it for the kernel that follows."""
+        advance_counter(self.calls)
+        return self.calls
 
     def _launch(self, kernel, inputs: list, outputs: list) -> None:
         wp.launch(kernel, dim=self.num_worlds, inputs=inputs, outputs=outputs, device=self.device)

@@ -16,6 +16,10 @@ and get explored. Distributions:
 
 Resets draw m, then s within m, by inverse CDF (binary search) and a start time uniform in s.
 With ``enabled=False`` both distributions stay uniform (ablation); counts are still kept.
+
+Graph capture: ``record`` and ``sample`` have fixed launch arguments (the draw counter is a device
+array, ``draws``, advanced by a one-thread kernel before each sample), so they can live inside a
+captured CUDA graph; ``step``/``update`` keep a host-side cadence and run eagerly between replays.
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import warp as wp
+
+from fast_warp.kernels.randomization import advance_counter, make_counter
 
 
 @dataclass
@@ -196,7 +202,7 @@ def update_motions_kernel(
 def sample_kernel(
     mask: wp.array(dtype=wp.bool),
     seed: int,
-    counter: int,
+    counter: wp.array(dtype=wp.int32),
     mot_cdf: wp.array(dtype=float),
     seg_cdf: wp.array(dtype=float),
     seg_offset: wp.array(dtype=int),
@@ -211,7 +217,7 @@ def sample_kernel(
     i = wp.tid()
     if not mask[i]:
         return
-    state = wp.rand_init(wp.randi(wp.rand_init(seed, counter)), i)
+    state = wp.rand_init(wp.randi(wp.rand_init(seed, counter[0])), i)
     m = _search(mot_cdf, 0, mot_cdf.shape[0], wp.randf(state))
     lo = seg_offset[m]
     s = _search(seg_cdf, lo, seg_offset[m + 1], wp.randf(state))
@@ -257,8 +263,8 @@ class AdaptiveSampler:
         self.world_start_seg = zeros(N, int)
         self.clip_id = zeros(N, int)  # default outputs of sample()
         self.start_time = zeros(N)
-        self._steps = 0
-        self._draws = 0
+        self._steps = 0  # host cadence of update() (step() runs outside any captured graph)
+        self.draws = make_counter(d)  # device draw counter: sample() advances it, its kernel reads it
         # Called with the sampler at the start of every update(), before the window counts are folded in
         # (multi-GPU: fast_warp.distributed.SamplerSync sums them over ranks). None: local counts only.
         self.pre_update: Callable[[AdaptiveSampler], None] | None = None
@@ -314,8 +320,8 @@ class AdaptiveSampler:
         ``time_out`` (N,) float32 s (default: ``self.clip_id``/``self.start_time``); others untouched."""
         clip_out = self.clip_id if clip_out is None else clip_out
         time_out = self.start_time if time_out is None else time_out
-        self._draws += 1
-        ins = [mask, int(self.cfg.seed), self._draws & 0x7FFFFFFF, self.mot_cdf, self.seg_cdf,
+        advance_counter(self.draws)
+        ins = [mask, int(self.cfg.seed), self.draws, self.mot_cdf, self.seg_cdf,
                self.seg_offset, self.seg_start, self.seg_len]  # fmt: skip
         outs = [self.world_clip, self.world_start_seg, clip_out, time_out]
         wp.launch(sample_kernel, dim=self.num_worlds, inputs=ins, outputs=outs, device=self.device)

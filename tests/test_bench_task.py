@@ -29,5 +29,8 @@ def test_bench_env_runs(capsys):
     assert (
         "| worlds | TrackingEnv env-steps/s | BatchedSim env-steps/s |" in out and "tracking overhead" in out
     )
+    assert "| eager env ms/step | eager overhead | graph speed-up |" in out
+    assert "eager (no env graph on this device)" in out  # CPU: capture_graph is ignored
     (r,) = bench_env([4], steps=2, device="cpu")
     assert r["env_sps"] > 0 and r["physics_sps"] > 0 and r["overhead_pct"] > -100.0
+    assert r["eager_env_sps"] > 0 and r["graph"] is False

@@ -24,6 +24,9 @@ class EnvConfig:
     randomize: bool = True  # domain randomisation and pushes (False: evaluation physics)
     obs_noise: bool = True  # actor observation noise (False: evaluation)
     termination_protocol: str = "train"  # "train" | "base_comparison" | "com_ablation" (kernels.terminations)
+    # CUDA: capture the whole env step (physics, task kernels, resets, observations) as one CUDA graph
+    # after a warm-up step (TrackingEnv._step_device). Ignored on the CPU, which always runs eagerly.
+    capture_graph: bool = False  # CUDA: capture the whole step as one graph (experimental: not yet run on a GPU)
     sim: SimConfig = field(default_factory=SimConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)

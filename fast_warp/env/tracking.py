@@ -1,18 +1,28 @@
 """The FAST motion-tracking environment: N G1 worlds on MuJoCo-Warp as an rsl-rl ``VecEnv``.
 
-One ``step(actions)`` = PD targets q* = q̂ + α·a → 4 physics substeps (one CUDA graph) → task
-kernels (reference advance, body velocities, CoM, contacts/CoP, terminations, rewards with the
-CoM-aware weight) → automatic reset of finished worlds (adaptive sampler, reference-state
-initialisation with noise, per-world randomisation, pushes re-armed) → observations written
-straight into the policy's buffers. Every array lives on the device; torch tensors alias Warp
-memory (``wp.from_torch``/``wp.to_torch``); nothing in the step syncs with the host or loops
-over worlds in Python. Task kernels are launched eagerly after the physics graph: their
-random streams use per-launch counters, and they cost a few percent of the physics step
-(BENCHMARKS.md).
+One ``step(actions)`` = PD targets q* = q̂ + α·a → 4 physics substeps → task kernels (reference
+advance, body velocities, CoM, contacts/CoP, terminations, rewards with the CoM-aware weight) →
+automatic reset of finished worlds (adaptive sampler, reference-state initialisation with noise,
+per-world randomisation, pushes re-armed) → observations written straight into the policy's
+buffers. Every array lives on the device; torch tensors alias Warp memory
+(``wp.from_torch``/``wp.to_torch``); nothing in the step syncs with the host or loops over worlds
+in Python.
+
+The step is split in two (issue 5): ``_step_device`` is everything that touches only persistent
+device buffers, with launch arguments that never change (random streams read device counters,
+torch ops write in place or into preallocated ``out=`` buffers); on CUDA with
+``EnvConfig.capture_graph`` it runs eagerly once (warm-up: the first step), is captured as ONE
+CUDA graph (physics included: ``BatchedSim.step(graph=False)``, no nested graph) and replayed with
+``wp.capture_launch`` from then on. The thin host part around it copies the incoming actions into
+the persistent buffer, runs the sampler's ``update()`` cadence (every K steps, eagerly between
+replays, with its ``pre_update`` hook), builds ``extras``/log from persistent buffers and copies
+the observations out. On the CPU the same ``_step_device`` runs eagerly.
 """
 
 from __future__ import annotations
 
+import inspect
+import warnings
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,7 +46,7 @@ from fast_warp.kernels.observations import (
     layout_dim,
     layout_to_json,
 )
-from fast_warp.kernels.randomization import DomainRandomizer
+from fast_warp.kernels.randomization import DomainRandomizer, advance_counter, make_counter
 from fast_warp.kernels.reference import ReferenceState, lookup_reference
 from fast_warp.kernels.rewards import REWARD_TERMS, RewardComputer
 from fast_warp.kernels.sampler import AdaptiveSampler
@@ -68,6 +78,11 @@ def resolve_motions(spec: str) -> list[Path]:
     return files
 
 
+def _torch_allocations(device: torch.device) -> int:
+    """Blocks torch's CUDA caching allocator has handed out so far (a counter; no sync)."""
+    return int(torch.cuda.memory_stats(device).get("allocation.all.allocated", 0))
+
+
 class TrackingEnv(VecEnv):
     """Batched G1 motion tracking (FAST). See the module docstring for the step."""
 
@@ -88,11 +103,13 @@ class TrackingEnv(VecEnv):
         self.num_actions = robot.NUM_JOINTS
         self.dt = sim.dt
         self.max_episode_length = int(round(cfg.episode_length_s / self.dt))
-        self.step_count = 0
+        self.step_count = 0  # host mirror of step_counter (the device counter the step reads)
 
         dev, f32 = self.device, torch.float32
         zeros = lambda *shape, dtype=f32: torch.zeros(*shape, dtype=dtype, device=dev)  # noqa: E731
         self.actions, self.last_actions = zeros(n, 29), zeros(n, 29)
+        self.action_in = zeros(n, 29)  # step(actions) copies here first: the graph reads fixed buffers
+        self._scaled_actions = zeros(n, 29)  # α·a, the ctrl computation's preallocated temporary
         self.default_joint_pos = torch.as_tensor(robot.DEFAULT_JOINT_POS, dtype=f32, device=dev).repeat(n, 1)
         self.action_scale = torch.as_tensor(robot.ACTION_SCALE, dtype=f32, device=dev)
         self.clip_id, self.motion_time = zeros(n, dtype=torch.int32), zeros(n)
@@ -100,16 +117,23 @@ class TrackingEnv(VecEnv):
         self.world_duration = zeros(n)  # duration of each world's clip, refreshed at reset
         self.episode_length_buf = zeros(n, dtype=torch.int32)
         self.reset_mask, self.failed = zeros(n, dtype=torch.bool), zeros(n, dtype=torch.bool)
+        self.dones, self._keep = zeros(n, dtype=torch.bool), zeros(n, dtype=torch.bool)
         self.obs_actor, self.obs_critic = (
             zeros(n, layout_dim(ACTOR_LAYOUT)),
             zeros(n, layout_dim(CRITIC_LAYOUT)),
         )
         self.term_sums = zeros(n, len(REWARD_TERMS))  # per-episode sums for Episode_Reward/*
+        self._done_term_sums = zeros(n, len(REWARD_TERMS))  # term_sums of the finished worlds, pre-reset
         self.nan_resets = zeros((), dtype=torch.long)
         self._succ, self._eps = zeros(()), zeros(())
 
         with wp.ScopedDevice(sim.device):
             self._build_kernels()
+        # One graph for the whole step on CUDA; a backend whose step() cannot skip its own graph
+        # (no ``graph`` argument) keeps the eager step, as the CPU does.
+        self._sim_graph_arg = "graph" in inspect.signature(sim.step).parameters
+        self.use_graph = bool(sim.device.is_cuda and cfg.capture_graph and self._sim_graph_arg)
+        self._graph = None
         if cfg.randomize:
             everyone = wp.from_torch(torch.ones(n, dtype=torch.bool, device=dev))
             self.randomizer.randomize_com(everyone, sim.model.body_ipos)  # startup: needs set_const
@@ -152,6 +176,11 @@ class TrackingEnv(VecEnv):
         self.wp_world_duration = w(self.world_duration)
         self.wp_reset_mask, self.wp_failed = w(self.reset_mask), w(self.failed)
         self.wp_obs_actor, self.wp_obs_critic = w(self.obs_actor), w(self.obs_critic)
+        self.step_counter = make_counter(sim.device)  # env steps, on the device: the actor-noise stream
+        t = wp.to_torch  # views of kernel outputs, made once (the step must not rebuild them)
+        term, rew = self.terminations, self.rewards
+        self._terminated, self._time_out, self._nonfinite = t(term.terminated), t(term.time_out), t(term.nan)
+        self._reward, self._terms, self._w_track = t(rew.reward), t(rew.terms), t(rew.w_track)
         d, r, c = sim.data, self.ref, self.contacts
         inputs = ObsInputs(
             qpos=d.qpos, qvel=d.qvel, xpos=d.xpos, xquat=d.xquat,
@@ -211,39 +240,81 @@ class TrackingEnv(VecEnv):
             raise ValueError(
                 f"actions must have shape {tuple(self.actions.shape)}, got {tuple(actions.shape)}"
             )
-        self.last_actions.copy_(self.actions)
-        self.actions.copy_(actions)
-        sim = self.sim
-        sim.ctrl.copy_(self.default_joint_pos + self.action_scale * self.actions)
+        self.action_in.copy_(actions)
         with wp.ScopedDevice(self.wp_device):
-            self.randomizer.push(sim.data.qpos, sim.data.qvel, self.dt)
-            sim.step()
+            self._run_step_device()
             self.step_count += 1
-            self.episode_length_buf += 1
-            self.motion_time += self.dt
-            self._measure()
-            t = self.terminations
-            t.compute(
-                sim.data.qpos, sim.data.qvel, sim.data.xpos, sim.data.xquat, self.ref, self.wp_episode_length,
-                self.max_episode_length, self.wp_motion_time, self.wp_world_duration, self.dt,
-            )  # fmt: skip
-            self.rewards.compute(
-                sim.data.qpos, sim.data.xpos, sim.data.xquat, self.body_lin_vel, self.body_ang_vel,
-                self.com, self.contacts.cop, self.contacts.foot_contact, self.contacts.undesired_count,
-                self.wp_actions, self.wp_last_actions, t.terminated, self.ref,
-            )  # fmt: skip
-            terminated, time_out = wp.to_torch(t.terminated), wp.to_torch(t.time_out)
-            rewards = wp.to_torch(self.rewards.reward).clone()
-            terms = wp.to_torch(self.rewards.terms)
-            self.term_sums += terms
-            dones = terminated | time_out
-            extras = self._log(terms, dones, terminated, time_out, wp.to_torch(t.nonfinite))
-            self.reset_mask.copy_(dones)
-            self.failed.copy_(terminated)
-            self._reset_masked(record=True)
-            self.sampler.step()
-            self._observe()
-        return self.get_observations(), rewards, dones, extras
+            self.sampler.step()  # host cadence: update() every K steps, between graph replays
+            extras = self._log()
+        return self.get_observations(), self._reward.clone(), self.dones.clone(), extras
+
+    def _run_step_device(self) -> None:
+        """``_step_device`` eagerly (CPU, or capture off), or as one CUDA graph: the first call is
+        the warm-up (a real, eager step: compiles kernels, lets mujoco-warp and torch settle), then
+        the capture (records, runs nothing); later calls replay it."""
+        if not self.use_graph:
+            self._step_device()
+        elif self._graph is not None:
+            wp.capture_launch(self._graph)
+        else:
+            self._step_device()
+            stream = self.wp_device.stream
+            allocs = _torch_allocations(self.device)
+            with torch.cuda.stream(wp.stream_to_torch(stream)):  # torch ops into the same capture
+                with wp.ScopedCapture(device=self.wp_device, stream=stream) as capture:
+                    self._step_device()
+            if _torch_allocations(self.device) != allocs:
+                # A torch op allocated inside the capture: its memory goes back to torch's cache
+                # while the graph keeps writing it. The capture ran nothing, so the state is the
+                # warm-up step's: drop the graph and stay eager.
+                warnings.warn(
+                    "TrackingEnv: torch allocated memory while capturing the env step; "
+                    "running the step eagerly (EnvConfig.capture_graph ignored)",
+                    RuntimeWarning,
+                    stacklevel=3,
+                )
+                self.use_graph = False
+                return
+            self._graph = capture.graph
+
+    def _step_device(self) -> None:
+        """One env step on persistent device buffers only (the captured part of ``step``).
+
+        Reads ``action_in``; leaves rewards/terms, ``dones``, terminations, the finished worlds'
+        episode sums (``_done_term_sums``) and the next observations in their buffers. Contract for
+        the capture: no host reads or syncs, no allocation (torch writes in place or ``out=``), no
+        Python state change, the same launch arguments at every call (tests/env: test_step_device_*).
+        """
+        sim, d, t = self.sim, self.sim.data, self.terminations
+        self.last_actions.copy_(self.actions)
+        self.actions.copy_(self.action_in)
+        torch.mul(self.action_scale, self.actions, out=self._scaled_actions)
+        torch.add(self.default_joint_pos, self._scaled_actions, out=sim.ctrl)
+        self.randomizer.push(d.qpos, d.qvel, self.dt)
+        if self._sim_graph_arg:
+            sim.step(graph=not self.use_graph)  # inside the env's graph: no nested capture
+        else:
+            sim.step()
+        advance_counter(self.step_counter)
+        self.episode_length_buf += 1
+        self.motion_time += self.dt
+        self._measure()
+        t.compute(
+            d.qpos, d.qvel, d.xpos, d.xquat, self.ref, self.wp_episode_length, self.max_episode_length,
+            self.wp_motion_time, self.wp_world_duration, self.dt,
+        )  # fmt: skip
+        self.rewards.compute(
+            d.qpos, d.xpos, d.xquat, self.body_lin_vel, self.body_ang_vel, self.com, self.contacts.cop,
+            self.contacts.foot_contact, self.contacts.undesired_count, self.wp_actions, self.wp_last_actions,
+            t.terminated, self.ref,
+        )  # fmt: skip
+        self.term_sums += self._terms
+        torch.bitwise_or(self._terminated, self._time_out, out=self.dones)
+        torch.mul(self.term_sums, self.dones.unsqueeze(1), out=self._done_term_sums)  # for the log
+        self.reset_mask.copy_(self.dones)
+        self.failed.copy_(self._terminated)
+        self._reset_masked(record=True)
+        self._observe()
 
     # --------------------------------------------------------------------------- internals
     def _measure(self) -> None:
@@ -265,7 +336,7 @@ class TrackingEnv(VecEnv):
         if sample:
             self.sampler.sample(mask, self.wp_clip_id, self.wp_motion_time)
         torch.index_select(self.clip_durations, 0, self.clip_id, out=self.world_duration)
-        keep = ~self.reset_mask
+        keep = torch.logical_not(self.reset_mask, out=self._keep)
         self.episode_length_buf.mul_(keep)
         self.term_sums.mul_(keep.unsqueeze(1))
         self.actions.mul_(keep.unsqueeze(1))
@@ -298,23 +369,27 @@ class TrackingEnv(VecEnv):
         )
 
     def _observe(self) -> None:
-        self.observer.write_actor(self.wp_obs_actor, self.step_count, noise=self.cfg.obs_noise)
+        self.observer.write_actor(self.wp_obs_actor, self.step_counter, noise=self.cfg.obs_noise)
         self.observer.write_critic(self.wp_obs_critic)
 
-    def _log(self, terms, dones, terminated, time_out, nan) -> dict:
-        """Per-term step means, episode sums of finished worlds, and a smoothed success rate."""
+    def _log(self) -> dict:
+        """Per-term step means, episode sums of finished worlds, and a smoothed success rate.
+
+        Host part of the step (eager, after ``_step_device``): reads the step's persistent buffers.
+        """
+        dones, terminated, time_out, terms = self.dones, self._terminated, self._time_out, self._terms
         n_done = dones.sum()
         denom = n_done.clamp(min=1).to(torch.float32)
         succ = (time_out & ~terminated).sum().to(torch.float32)
         self._succ.mul_(SUCCESS_DECAY).add_(succ)
         self._eps.mul_(SUCCESS_DECAY).add_(n_done.to(torch.float32))
-        self.nan_resets += nan.sum()
+        self.nan_resets += self._nonfinite.sum()
         log: dict[str, torch.Tensor] = {
             "Episode/success_rate": self._succ / self._eps.clamp(min=1e-6),
             "Episode/nan_resets": self.nan_resets.to(torch.float32),
-            "Reward/w_track": wp.to_torch(self.rewards.w_track).mean(),
+            "Reward/w_track": self._w_track.mean(),
         }
-        ep = (self.term_sums * dones.unsqueeze(1)).sum(0) / denom
+        ep = self._done_term_sums.sum(0) / denom
         step_mean = terms.mean(0)
         for i, name in enumerate(REWARD_TERMS):
             log[f"Reward/{name}"] = step_mean[i]

@@ -101,10 +101,15 @@ class BatchedSim:
         for _ in range(self.cfg.substeps):
             mjw.step(self.model, self.data)
 
-    def step(self) -> None:
-        """Advance one policy step (``substeps`` physics steps) with the current ``ctrl``."""
+    def step(self, graph: bool = True) -> None:
+        """Advance one policy step (``substeps`` physics steps) with the current ``ctrl``.
+
+        ``graph=False`` launches the substeps' kernels directly, never this sim's own CUDA graph:
+        for a caller that captures a larger graph around the call (``TrackingEnv`` captures the
+        whole env step; a nested capture is not allowed).
+        """
         with wp.ScopedDevice(self.device):
-            if not (self.device.is_cuda and self.cfg.use_graph):
+            if not (graph and self.device.is_cuda and self.cfg.use_graph):
                 self._substeps()
                 return
             if self._graph is None:

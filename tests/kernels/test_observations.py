@@ -19,6 +19,7 @@ from fast_warp.kernels.observations import (
     layout_slices,
     layout_to_json,
 )
+from fast_warp.kernels.randomization import advance_counter, make_counter
 
 DEV = "cpu"
 N = 9
@@ -182,13 +183,19 @@ def test_actor_noise_uniform_reproducible_and_per_step():
     writer = ObservationWriter(_to_warp(s), cfg, seed=11)
     d = layout_dim(ACTOR_LAYOUT)
     bufs = [wp.zeros((N, d), dtype=float, device=DEV) for _ in range(4)]
-    writer.write_actor(bufs[0], step=5, noise=False)
-    writer.write_actor(bufs[1], step=5)
-    writer.write_actor(bufs[2], step=5)
-    writer.write_actor(bufs[3], step=6)
+    step = make_counter(DEV, 5)  # the env's device step counter (graph-capturable launch)
+    writer.write_actor(bufs[0], step, noise=False)
+    writer.write_actor(bufs[1], step)
+    writer.write_actor(bufs[2], step=5)  # a Python int selects the same stream
+    advance_counter(step)
+    writer.write_actor(bufs[3], step)
+    extra = wp.zeros((N, d), dtype=float, device=DEV)
+    writer.write_actor(extra, step=6)
     clean, a, b, c = (x.numpy().astype(np.float64) for x in bufs)
     np.testing.assert_array_equal(a, b)  # same step, same draw
-    assert not np.allclose(a, c)  # next step, new draw
+    assert not np.allclose(a, c)  # next step (counter advanced on the device), new draw
+    np.testing.assert_array_equal(c, extra.numpy())
+    assert int(step.numpy()[0]) == 6
     scale = cfg.scale_vector()
     noise = a - clean
     for t, sl in layout_slices(ACTOR_LAYOUT).items():

@@ -9,8 +9,11 @@ import warp as wp
 
 from fast_warp import robot
 from fast_warp.kernels.randomization import (
+    COUNTER_MAX,
     DomainRandomizer,
     RandomizationConfig,
+    advance_counter,
+    make_counter,
     restitution_to_damping_ratio,
 )
 from fast_warp.sim.batched import RANDOMISED_MODEL_FIELDS
@@ -258,3 +261,32 @@ def test_reset_state_noise_ranges(mjm):
     inner = (ref["ref_joint_pos"] - 0.1 > lo_j) & (ref["ref_joint_pos"] + 0.1 < hi_j)
     _check_uniform((p[:, 7:] - ref["ref_joint_pos"])[inner], -0.1 - 1e-6, 0.1 + 1e-6, "joints")
     np.testing.assert_allclose(v[:, 6:], ref["ref_joint_vel"], atol=1e-6)
+
+
+def test_device_counter_drives_the_streams(mjm):
+    """Launch counters live on the device (graph capture): each launcher advances ``calls`` by one,
+    so repeated calls draw anew, and the same counter value reproduces the same draws."""
+    c = make_counter(DEV, COUNTER_MAX - 1)
+    got = []
+    for _ in range(3):
+        advance_counter(c)
+        got.append(int(c.numpy()[0]))
+    assert got == [COUNTER_MAX, 0, 1]  # 31-bit wrap, as the old Python counter masked
+    assert int(make_counter(DEV, -1).numpy()[0]) == COUNTER_MAX
+
+    n = 256
+    model = _model(mjm, n)
+    dr = _randomizer(mjm, n, RandomizationConfig(seed=3))
+    mask = _mask(np.ones(n))
+    draws = []
+    for _ in range(2):
+        dr.randomize_contacts(mask, model.geom_friction, model.geom_solref)
+        draws.append(model.geom_friction.numpy().copy())
+    assert int(dr.calls.numpy()[0]) == 2
+    assert not np.array_equal(draws[0], draws[1])  # the counter moved on: new draws
+    dr.calls.assign(np.array([0], np.int32))  # rewind: the first draw again
+    dr.randomize_contacts(mask, model.geom_friction, model.geom_solref)
+    np.testing.assert_array_equal(model.geom_friction.numpy(), draws[0])
+    dr.arm_pushes(mask)
+    dr.push(wp.zeros((n, 36), dtype=float, device=DEV), wp.zeros((n, 35), dtype=float, device=DEV), 0.02)
+    assert int(dr.calls.numpy()[0]) == 3  # arm + push; disabled pushes launch nothing random

@@ -171,3 +171,19 @@ def test_short_motions_sample_inside_their_duration():
     assert set(np.unique(clip)) == set(range(len(CLIP_LENGTH)))
     assert np.all(t[clip == 1] <= 0.5 + 1e-6) and t[clip == 1].max() > 0.4
     assert np.all(t[clip == 2] == 0.0)
+
+
+def test_draw_counter_on_device():
+    """sample() advances its device counter (graph-capturable launches): new draws each call, the
+    same counter value reproduces a draw."""
+    n = 1000
+    sampler = AdaptiveSampler(CLIP_LENGTH, FPS, n, SamplerConfig(seed=2), DEV)
+    mask = _bool(np.ones(n))
+    out = []
+    for _ in range(2):
+        sampler.sample(mask)
+        out.append(sampler.start_time.numpy().copy())
+    assert int(sampler.draws.numpy()[0]) == 2 and not np.array_equal(out[0], out[1])
+    sampler.draws.assign(np.array([0], np.int32))
+    sampler.sample(mask)
+    np.testing.assert_array_equal(sampler.start_time.numpy(), out[0])
