@@ -10,7 +10,8 @@ re-measure) against ``fast_warp.torch_twin.TorchTwin`` (the same computation in 
 relative to ``BatchedSim.step`` timed on the same state in the same process. mujoco-warp's
 re-kinematics of the reset path (``mjw.kinematics``/``com_pos``/``com_vel``, identical for both)
 is timed apart. ``env``: ``TrackingEnv.step`` with random actions beside ``BatchedSim.step`` alone,
-with the whole env step captured as one CUDA graph (``EnvConfig.capture_graph=True``; off by default until measured on a GPU) and
+with the whole env step captured as one CUDA graph (``EnvConfig.capture_graph=True``; off by
+default until measured on a GPU) and
 eager (``capture_graph=False``: physics graph only, task kernels launched one by one).
 Both print Markdown tables for BENCHMARKS.md.
 """
