@@ -88,7 +88,6 @@ def kernel_groups(env: TrackingEnv, mask: torch.Tensor) -> dict[str, Callable[[]
     """The task kernels of one TrackingEnv.step, by group (same launches and arguments as the env)."""
     sim, d, ref = env.sim, env.sim.data, env.ref
     failed = mask.clone()
-    wmask, wfailed = wp.from_torch(mask), wp.from_torch(failed)
     t, c, rw = env.terminations, env.contacts, env.rewards
 
     def terminations():
@@ -104,27 +103,12 @@ def kernel_groups(env: TrackingEnv, mask: torch.Tensor) -> dict[str, Callable[[]
         )  # fmt: skip
 
     def reset():
-        # Pre-physics push, then TrackingEnv._reset_masked(record=True) without mujoco-warp's
+        # Pre-physics push, then TrackingEnv's reset of the masked worlds without mujoco-warp's
         # re-kinematics (timed apart), then the sampler's step (the env runs it after the step's graph).
-        rz = env.randomizer
-        rz.push(d.qpos, d.qvel, env.dt)
-        env.sampler.record(wmask, wfailed, env.wp_clip_id, env.wp_motion_time)
-        env.sampler.sample(wmask, env.wp_clip_id, env.wp_motion_time)
-        torch.index_select(env.clip_durations, 0, env.clip_id, out=env.world_duration)
-        keep = torch.logical_not(mask, out=env._keep)
-        env.episode_length_buf.mul_(keep)
-        env.term_sums.mul_(keep.unsqueeze(1))
-        env.actions.mul_(keep.unsqueeze(1))
-        env.last_actions.mul_(keep.unsqueeze(1))
-        if env.cfg.randomize:
-            rz.randomize_contacts(wmask, sim.model.geom_friction, sim.model.geom_solref)
-            rz.randomize_default_joint_pos(wmask, env.wp_default_joint_pos)
-            rz.arm_pushes(wmask)
-        lookup_reference(env.motions, env.wp_clip_id, env.wp_motion_time, env.origin, d.xpos, d.xquat, ref)
-        rz.reset_state(
-            wmask, ref.body_pos_w, ref.body_quat_w, ref.body_lin_vel_w, ref.body_ang_vel_w, ref.joint_pos,
-            ref.joint_vel, d.qpos, d.qvel, noise=env.cfg.randomize,
-        )  # fmt: skip
+        env.randomizer.push(d.qpos, d.qvel, env.dt)
+        env.reset_mask.copy_(mask)
+        env.failed.copy_(failed)
+        env._reinit_worlds(record=True, sample=True)
         env._measure_kinematic()
         env.sampler.step()
 
@@ -205,7 +189,7 @@ def _kernel_step(env: TrackingEnv, groups: dict, actions: torch.Tensor) -> Calla
         env.last_actions.copy_(env.actions)
         env.actions.copy_(actions)
         advance_counter(env.step_counter)
-        env.episode_length_buf += 1
+        env._episode_length += 1
         env.motion_time += env.dt
         for g in GROUPS:
             groups[g]()

@@ -34,6 +34,8 @@ import warp as wp
 
 from fast_warp.kernels.randomization import advance_counter, make_counter
 
+SAMPLER_SALT = 7919  # offsets the sampler's random stream from the observation-noise stream
+
 
 @dataclass
 class SamplerConfig:
@@ -217,7 +219,8 @@ def sample_kernel(
     i = wp.tid()
     if not mask[i]:
         return
-    state = wp.rand_init(wp.randi(wp.rand_init(seed, counter[0])), i)
+    # Salted: the actor-noise stream uses rand_init(seed, step) and must not replay these draws.
+    state = wp.rand_init(wp.randi(wp.rand_init(seed + SAMPLER_SALT, counter[0])), i)
     m = _search(mot_cdf, 0, mot_cdf.shape[0], wp.randf(state))
     lo = seg_offset[m]
     s = _search(seg_cdf, lo, seg_offset[m + 1], wp.randf(state))
@@ -225,6 +228,25 @@ def sample_kernel(
     time_out[i] = seg_start[s] + wp.randf(state) * seg_len[s]
     world_clip[i] = m
     world_start_seg[i] = s - lo
+
+
+@wp.kernel
+def assign_kernel(
+    mask: wp.array(dtype=wp.bool),
+    clip_id: wp.array(dtype=int),
+    time: wp.array(dtype=float),
+    seg_offset: wp.array(dtype=int),
+    segment_s: float,
+    world_clip: wp.array(dtype=int),
+    world_start_seg: wp.array(dtype=int),
+):
+    """Record externally chosen episode starts (clip, time) so later failures count from there."""
+    i = wp.tid()
+    if not mask[i]:
+        return
+    m = clip_id[i]
+    world_clip[i] = m
+    world_start_seg[i] = _segment_of(seg_offset, segment_s, m, time[i])
 
 
 class AdaptiveSampler:
@@ -325,6 +347,14 @@ class AdaptiveSampler:
                self.seg_offset, self.seg_start, self.seg_len]  # fmt: skip
         outs = [self.world_clip, self.world_start_seg, clip_out, time_out]
         wp.launch(sample_kernel, dim=self.num_worlds, inputs=ins, outputs=outs, device=self.device)
+
+    def assign(self, mask: wp.array, clip_id: wp.array, motion_time: wp.array) -> None:
+        """Episodes of masked worlds start at the given (clip, time) instead of a draw (evaluation)."""
+        wp.launch(
+            assign_kernel, dim=self.num_worlds,
+            inputs=[mask, clip_id, motion_time, self.seg_offset, float(self.cfg.segment_s)],
+            outputs=[self.world_clip, self.world_start_seg], device=self.device,
+        )  # fmt: skip
 
     # ------------------------------------------------------------------------------- logging
     def stats(self, top_k: int = 5) -> dict[str, float | torch.Tensor]:

@@ -365,7 +365,10 @@ class FastRunner(OnPolicyRunner):
                 **(load_cfg or {"actor": True, "critic": True, "iteration": True}),
                 "optimizer": False,
             }
+            # No Adam moments in a slim checkpoint: a fresh optimizer at the saved learning rate.
             self.alg.learning_rate = data["optimizer_state_dict"]["param_groups"][0]["lr"]
+            for group in self.alg.optimizer.param_groups:
+                group["lr"] = self.alg.learning_rate
         if self.alg.load(data, load_cfg, strict):
             self.current_learning_iteration = data["iter"] + 1
         ckpt.restore_rng(data)

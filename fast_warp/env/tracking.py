@@ -115,9 +115,9 @@ class TrackingEnv(VecEnv):
         self.clip_id, self.motion_time = zeros(n, dtype=torch.int32), zeros(n)
         self.clip_durations = torch.as_tensor(self.motions.durations, dtype=f32, device=dev)
         self.world_duration = zeros(n)  # duration of each world's clip, refreshed at reset
-        self.episode_length_buf = zeros(n, dtype=torch.int32)
+        self._episode_length = zeros(n, dtype=torch.int32)  # see the episode_length_buf property
         self.reset_mask, self.failed = zeros(n, dtype=torch.bool), zeros(n, dtype=torch.bool)
-        self.dones, self._keep = zeros(n, dtype=torch.bool), zeros(n, dtype=torch.bool)
+        self.dones = zeros(n, dtype=torch.bool)
         self.obs_actor, self.obs_critic = (
             zeros(n, layout_dim(ACTOR_LAYOUT)),
             zeros(n, layout_dim(CRITIC_LAYOUT)),
@@ -126,6 +126,8 @@ class TrackingEnv(VecEnv):
         self._done_term_sums = zeros(n, len(REWARD_TERMS))  # term_sums of the finished worlds, pre-reset
         self.nan_resets = zeros((), dtype=torch.long)
         self._succ, self._eps = zeros(()), zeros(())
+        self._ep_term_acc, self._ep_count = zeros(len(REWARD_TERMS)), zeros(())  # smoothed Episode_Reward/*
+        self._reset_rows = self.reset_mask.unsqueeze(1)  # (N, 1) view for row-wise masked fills
 
         with wp.ScopedDevice(sim.device):
             self._build_kernels()
@@ -143,10 +145,16 @@ class TrackingEnv(VecEnv):
     # ------------------------------------------------------------------------------- setup
     def _build_kernels(self) -> None:
         cfg, sim, n = self.cfg, self.sim, self.num_envs
+        if cfg.randomize and sim.model.geom_friction.shape[0] != n:
+            raise ValueError(
+                "randomize=True needs per-world model fields (SimConfig.per_world_model=True): "
+                f"geom_friction has {sim.model.geom_friction.shape[0]} row(s) for {n} worlds"
+            )
         self.body_lin_vel = wp.zeros((n, sim.mjm.nbody), dtype=wp.vec3)
         self.body_ang_vel = wp.zeros((n, sim.mjm.nbody), dtype=wp.vec3)
         self.com = wp.zeros(n, dtype=wp.vec3)
-        self.contacts = ContactSensor(sim.mjm, n, sim.device)
+        # The reward's "undesired self-contacts" count robot-robot contacts only (paper, BeyondMimic).
+        self.contacts = ContactSensor(sim.mjm, n, sim.device, self_only=True)
         self.ref = ReferenceState.zeros(n, sim.device)
         self.origin = wp.zeros(n, dtype=wp.vec3)
         rewards_cfg = replace(cfg.rewards, com_aware=cfg.com_aware, dt=self.dt)
@@ -172,7 +180,7 @@ class TrackingEnv(VecEnv):
         self.wp_actions, self.wp_last_actions = w(self.actions), w(self.last_actions)
         self.wp_default_joint_pos = w(self.default_joint_pos)
         self.wp_clip_id, self.wp_motion_time = w(self.clip_id), w(self.motion_time)
-        self.wp_episode_length = w(self.episode_length_buf)
+        self.wp_episode_length = w(self._episode_length)
         self.wp_world_duration = w(self.world_duration)
         self.wp_reset_mask, self.wp_failed = w(self.reset_mask), w(self.failed)
         self.wp_obs_actor, self.wp_obs_critic = w(self.obs_actor), w(self.obs_critic)
@@ -181,6 +189,11 @@ class TrackingEnv(VecEnv):
         term, rew = self.terminations, self.rewards
         self._terminated, self._time_out, self._nonfinite = t(term.terminated), t(term.time_out), t(term.nan)
         self._reward, self._terms, self._w_track = t(rew.reward), t(rew.terms), t(rew.w_track)
+        self._termination_term = self._terms[:, REWARD_TERMS.index("termination")]
+        scale = self.dt if rewards_cfg.scale_by_dt else 1.0
+        self._nonfinite_reward = float(rewards_cfg.w_termination * scale)  # all a diverged world earns
+        c = self.contacts
+        self._contact_outputs = [t(a) for a in (c.foot_force, c.foot_contact, c.foot_slip, c.cop)]
         d, r, c = sim.data, self.ref, self.contacts
         inputs = ObsInputs(
             qpos=d.qpos, qvel=d.qvel, xpos=d.xpos, xquat=d.xquat,
@@ -191,6 +204,16 @@ class TrackingEnv(VecEnv):
             ref_com=r.com_w, ref_cop=r.cop_w, ref_contact=r.contact,
         )  # fmt: skip
         self.observer = ObservationWriter(inputs, cfg.noise, seed=cfg.seed)
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        """Steps into the current episode (N,) int32; the kernels read this very buffer."""
+        return self._episode_length
+
+    @episode_length_buf.setter
+    def episode_length_buf(self, value: torch.Tensor) -> None:
+        # rsl-rl assigns a new tensor (init_at_random_ep_len): copy it in, keep the buffer.
+        self._episode_length.copy_(value)
 
     @property
     def obs_layouts(self) -> dict[str, str]:
@@ -231,6 +254,7 @@ class TrackingEnv(VecEnv):
         self.reset_mask.fill_(True)
         self.failed.fill_(False)
         with wp.ScopedDevice(self.wp_device):
+            self.sampler.assign(self.wp_reset_mask, self.wp_clip_id, self.wp_motion_time)
             self._reset_masked(record=False, sample=False)
             self._observe()
         return self.get_observations()
@@ -296,7 +320,7 @@ class TrackingEnv(VecEnv):
         else:
             sim.step()
         advance_counter(self.step_counter)
-        self.episode_length_buf += 1
+        self._episode_length += 1
         self.motion_time += self.dt
         self._measure()
         t.compute(
@@ -308,6 +332,11 @@ class TrackingEnv(VecEnv):
             self.contacts.foot_contact, self.contacts.undesired_count, self.wp_actions, self.wp_last_actions,
             t.terminated, self.ref,
         )  # fmt: skip
+        # A diverged (non-finite) world is reset this step; its reward and terms carry no meaning and
+        # would poison GAE and the logs: only the termination penalty is kept.
+        self._reward.masked_fill_(self._nonfinite, self._nonfinite_reward)
+        self._terms.masked_fill_(self._nonfinite.unsqueeze(1), 0.0)
+        self._termination_term.masked_fill_(self._nonfinite, self._nonfinite_reward)
         self.term_sums += self._terms
         torch.bitwise_or(self._terminated, self._time_out, out=self.dones)
         torch.mul(self.term_sums, self.dones.unsqueeze(1), out=self._done_term_sums)  # for the log
@@ -323,24 +352,36 @@ class TrackingEnv(VecEnv):
         compute_body_velocities(d.xpos, d.subtree_com, d.cvel, self.body_lin_vel, self.body_ang_vel)
         compute_com(sim.model.body_mass, d.xipos, self.com)
         self.contacts.compute(d, self.com, self.body_lin_vel)
+        for out in self._contact_outputs:  # a diverged world's contacts are NaN until its reset
+            torch.nan_to_num_(out, nan=0.0, posinf=0.0, neginf=0.0)
         lookup_reference(
             self.motions, self.wp_clip_id, self.wp_motion_time, self.origin, d.xpos, d.xquat, self.ref
         )
 
     def _reset_masked(self, record: bool, sample: bool = True) -> None:
-        """Re-initialise the worlds of ``reset_mask`` from the adaptive sampler (no host sync);
-        ``sample=False`` keeps the (clip, time) already in ``clip_id``/``motion_time``."""
+        """Re-initialise the worlds of ``reset_mask`` (no host sync), then refresh the kinematics the
+        observations read; ``sample=False`` keeps the (clip, time) in ``clip_id``/``motion_time``."""
+        self._reinit_worlds(record, sample)
+        # Kinematics only (no collision or solve): poses and velocities of the new states for the
+        # observations; contact-derived critic inputs of reset worlds refresh at the next step.
+        sim = self.sim
+        mjw.kinematics(sim.model, sim.data)
+        mjw.com_pos(sim.model, sim.data)
+        mjw.com_vel(sim.model, sim.data)
+        self._measure_kinematic()
+
+    def _reinit_worlds(self, record: bool, sample: bool) -> None:
+        """The reset of the masked worlds itself: sampler, buffers, randomisation, reference state."""
         mask, sim, d = self.wp_reset_mask, self.sim, self.sim.data
         if record:
             self.sampler.record(mask, self.wp_failed, self.wp_clip_id, self.wp_motion_time)
         if sample:
             self.sampler.sample(mask, self.wp_clip_id, self.wp_motion_time)
         torch.index_select(self.clip_durations, 0, self.clip_id, out=self.world_duration)
-        keep = torch.logical_not(self.reset_mask, out=self._keep)
-        self.episode_length_buf.mul_(keep)
-        self.term_sums.mul_(keep.unsqueeze(1))
-        self.actions.mul_(keep.unsqueeze(1))
-        self.last_actions.mul_(keep.unsqueeze(1))
+        # masked_fill, not a multiply by the keep mask: NaN·0 would stay NaN
+        self._episode_length.masked_fill_(self.reset_mask, 0)
+        for buf in (self.term_sums, self.actions, self.last_actions):
+            buf.masked_fill_(self._reset_rows, 0.0)
         if self.cfg.randomize:
             self.randomizer.randomize_contacts(mask, sim.model.geom_friction, sim.model.geom_solref)
             self.randomizer.randomize_default_joint_pos(mask, self.wp_default_joint_pos)
@@ -353,12 +394,6 @@ class TrackingEnv(VecEnv):
             mask, r.body_pos_w, r.body_quat_w, r.body_lin_vel_w, r.body_ang_vel_w, r.joint_pos, r.joint_vel,
             d.qpos, d.qvel, noise=self.cfg.randomize,
         )  # fmt: skip
-        # Kinematics only (no collision or solve): poses and velocities of the new states for the
-        # observations; contact-derived critic inputs of reset worlds refresh at the next step.
-        mjw.kinematics(sim.model, d)
-        mjw.com_pos(sim.model, d)
-        mjw.com_vel(sim.model, d)
-        self._measure_kinematic()
 
     def _measure_kinematic(self) -> None:
         d = self.sim.data
@@ -379,7 +414,6 @@ class TrackingEnv(VecEnv):
         """
         dones, terminated, time_out, terms = self.dones, self._terminated, self._time_out, self._terms
         n_done = dones.sum()
-        denom = n_done.clamp(min=1).to(torch.float32)
         succ = (time_out & ~terminated).sum().to(torch.float32)
         self._succ.mul_(SUCCESS_DECAY).add_(succ)
         self._eps.mul_(SUCCESS_DECAY).add_(n_done.to(torch.float32))
@@ -389,7 +423,10 @@ class TrackingEnv(VecEnv):
             "Episode/nan_resets": self.nan_resets.to(torch.float32),
             "Reward/w_track": self._w_track.mean(),
         }
-        ep = self._done_term_sums.sum(0) / denom
+        # Smoothed like the success rate: steps where no episode ended must not log zeros.
+        self._ep_term_acc.mul_(SUCCESS_DECAY).add_(self._done_term_sums.sum(0))
+        self._ep_count.mul_(SUCCESS_DECAY).add_(n_done.to(torch.float32))
+        ep = self._ep_term_acc / self._ep_count.clamp(min=1e-6)
         step_mean = terms.mean(0)
         for i, name in enumerate(REWARD_TERMS):
             log[f"Reward/{name}"] = step_mean[i]

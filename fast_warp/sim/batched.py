@@ -113,10 +113,13 @@ class BatchedSim:
                 self._substeps()
                 return
             if self._graph is None:
-                self._substeps()  # warm-up: compiles kernels and lets mujoco-warp allocate
+                # The first call runs the step eagerly (compiles kernels, lets mujoco-warp allocate),
+                # then records the graph; recording executes nothing, so this call is one step.
+                self._substeps()
                 with wp.ScopedCapture() as capture:
                     self._substeps()
                 self._graph = capture.graph
+                return
             wp.capture_launch(self._graph)
 
     def forward(self) -> None:

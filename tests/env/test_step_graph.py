@@ -19,6 +19,7 @@ import warp as wp
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from fast_warp.env import EnvConfig, TrackingEnv
+from fast_warp.env.tracking import SUCCESS_DECAY
 from fast_warp.kernels.rewards import REWARD_TERMS
 
 from .test_tracking_env import NUM_WORLDS, motion_dir  # noqa: F401  (module fixture)
@@ -217,10 +218,14 @@ def test_log_matches_direct_reductions(motion_dir):  # noqa: F811
     env = _make(motion_dir, randomize=False, obs_noise=False)
     gen = torch.Generator().manual_seed(4)
     seen_done = False
+    acc, count = torch.zeros(len(REWARD_TERMS)), torch.zeros(())
     for _ in range(40):
         before = env.term_sums.clone()
         _, _, dones, extras = env.step(2.0 * torch.randn(NUM_WORLDS, env.num_actions, generator=gen))
-        ep = ((before + env._terms) * dones.unsqueeze(1)).sum(0) / dones.sum().clamp(min=1)
+        # Episode_Reward/* is the decayed mean over recent finished episodes (never a 0 for "none")
+        acc = acc * SUCCESS_DECAY + ((before + env._terms) * dones.unsqueeze(1)).sum(0)
+        count = count * SUCCESS_DECAY + dones.sum()
+        ep = acc / count.clamp(min=1e-6)
         got = torch.stack([extras["log"][f"Episode_Reward/{n}"] for n in REWARD_TERMS])
         torch.testing.assert_close(got, ep, atol=1e-6, rtol=1e-5)
         torch.testing.assert_close(

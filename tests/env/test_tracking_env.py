@@ -124,13 +124,20 @@ def test_diverging_world_is_reset_alone(motion_dir):
         for _ in range(3):
             env.step(torch.zeros(NUM_WORLDS, 29))
     a.sim.qvel[2, 10] = float("nan")  # world 2 of env a diverges
-    obs_a, _, dones_a, ex_a = a.step(torch.zeros(NUM_WORLDS, 29))
+    obs_a, rew_a, dones_a, ex_a = a.step(torch.zeros(NUM_WORLDS, 29))
     obs_b, _, dones_b, _ = b.step(torch.zeros(NUM_WORLDS, 29))
     assert bool(dones_a[2]) and int(ex_a["log"]["Episode/nan_resets"]) == 1
     assert torch.isfinite(a.sim.qpos).all() and torch.isfinite(obs_a["policy"]).all()
+    assert torch.isfinite(obs_a["critic"]).all(), "critic inputs (contacts, CoP) of the diverged world"
+    assert torch.isfinite(rew_a).all() and float(rew_a[2]) < 0.0  # only the termination penalty
+    assert torch.isfinite(a.term_sums).all()
+    assert all(torch.isfinite(v).all() for v in ex_a["log"].values())
     others = torch.arange(NUM_WORLDS) != 2
     torch.testing.assert_close(a.sim.qpos[others], b.sim.qpos[others], atol=0, rtol=0)
     torch.testing.assert_close(obs_a["policy"][others], obs_b["policy"][others], atol=0, rtol=0)
+    for _ in range(3):  # and it stays finite afterwards (no NaN·0 left in the episode sums)
+        obs_a, rew_a, _, ex_a = a.step(torch.zeros(NUM_WORLDS, 29))
+    assert torch.isfinite(a.term_sums).all() and torch.isfinite(obs_a["critic"]).all()
 
 
 def test_bad_configurations(motion_dir, tmp_path):
@@ -157,3 +164,18 @@ def test_reset_to_clip_starts(env):
     assert (env.sim.qpos[:, :3] - ref_pelvis).norm(dim=1).max() < 0.2
     with pytest.raises(ValueError, match="clip_ids"):
         env.reset_to(torch.full((NUM_WORLDS,), 99))
+
+
+def test_episode_length_buf_assignment_reaches_the_kernels(motion_dir):
+    """rsl-rl's init_at_random_ep_len assigns a new tensor: the time-out must still see it."""
+    env = make_env(motion_dir, episode_length_s=0.2)  # 10 steps
+    env.episode_length_buf = torch.full((NUM_WORLDS,), 9, dtype=torch.int32)
+    _, _, dones, extras = env.step(torch.zeros(NUM_WORLDS, 29))
+    assert extras["time_outs"].all() and dones.all()
+
+
+def test_randomisation_needs_per_world_model_fields(motion_dir):
+    from fast_warp.sim.batched import SimConfig
+
+    with pytest.raises(ValueError, match="per_world_model"):
+        make_env(motion_dir, sim=SimConfig(per_world_model=False))

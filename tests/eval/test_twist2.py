@@ -62,19 +62,22 @@ def _yaw(q: np.ndarray) -> float:
 def test_walk_001_keeps_heading():
     """TWIST2 on its own clip keeps the reference heading for 4 s (a wrong yaw-rate sign fails at ~3 s).
 
-    Frames 0-1 of the converted clip interpolate a corrupt first recording frame (root turns 16 rad/s),
-    so the rollout starts at frame 2; starting at frame 0 warns.
+    The raw clip starts with a corrupt recording frame (root turns 16 rad/s); the converter trims it,
+    so the rollout starts cleanly at frame 0 (before the trim it warned and walked off at ~30°).
     """
+    import warnings
+
     from fast_warp.eval.cpu_rollout import run_external
     from fast_warp.motions.convert import convert_file
 
     motion = convert_file(WALK_001, max_seconds=4.5)
+    assert motion.preprocessing[0].startswith("trimmed 1 leading corrupt frame(s)")
     p = Twist2Policy()
-    with pytest.warns(UserWarning, match="corrupt first frame"):
-        run_external(p, motion, start=0, num_steps=1)
-    ep = run_external(p, motion, start=2, num_steps=200)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no corrupt-start warning any more
+        ep = run_external(p, motion, start=0, num_steps=200)
     assert ep.failed_at is None and ep.steps == 200
-    dyaw = np.angle(np.exp(1j * (_yaw(ep.qpos[-1, 3:7]) - _yaw(motion.body_quat_w[202, 0]))))
+    dyaw = np.angle(np.exp(1j * (_yaw(ep.qpos[-1, 3:7]) - _yaw(motion.body_quat_w[200, 0]))))
     assert abs(np.degrees(dyaw)) < 15.0
-    assert np.linalg.norm(ep.qpos[-1, :2] - motion.body_pos_w[202, 0, :2]) < 1.0
+    assert np.linalg.norm(ep.qpos[-1, :2] - motion.body_pos_w[200, 0, :2]) < 1.0
     assert ep.metrics["mpjpe"][0] < 0.08
