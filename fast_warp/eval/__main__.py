@@ -7,7 +7,7 @@
 Our policies (rsl-rl checkpoint or ONNX export) run batched in TrackingEnv (randomisation and
 observation noise off); ``twist2`` and ``unitree_mimic`` run the released controllers on CPU MuJoCo
 with their own gains and observations. Writes results.md/json, per_motion.csv (and the rollout npz
-and USD with --export-usd) under --out.
+and USD/video with --export-usd/--video) under --out.
 """
 
 from __future__ import annotations
@@ -40,6 +40,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--out", default="logs/eval")
     p.add_argument("--name", default=None, help="method label in the table (default: the policy's name)")
     p.add_argument("--export-usd", default=None, help="write the rollout as USD here (fast_warp.export.usd)")
+    p.add_argument("--video", default=None, help="render world 0 of the rollout to this .gif/.mp4")
     p.add_argument("--device", default=None)
     p.add_argument("--backend", default="mujoco_warp", choices=BACKENDS, help="physics backend")
     return p.parse_args(argv)
@@ -61,7 +62,7 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
         None,
         env,
         args.segment_s,
-        record=args.export_usd is not None,
+        record=bool(args.export_usd or args.video),
         make_policy=lambda e: load_policy(args.policy, e.get_observations(), e.num_actions, e.device),
     )
     name = args.name or Path(args.policy).stem
@@ -105,7 +106,7 @@ def run_external_policy(args) -> tuple[MotionSetResult, object]:
         args.protocol,
     )
     rollout = None
-    if args.export_usd:
+    if args.export_usd or args.video:
         from fast_warp.export.rollout import Rollout
 
         t = max(e.qpos.shape[0] for e in episodes)
@@ -135,13 +136,20 @@ def main(argv: list[str] | None = None) -> MotionSetResult:
     print(write_report([summary], out, metrics=("mpjpe", "mpkpe", "vel", "slip", "mpd")))
     if rollout is not None:
         rollout.save(out / "rollout.npz")
+        print(f"rollout written to {out / 'rollout.npz'} (python -m fast_warp.export usd|video)")
+    if rollout is not None and args.export_usd:
         try:
             from fast_warp.export.usd import export_usd
         except ImportError as e:
-            print(f"USD export unavailable ({e}); rollout written to {out / 'rollout.npz'}")
+            print(f"USD export unavailable ({e})")
         else:
             export_usd(rollout, args.export_usd)
             print(f"USD written to {args.export_usd}")
+    if rollout is not None and args.video:
+        from fast_warp.export.video import render_video
+
+        render_video(rollout, args.video)
+        print(f"video written to {args.video}")
     print(f"report written to {out}")
     return summary
 
