@@ -15,6 +15,14 @@ import numpy as np
 
 from fast_warp import robot
 from fast_warp.motions.format import Motion, MotionFormatError
+from fast_warp.npquat import (
+    quat_conj,
+    quat_mul,
+    quat_normalize,
+    quat_sign_continuous,
+    quat_slerp,
+    quat_to_rotvec,
+)
 from fast_warp.sim.scene import FOOT_GEOM_RE, build_model, geom_ids
 
 TARGET_FPS = 50.0
@@ -33,63 +41,6 @@ class ContactConfig:
     height_threshold: float = 0.05  # m, lowest foot point below this: foot may be in contact
     speed_threshold: float = 0.8  # m/s, and horizontal foot-centre speed below this
     cop_height_band: float = 0.02  # m, foot points within this height of the ground carry CoP weight
-
-
-# ---------------------------------------------------------------------------- wxyz quaternions
-def quat_normalize(q: np.ndarray) -> np.ndarray:
-    return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def quat_conj(q: np.ndarray) -> np.ndarray:
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
-
-
-def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack(
-        [
-            aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw,
-        ],
-        axis=-1,
-    )
-
-
-def quat_to_rotvec(q: np.ndarray) -> np.ndarray:
-    """SO(3) log of a unit quaternion as a rotation vector (angle·axis, angle in [0, π])."""
-    q = np.where(q[..., :1] < 0.0, -q, q)
-    w, v = q[..., 0], q[..., 1:]
-    n = np.linalg.norm(v, axis=-1)
-    small = n < 1e-9
-    scale = np.where(small, 2.0 / np.maximum(w, 1e-12), 2.0 * np.arctan2(n, w) / np.where(small, 1.0, n))
-    return v * scale[..., None]
-
-
-def quat_sign_continuous(q: np.ndarray) -> np.ndarray:
-    """Flip signs along axis 0 so that consecutive quaternions have a non-negative dot product."""
-    q = q.copy()
-    for t in range(1, q.shape[0]):
-        flip = np.sum(q[t] * q[t - 1], axis=-1) < 0.0
-        q[t] = np.where(flip[..., None], -q[t], q[t])
-    return q
-
-
-def quat_slerp(a: np.ndarray, b: np.ndarray, alpha: np.ndarray) -> np.ndarray:
-    """Shortest-path slerp between unit quaternions a and b (broadcast over leading axes)."""
-    alpha = np.asarray(alpha, dtype=np.float64)[..., None]
-    dot = np.sum(a * b, axis=-1, keepdims=True)
-    b = np.where(dot < 0.0, -b, b)
-    dot = np.clip(np.abs(dot), -1.0, 1.0)
-    theta = np.arccos(dot)
-    sin = np.sin(theta)
-    linear = sin < 1e-6
-    safe = np.where(linear, 1.0, sin)
-    wa = np.where(linear, 1.0 - alpha, np.sin((1.0 - alpha) * theta) / safe)
-    wb = np.where(linear, alpha, np.sin(alpha * theta) / safe)
-    return quat_normalize(wa * a + wb * b)
 
 
 def angular_velocity_world(quat: np.ndarray, dt: float) -> np.ndarray:

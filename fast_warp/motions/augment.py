@@ -13,8 +13,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from fast_warp import robot
-from fast_warp.motions.annotate import annotate, forward_kinematics, quat_sign_continuous, quat_slerp
+from fast_warp.motions.annotate import annotate, forward_kinematics
 from fast_warp.motions.format import Motion
+from fast_warp.npquat import quat_sign_continuous, quat_slerp
 from fast_warp.sim.scene import build_model
 
 _J = robot.JOINT_NAMES.index

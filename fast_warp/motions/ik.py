@@ -18,43 +18,13 @@ import mujoco
 import numpy as np
 
 from fast_warp import robot
-from fast_warp.motions.annotate import quat_conj, quat_mul, quat_to_rotvec
+from fast_warp.npquat import quat_conj, quat_mul, quat_to_rotvec
 from fast_warp.sim.scene import build_model
 
 LEG_JOINTS = 12  # left then right: hip pitch, roll, yaw, knee, ankle pitch, ankle roll
 FOOT_BODY_IDS = tuple(robot.body_index(b) + 1 for b in robot.FEET_BODIES)  # MuJoCo ids
 # Optimised velocity DoFs: pelvis x, y (free joint) and the leg joints.
 _DOFS = np.r_[0, 1, 6 : 6 + LEG_JOINTS]
-
-
-# ---- wxyz quaternion helpers not in annotate (NumPy, broadcasting over leading axes) ----
-def quat_from_rpy(roll, pitch, yaw) -> np.ndarray:
-    """Intrinsic z-y-x (yaw, then pitch, then roll) rotation as wxyz."""
-    roll, pitch, yaw = np.broadcast_arrays(*(np.asarray(v, dtype=np.float64) for v in (roll, pitch, yaw)))
-    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
-    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
-    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
-    return np.stack(
-        [
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ],
-        axis=-1,
-    )
-
-
-def quat_from_rotvec(v: np.ndarray) -> np.ndarray:
-    angle = np.linalg.norm(v, axis=-1, keepdims=True)
-    half = angle / 2
-    scale = np.where(angle > 1e-12, np.sin(half) / np.maximum(angle, 1e-12), 0.5)
-    return np.concatenate([np.cos(half), v * scale], axis=-1)
-
-
-def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    qv = np.concatenate([np.zeros_like(v[..., :1]), v], axis=-1)
-    return quat_mul(quat_mul(q, qv), quat_conj(q))[..., 1:]
 
 
 # ---- the solver ----

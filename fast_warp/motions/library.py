@@ -9,8 +9,9 @@ from types import SimpleNamespace
 import numpy as np
 import warp as wp
 
-from fast_warp.motions.annotate import TARGET_FPS, quat_slerp
+from fast_warp.motions.annotate import TARGET_FPS
 from fast_warp.motions.format import ARRAY_FIELDS, Motion, MotionFormatError, load_motion
+from fast_warp.npquat import quat_slerp
 
 # Warp dtype per field; 3-/4-vectors become wp.vec3 / wp.quat (wp.quat holds wxyz here!).
 _WARP_DTYPE = {

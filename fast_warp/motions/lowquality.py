@@ -15,9 +15,16 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fast_warp.motions.annotate import forward_kinematics, quat_normalize, quat_sign_continuous, quat_slerp
+from fast_warp.motions.annotate import forward_kinematics
 from fast_warp.motions.augment import Kinematics, joint_limits
-from fast_warp.motions.ik import quat_from_rotvec, quat_mul, quat_rotate
+from fast_warp.npquat import (
+    quat_from_rotvec,
+    quat_mul,
+    quat_normalize,
+    quat_rotate,
+    quat_sign_continuous,
+    quat_slerp,
+)
 
 
 @dataclass

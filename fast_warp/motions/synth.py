@@ -24,7 +24,8 @@ import numpy as np
 from fast_warp import robot
 from fast_warp.motions.augment import Kinematics, adjust_height, joint_limits, lowest_foot_height
 from fast_warp.motions.format import Motion
-from fast_warp.motions.ik import LEG_JOINTS, IKTargets, WholeBodyIK, quat_from_rpy, quat_rotate
+from fast_warp.motions.ik import LEG_JOINTS, IKTargets, WholeBodyIK
+from fast_warp.npquat import quat_from_rpy, quat_rotate
 
 FPS = 50.0
 SOURCE = "fast_warp.motions.synth v1 (procedural)"

@@ -19,15 +19,8 @@ import mujoco
 import numpy as np
 
 from fast_warp import robot
-from fast_warp.motions.annotate import (
-    ContactConfig,
-    centre_of_pressure,
-    contact_masks,
-    quat_conj,
-    quat_mul,
-    quat_slerp,
-    quat_to_rotvec,
-)
+from fast_warp.motions.annotate import ContactConfig, centre_of_pressure, contact_masks
+from fast_warp.npquat import quat_conj, quat_mul, quat_slerp, quat_to_rotvec
 from fast_warp.sim.scene import FOOT_GEOM_RE, build_model, geom_ids
 from fast_warp.teleop.schema import Frame
 from fast_warp.teleop.states import State, StateConfig

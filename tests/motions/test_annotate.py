@@ -3,14 +3,9 @@ import numpy as np
 import pytest
 
 from fast_warp import robot
-from fast_warp.motions.annotate import (
-    ContactConfig,
-    annotate,
-    forward_kinematics,
-    quat_mul,
-    quat_to_rotvec,
-)
+from fast_warp.motions.annotate import ContactConfig, annotate, forward_kinematics
 from fast_warp.motions.format import MotionFormatError
+from fast_warp.npquat import quat_mul, quat_to_rotvec
 from fast_warp.sim.scene import build_model
 
 from .conftest import walking_clip

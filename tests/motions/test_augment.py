@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from fast_warp import robot
-from fast_warp.motions.annotate import forward_kinematics, quat_conj, quat_mul
+from fast_warp.motions.annotate import forward_kinematics
 from fast_warp.motions.augment import (
     KNEE_CHAINS,
     AugmentConfig,
@@ -19,6 +19,7 @@ from fast_warp.motions.augment import (
 )
 from fast_warp.motions.format import load_motion
 from fast_warp.motions.synth import bundled_motion_dir
+from fast_warp.npquat import quat_conj, quat_mul
 
 
 @pytest.fixture(scope="module")

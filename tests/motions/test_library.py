@@ -6,9 +6,10 @@ import pytest
 import warp as wp
 
 from fast_warp import robot
-from fast_warp.motions.annotate import annotate, quat_mul, quat_to_rotvec
+from fast_warp.motions.annotate import annotate
 from fast_warp.motions.format import ARRAY_FIELDS, MotionFormatError
 from fast_warp.motions.library import MotionLibrary
+from fast_warp.npquat import quat_mul, quat_to_rotvec
 
 from .conftest import walking_clip
 
