@@ -62,13 +62,23 @@ class BatchedSim:
         with wp.ScopedDevice(self.device):
             if self.device.is_cuda:
                 wp.set_mempool_enabled(self.device, True)
-            self.model = mjw.put_model(self.mjm, batch_sizes=batch)
-            # 10 Newton / 20 line-search iterations is the tracking task's budget by design
-            # (BeyondMimic/mjlab): hitting it is expected, not an overflow worth a print per step.
-            self.model.opt.warn_overflow &= ~(
-                int(mjw.OverflowType.ITERATIONS) | int(mjw.OverflowType.LS_ITERATIONS)
-            )
-            self.data = mjw.make_data(self.mjm, nworld=cfg.num_worlds, nconmax=cfg.nconmax, njmax=cfg.njmax)
+            try:
+                self.model = mjw.put_model(self.mjm, batch_sizes=batch)
+                # 10 Newton / 20 line-search iterations is the tracking task's budget by design
+                # (BeyondMimic/mjlab): hitting it is expected, not an overflow worth a print per step.
+                self.model.opt.warn_overflow &= ~(
+                    int(mjw.OverflowType.ITERATIONS) | int(mjw.OverflowType.LS_ITERATIONS)
+                )
+                self.data = mjw.make_data(
+                    self.mjm, nworld=cfg.num_worlds, nconmax=cfg.nconmax, njmax=cfg.njmax
+                )
+            except (RuntimeError, MemoryError) as e:
+                if "alloc" not in str(e).lower() and not isinstance(e, MemoryError):
+                    raise
+                raise MemoryError(
+                    f"{cfg.num_worlds} worlds (nconmax {cfg.nconmax}, njmax {cfg.njmax} per world) do not "
+                    f"fit in the memory of {self.device}: lower --env.num_worlds ({e})"
+                ) from e
         self._bind_views()
         self._graph = None
         self.reset_to_default()

@@ -95,3 +95,15 @@ def test_rejects_zero_worlds():
 
 def test_device_choice():
     assert wp.get_device("cpu").is_cpu
+
+
+def test_out_of_memory_names_the_world_count(monkeypatch):
+    """An allocation failure inside mujoco-warp becomes an error that says what to change."""
+    import mujoco_warp as mjw
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("Failed to allocate 123456789 bytes on device 'cpu'")
+
+    monkeypatch.setattr(mjw, "make_data", fail)
+    with pytest.raises(MemoryError, match="7 worlds .* lower --env.num_worlds"):
+        BatchedSim(SimConfig(num_worlds=7, device="cpu"))
