@@ -3,7 +3,7 @@
 #
 #   examples/gpu_pipeline.sh bench   # physics / env / task-kernel / Newton throughput tables
 #   examples/gpu_pipeline.sh train   # pretrain the gpu preset on the bundled stable motions
-#   examples/gpu_pipeline.sh adapt   # FAST and the unregularised residual on the low-quality set, eval, USD
+#   examples/gpu_pipeline.sh adapt   # all seven adaptation variants on the low-quality set, eval, video
 #   examples/gpu_pipeline.sh all     # the three in a row (a machine without a per-call limit)
 #
 # Results go to $OUT (default ./gpu_results): at most 8 small files, so they come back from the
@@ -12,7 +12,7 @@ set -euo pipefail
 OUT=${OUT:-gpu_results}
 RUNS=${RUNS:-$HOME/fast_warp_runs}
 TRAIN_MIN=${TRAIN_MIN:-6}          # pretraining wall-clock budget (minutes)
-ADAPT_ITERS=${ADAPT_ITERS:-120}    # PPO iterations per adaptation variant
+ADAPT_ITERS=${ADAPT_ITERS:-50}     # PPO iterations per adaptation variant (all seven variants)
 mkdir -p "$OUT" "$RUNS"
 export PYTHONUNBUFFERED=1 GIT_PYTHON_REFRESH=quiet
 
@@ -40,22 +40,15 @@ train() {
 }
 
 adapt() {
-  base=$(cat "$RUNS/base_checkpoint")
-  for v in fast residual; do
-    python -m fast_warp.adapt --preset gpu --base "$base" --variant "$v" --budget "$ADAPT_ITERS" \
-      --out "$RUNS/adapt_$v" 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee -a "$OUT/adapt.log"
-  done
-  cat "$RUNS"/adapt_*/comparison.md > "$OUT/adapt.md"
-  for name in base fast residual; do
-    p=$base; [ "$name" = base ] || p="$RUNS/adapt_$name/$name/adapted.pt"
-    for m in lowq stable; do
-      python -m fast_warp.eval --policy "$p" --name "$name" --motions "bundled:$m" --protocol train \
-        --out "$RUNS/eval/${name}_$m" 2>&1 | tail -n 3 >> "$OUT/eval.log"
-    done
-  done
-  cat "$RUNS"/eval/*/results.md > "$OUT/eval.md"
-  python -m fast_warp.eval --policy "$RUNS/adapt_fast/fast/adapted.pt" --motions bundled:lowq --protocol train \
-    --out "$RUNS/eval_usd" --export-usd "$OUT/fast_lowq.usd" > /dev/null 2>&1 || echo "usd export failed" >> "$OUT/eval.log"
+  # base: this machine's pretraining run if there is one, else the bundled base policy
+  base=$(cat "$RUNS/base_checkpoint" 2>/dev/null || echo fast_warp/data/checkpoints/base.pt)
+  python -m fast_warp.adapt --preset gpu --base "$base" --variant all --budget "$ADAPT_ITERS" \
+    --out "$RUNS/adapt_all" 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/adapt.log"
+  cp "$RUNS/adapt_all/comparison.md" "$OUT/adapt.md"
+  cp "$RUNS/adapt_all/results.json" "$OUT/adapt.json"
+  python -m fast_warp.eval --policy "$RUNS/adapt_all/fast/adapted.pt" --name fast --motions bundled:lowq \
+    --protocol train --out "$RUNS/eval_fast" --video "$OUT/fast_lowq.mp4" > "$OUT/eval.log" 2>&1 \
+    || echo "eval/video failed" >> "$OUT/eval.log"
 }
 
 case "${1:-all}" in
