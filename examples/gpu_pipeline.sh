@@ -46,8 +46,9 @@ adapt() {
     --out "$RUNS/adapt_all" 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/adapt.log"
   cp "$RUNS/adapt_all/comparison.md" "$OUT/adapt.md"
   cp "$RUNS/adapt_all/results.json" "$OUT/adapt.json"
+  cp "$RUNS/adapt_all/radar.png" "$RUNS/adapt_all/curves_success.png" "$OUT/" 2>/dev/null || true
   python -m fast_warp.eval --policy "$RUNS/adapt_all/fast/adapted.pt" --name fast --motions bundled:lowq \
-    --protocol train --out "$RUNS/eval_fast" --video "$OUT/fast_lowq.mp4" > "$OUT/eval.log" 2>&1 \
+    --protocol train --out "$RUNS/eval_fast" --video "$OUT/fast_lowq.gif" > "$OUT/eval.log" 2>&1 \
     || echo "eval/video failed" >> "$OUT/eval.log"
 }
 

@@ -31,7 +31,7 @@ from fast_warp.eval.metrics import MotionSetResult, summarize
 from fast_warp.eval.motion_sets import load_motion_set, motion_set_label, npz_motion_spec
 from fast_warp.eval.policies import TorchPolicy
 from fast_warp.eval.protocols import PROTOCOLS
-from fast_warp.eval.report import markdown_table, write_per_motion_csv
+from fast_warp.eval.report import markdown_table, plot_curves, plot_radar, write_per_motion_csv
 from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
 from fast_warp.motions.format import ARRAY_FIELDS
 from fast_warp.training.checkpoint import load_checkpoint
@@ -238,6 +238,12 @@ def run(args: AdaptRun) -> list[dict]:
     (out / "results.json").write_text(text + "\n")
     (out / "comparison.md").write_text(table + "\n")
     write_per_motion_csv([r[split] for r in rows for split in ("target", "source")], out / "per_motion.csv")
+    if len(rows) > 2:  # several variants: the paper's adaptation-vs-retention radar and the curves
+        plot_radar({r["variant"]: r["target"] for r in rows}, {r["variant"]: r["source"] for r in rows},
+                   out / "radar.png")  # fmt: skip
+        runs = {r["variant"]: out / r["variant"] for r in rows[1:] if (out / r["variant"]).is_dir()}
+        if runs:
+            plot_curves(runs, "Episode/success_rate", out / "curves_success.png", "success rate (smoothed)")
     print(table)
     return rows
 
