@@ -17,5 +17,13 @@ if importlib.util.find_spec("fast_warp.kernels") is None and (_ROOT / "kernels" 
 # Offscreen rendering (videos): MuJoCo reads MUJOCO_GL when it first makes a GL context, and some
 # backends only work if chosen before mujoco is imported. EGL where an NVIDIA driver is present,
 # else OSMesa (apt-get install libosmesa6). An explicit MUJOCO_GL always wins.
-if "MUJOCO_GL" not in os.environ and "mujoco" not in sys.modules:
-    os.environ["MUJOCO_GL"] = "egl" if Path("/proc/driver/nvidia/version").exists() else "osmesa"
+def _offscreen_gl() -> str | None:
+    if Path("/proc/driver/nvidia/version").exists():
+        return "egl"
+    import ctypes.util
+
+    return "osmesa" if ctypes.util.find_library("OSMesa") else None
+
+
+if "MUJOCO_GL" not in os.environ and "mujoco" not in sys.modules and (_gl := _offscreen_gl()):
+    os.environ["MUJOCO_GL"] = _gl
