@@ -8,7 +8,9 @@ what a deployment needs: lists as comma-separated numbers/names, the observation
 from __future__ import annotations
 
 import json
+import logging
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +52,13 @@ def export_policy_onnx(
     module = actor.as_onnx(verbose=False).to("cpu").eval()
     dummy = torch.zeros(2, actor.obs_dim)  # batch 2 so the exporter cannot specialise on 1
     batch = torch.export.Dim("batch", min=1)
-    with torch.no_grad():
+    # The dynamo exporter logs one line per absent optional package (torchvision ops) and warns
+    # about a pytree deprecation inside torch itself: neither concerns this graph.
+    registry_log = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registry_log.level
+    registry_log.setLevel(logging.ERROR)
+    with torch.no_grad(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)
         program = torch.onnx.export(
             module,
             (dummy,),
@@ -62,11 +70,14 @@ def export_policy_onnx(
             dynamic_shapes=({0: batch},),
             external_data=False,
         )
+    registry_log.setLevel(level)
     model = program.model_proto
     for k, v in onnx_metadata(actor.obs_dim, obs_layout, extra_metadata).items():
         model.metadata_props.add(key=k, value=v)
     onnx.checker.check_model(model)
-    onnx.save(model, path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    onnx.save(model, tmp)
+    os.replace(tmp, path)  # never a half-written policy file
     return path
 
 
