@@ -25,7 +25,7 @@ import mujoco
 import numpy as np
 
 from fast_warp import robot
-from fast_warp.eval.npquat import quat_conj, quat_mul, quat_to_matrix, quat_to_rotvec, roll_pitch, rotate_inv
+from fast_warp.npquat import quat_conj, quat_mul, quat_to_matrix, quat_to_rotvec, roll_pitch, rotate_inv
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 EXTERNAL_DIR = PROJECT_ROOT.parent / "shared" / "external"

@@ -9,8 +9,8 @@ import mujoco
 import numpy as np
 
 from fast_warp import robot
-from fast_warp.eval.npquat import quat_conj, quat_mul, quat_to_matrix
 from fast_warp.kernels.observations import ACTOR_LAYOUT, layout_dim
+from fast_warp.npquat import quat_conj, quat_mul, quat_to_matrix
 from fast_warp.teleop.reference import KEYPOINTS, RefSample, heading, rot_z
 
 ANCHOR = robot.body_index(robot.ANCHOR_BODY)

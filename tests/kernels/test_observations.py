@@ -21,6 +21,8 @@ from fast_warp.kernels.observations import (
 )
 from fast_warp.kernels.randomization import advance_counter, make_counter
 
+from .conftest import np_quat_to_matrix
+
 DEV = "cpu"
 N = 9
 
@@ -28,19 +30,6 @@ N = 9
 def _quats(rng, shape):
     q = rng.normal(size=shape + (4,))
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
-
-
-def _mat(q):
-    w, x, y, z = np.moveaxis(q, -1, 0)
-    r = np.stack(
-        [
-            1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-        ],
-        axis=-1,
-    )  # fmt: skip
-    return r.reshape(q.shape[:-1] + (3, 3))
 
 
 def _inv_rot(r, v):
@@ -104,8 +93,8 @@ def _to_warp(s):
 
 def _keypoint_diff(s, bodies):
     idx = robot.body_indices(bodies)
-    ref_h = _heading(_mat(s["ref_body_quat"][:, 0]))[:, None]
-    rob_h = _heading(_mat(s["xquat"][:, 1]))[:, None]
+    ref_h = _heading(np_quat_to_matrix(s["ref_body_quat"][:, 0]))[:, None]
+    rob_h = _heading(np_quat_to_matrix(s["xquat"][:, 1]))[:, None]
     ref = _inv_rot(ref_h, s["ref_body_pos"][:, idx] - s["ref_body_pos"][:, :1])
     rob = _inv_rot(rob_h, s["xpos"][:, idx + 1] - s["xpos"][:, 1:2])
     return (ref - rob).reshape(N, -1)
@@ -113,18 +102,18 @@ def _keypoint_diff(s, bodies):
 
 def _reference(s):
     """Expected term values (float64), by name."""
-    r_root = _mat(s["xquat"][:, 1])
+    r_root = np_quat_to_matrix(s["xquat"][:, 1])
     a = robot.body_index(robot.ANCHOR_BODY)
-    r_anchor = _mat(s["xquat"][:, a + 1])
-    r_ref = _mat(s["ref_body_quat"][:, 0])
+    r_anchor = np_quat_to_matrix(s["xquat"][:, a + 1])
+    r_ref = np_quat_to_matrix(s["ref_body_quat"][:, 0])
     h_ref, h_root = _heading(r_ref), _heading(r_root)
     tb = robot.body_indices(robot.TRACKED_BODIES)
-    r_bodies = _mat(s["xquat"][:, tb + 1])
+    r_bodies = np_quat_to_matrix(s["xquat"][:, tb + 1])
     e = {
         "base_lin_vel": _inv_rot(r_root, s["body_lin_vel"][:, 1]),
         "base_ang_vel": _inv_rot(r_root, s["body_ang_vel"][:, 1]),
         "anchor_pos": _inv_rot(r_anchor, s["ref_body_pos"][:, a] - s["xpos"][:, a + 1]),
-        "anchor_ori": _six(np.swapaxes(r_anchor, -1, -2) @ _mat(s["ref_body_quat"][:, a])),
+        "anchor_ori": _six(np.swapaxes(r_anchor, -1, -2) @ np_quat_to_matrix(s["ref_body_quat"][:, a])),
         "projected_gravity": _inv_rot(r_root, np.array([0.0, 0.0, -1.0])),
         "joint_pos": s["qpos"][:, 7:] - s["default_joint_pos"],
         "joint_vel": s["qvel"][:, 6:],
