@@ -3,7 +3,9 @@
 #
 #   examples/gpu_pipeline.sh bench   # physics / env / task-kernel / Newton throughput tables
 #   examples/gpu_pipeline.sh train   # pretrain the gpu preset on the bundled stable motions
-#   examples/gpu_pipeline.sh adapt   # all seven adaptation variants on the low-quality set, eval, video
+#   examples/gpu_pipeline.sh adapt   # all seven adaptation variants on the low-quality set (+ video)
+#   ADAPT_VARIANTS=fast,residual,parseval examples/gpu_pipeline.sh adapt           # first call
+#   ADAPT_VARIANTS=kl,finetune,scratch ADAPT_FROM=prev_out examples/gpu_pipeline.sh adapt  # resumes
 #   examples/gpu_pipeline.sh all     # the three in a row (a machine without a per-call limit)
 #
 # Results go to $OUT (default ./gpu_results): at most 8 small files, so they come back from the
@@ -12,7 +14,8 @@ set -euo pipefail
 OUT=${OUT:-gpu_results}
 RUNS=${RUNS:-$HOME/fast_warp_runs}
 TRAIN_MIN=${TRAIN_MIN:-6}          # pretraining wall-clock budget (minutes)
-ADAPT_ITERS=${ADAPT_ITERS:-50}     # PPO iterations per adaptation variant (all seven variants)
+ADAPT_ITERS=${ADAPT_ITERS:-50}     # PPO iterations per adaptation variant (the same for all)
+ADAPT_VARIANTS=${ADAPT_VARIANTS:-all}  # all, or a comma list (split the seven over several calls)
 mkdir -p "$OUT" "$RUNS"
 export PYTHONUNBUFFERED=1 GIT_PYTHON_REFRESH=quiet
 
@@ -42,14 +45,28 @@ train() {
 adapt() {
   # base: this machine's pretraining run if there is one, else the bundled base policy
   base=$(cat "$RUNS/base_checkpoint" 2>/dev/null || echo fast_warp/data/checkpoints/base.pt)
-  python -m fast_warp.adapt --preset gpu --base "$base" --variant all --budget "$ADAPT_ITERS" \
-    --out "$RUNS/adapt_all" 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/adapt.log"
-  cp "$RUNS/adapt_all/comparison.md" "$OUT/adapt.md"
-  cp "$RUNS/adapt_all/results.json" "$OUT/adapt.json"
-  cp "$RUNS/adapt_all/radar.png" "$RUNS/adapt_all/curves_success.png" "$OUT/" 2>/dev/null || true
-  python -m fast_warp.eval --policy "$RUNS/adapt_all/fast/adapted.pt" --name fast --motions bundled:lowq \
-    --protocol train --out "$RUNS/eval_fast" --video "$OUT/fast_lowq.gif" > "$OUT/eval.log" 2>&1 \
-    || echo "eval/video failed" >> "$OUT/eval.log"
+  dir="$RUNS/adapt_all"
+  if [ -n "${ADAPT_FROM:-}" ]; then  # an earlier call's $OUT: resume its variants (results + curves)
+    mkdir -p "$dir"
+    cp "$ADAPT_FROM/adapt.json" "$dir/results.json"
+    if [ -f "$ADAPT_FROM/events.tar" ]; then tar xf "$ADAPT_FROM/events.tar" -C "$dir"; fi
+  fi
+  python -m fast_warp.adapt --preset gpu --base "$base" --variant "$ADAPT_VARIANTS" --budget "$ADAPT_ITERS" \
+    --resume true --out "$dir" ${ADAPT_ARGS:-} 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/adapt.log"
+  cp "$dir/comparison.md" "$OUT/adapt.md"
+  cp "$dir/results.json" "$OUT/adapt.json"
+  cp "$dir/radar.png" "$dir/curves_success.png" "$OUT/" 2>/dev/null || true
+  # every variant's training curves (tfevents), in one file: to resume from, or to plot elsewhere
+  out_abs=$(cd "$OUT" && pwd)
+  (cd "$dir" && ls -d */events.out.tfevents.* 2>/dev/null | tar cf "$out_abs/events.tar" -T -) || true
+  if [ -f "$dir/fast/adapted.pt" ]; then  # the FAST policy, fp16, for evaluation/export elsewhere
+    python -m fast_warp.training.checkpoint slim "$dir/fast/adapted.pt" "$OUT/fast_adapted.pt"
+  fi
+  if [ -n "${ADAPT_VIDEO:-}" ] && [ -f "$dir/fast/adapted.pt" ]; then
+    python -m fast_warp.eval --policy "$dir/fast/adapted.pt" --name fast --motions bundled:lowq \
+      --protocol train --out "$RUNS/eval_fast" --video "$OUT/fast_lowq.gif" > "$OUT/eval.log" 2>&1 \
+      || echo "eval/video failed" >> "$OUT/eval.log"
+  fi
 }
 
 case "${1:-all}" in

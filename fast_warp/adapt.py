@@ -3,6 +3,7 @@
     python -m fast_warp.adapt                        # FAST: bundled base.pt -> bundled lowq motions
     python -m fast_warp.adapt --variant all          # all seven variants, same budget and seed, + table
     python -m fast_warp.adapt --base CKPT --motions TARGET [--source SOURCE] [--variant V] [--budget N]
+    python -m fast_warp.adapt --variant all --resume true --out DIR   # finish an interrupted comparison
 
 Every variant trains on the target motions for the same number of PPO iterations from the same seed.
 Target performance and retention on the source motions are measured before (the base) and after with
@@ -51,7 +52,7 @@ PRESETS = {  # per preset: training worlds, evaluation worlds (at most one per c
 class AdaptRun(AdaptConfig):
     """Command line of ``python -m fast_warp.adapt`` (the method settings come from AdaptConfig)."""
 
-    variant: Literal["frozen", "scratch", "finetune", "residual", "parseval", "kl", "fast", "all"] = "fast"
+    variant: str = "fast"  # one of frozen, scratch, finetune, residual, parseval, kl, fast; a comma list; all
     budget: int | None = None  # PPO iterations per variant; none: the preset's
     base: str | None = None  # pretraining checkpoint; none: the bundled base.pt
     motions: str = "bundled:lowq"  # target motions: file, folder or bundled:NAME
@@ -64,6 +65,7 @@ class AdaptRun(AdaptConfig):
     learning_rate: float | None = None  # initial PPO LR; none: the base run's final (adaptive) LR
     device: str | None = None  # none: CUDA when available, else CPU
     out: str = "logs/adapt"  # output folder
+    resume: bool = False  # keep the variants already in OUT/results.json (same settings), run the rest
 
 
 # --------------------------------------------------------------------------------- evaluation
@@ -174,8 +176,48 @@ def comparison_table(rows: list[dict]) -> str:
                           EVAL_METRICS)  # fmt: skip
 
 
+def parse_variants(spec: str) -> tuple[str, ...]:
+    """``all`` or a comma list of VARIANTS, in the given order."""
+    if spec == "all":
+        return VARIANTS
+    names = tuple(v.strip() for v in spec.split(",") if v.strip())
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown or not names:
+        raise SystemExit(f"--variant {spec!r}: expected all or a comma list of {', '.join(VARIANTS)}")
+    return names
+
+
+# Settings that must match for ``--resume`` to reuse a row: they decide what a row measured.
+RESUME_KEYS = ("base", "motions", "source", "preset", "num_worlds", "eval_worlds", "eval_steps",
+               "eval_protocol", "learning_rate", "seed", "parseval_coef", "parseval_scale", "kl_coef",
+               "residual_hidden_dims")  # fmt: skip
+
+
+def resumed_rows(args: AdaptRun, budget: int, path: Path) -> list[dict]:
+    """Rows of an earlier run in ``path`` (results.json) with the same settings; [] if there is none."""
+    if not args.resume or not path.exists():
+        return []
+    try:
+        saved = json.loads(path.read_text())
+        old, rows = saved["args"], saved["rows"]
+    except (ValueError, KeyError) as e:
+        raise SystemExit(f"--resume: {path} is not a results file of fast_warp.adapt ({e})") from e
+    old_budget = old["budget"] if old.get("budget") is not None else PRESETS[old["preset"]]["budget"]
+    now = to_dict(args)
+    wrong = [f"{k}: {old.get(k)!r} there, {now[k]!r} now" for k in RESUME_KEYS if old.get(k) != now[k]]
+    if old_budget != budget:
+        wrong.append(f"budget: {old_budget} there, {budget} now")
+    if wrong:
+        raise SystemExit(f"--resume: {path} was made with other settings ({'; '.join(wrong)})")
+    for r in rows:
+        for split in ("target", "source"):
+            r[split] = MotionSetResult(**r[split])
+    return rows
+
+
 def run(args: AdaptRun) -> list[dict]:
     preset = PRESETS[args.preset]
+    variants = parse_variants(args.variant)
     base_path = str(args.base or BUNDLED_BASE)
     data = load_checkpoint(base_path)
     train, env_cfg = base_configs(data, args.preset)
@@ -212,13 +254,21 @@ def run(args: AdaptRun) -> list[dict]:
     def report(name: str, res: dict[str, MotionSetResult]) -> None:
         print(f"{name:14s}target {result_line(res['target'])}\n{'':14s}source {result_line(res['source'])}")
 
-    env = TrackingEnv(train_cfg)
-    before = measure(base_policy(env, train, data), "base (before)")
-    report("base (before)", before)
-    rows = [{"variant": "base (before)", **before}]
-    variants = VARIANTS if args.variant == "all" else (args.variant,)
     budget = args.budget if args.budget is not None else preset["budget"]
+    rows = resumed_rows(args, budget, out / "results.json")
+    done = {r["variant"] for r in rows}
+    if done:
+        print(f"resuming {out / 'results.json'}: keeping {', '.join(sorted(done))}")
+    env = TrackingEnv(train_cfg)
+    if "base (before)" not in done:
+        before = measure(base_policy(env, train, data), "base (before)")
+        rows = [{"variant": "base (before)", **before}, *rows]
+    before = {split: rows[0][split] for split in ("target", "source")}
+    report("base (before)", before)
     for variant in variants:
+        if variant in done:
+            report(variant, next(r for r in rows if r["variant"] == variant))
+            continue
         settings = {f.name: getattr(args, f.name) for f in dataclasses.fields(AdaptConfig)}
         adapt = AdaptConfig(**{**settings, "variant": variant, "budget": budget})
         start = time.time()
@@ -232,10 +282,9 @@ def run(args: AdaptRun) -> list[dict]:
             after = measure(runner.alg.get_policy().eval(), variant)
         rows.append({"variant": variant, **after, "checkpoint": ckpt, "wall_s": time.time() - start})
         report(variant, after)
+        write_results(args, budget, rows, out / "results.json")  # after every variant: resumable
+    write_results(args, budget, rows, out / "results.json")
     table = comparison_table(rows)
-    serial = [{k: v.to_dict() if isinstance(v, MotionSetResult) else v for k, v in r.items()} for r in rows]
-    text = json.dumps({"args": to_dict(args), "rows": serial}, indent=2, default=_json_default)
-    (out / "results.json").write_text(text + "\n")
     (out / "comparison.md").write_text(table + "\n")
     write_per_motion_csv([r[split] for r in rows for split in ("target", "source")], out / "per_motion.csv")
     if len(rows) > 2:  # several variants: the paper's adaptation-vs-retention radar and the curves
@@ -246,6 +295,17 @@ def run(args: AdaptRun) -> list[dict]:
             plot_curves(runs, "Episode/success_rate", out / "curves_success.png", "success rate (smoothed)")
     print(table)
     return rows
+
+
+def write_results(args: AdaptRun, budget: int, rows: list[dict], path: Path) -> None:
+    """results.json (atomically): the settings and every row so far, base first, then VARIANTS' order."""
+    rows.sort(key=lambda r: -1 if r["variant"] == "base (before)" else VARIANTS.index(r["variant"]))
+    serial = [{k: v.to_dict() if isinstance(v, MotionSetResult) else v for k, v in r.items()} for r in rows]
+    saved = {**to_dict(args), "budget": budget}
+    text = json.dumps({"args": saved, "rows": serial}, indent=2, default=_json_default)
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(text + "\n")
+    tmp.replace(path)
 
 
 def _json_default(x):

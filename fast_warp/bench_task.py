@@ -287,6 +287,33 @@ def _env_row(n: int, steps: int, device: str | None) -> dict:
     )  # fmt: skip
 
 
+def _trajectory(env: TrackingEnv, steps: int, seed: int) -> list[tuple[torch.Tensor, ...]]:
+    """(actor obs, critic obs, reward, dones) of ``steps`` env steps under seeded small random actions."""
+    gen = torch.Generator(device=env.device).manual_seed(seed)
+    out = []
+    for _ in range(steps):
+        obs, rew, dones, _ = env.step(0.3 * torch.randn(env.num_envs, env.num_actions, device=env.device,
+                                                        generator=gen))  # fmt: skip
+        out.append((obs["policy"], obs["critic"], rew, dones))
+    return out
+
+
+def graph_agreement(n: int, steps: int, device: str | None) -> dict:
+    """Does the whole-step graph compute what the eager step computes? Max |difference| of observations
+    and rewards, and the share of worlds whose done flag differs, graph vs eager, beside eager vs eager
+    (the physics' own run-to-run spread: mujoco-warp's contact and solver reductions use atomics)."""
+    runs = [_trajectory(_make_env(n, device, capture=c), steps, seed=1) for c in (True, False, False)]
+
+    def diff(a: list, b: list) -> dict:
+        last = [max((x[i] - y[i]).abs().max().item() for x, y in zip(a, b, strict=True)) for i in (0, 1, 2)]
+        done = max((x[3] != y[3]).float().mean().item() for x, y in zip(a, b, strict=True))
+        first = max((a[0][i] - b[0][i]).abs().max().item() for i in (0, 1, 2))
+        return dict(first_step=first, actor=last[0], critic=last[1], reward=last[2], dones=done)
+
+    graph_vs_eager, eager_vs_eager = diff(runs[0], runs[1]), diff(runs[1], runs[2])
+    return dict(worlds=n, steps=steps, graph_vs_eager=graph_vs_eager, eager_vs_eager=eager_vs_eager)
+
+
 def bench_env(worlds: list[int], steps: int = 200, device: str | None = None) -> list[dict]:
     """TrackingEnv.step throughput with random actions beside BatchedSim.step alone (same process),
     whole-step CUDA graph (EnvConfig.capture_graph) and eager."""
@@ -306,6 +333,16 @@ def bench_env(worlds: list[int], steps: int = 200, device: str | None = None) ->
         for r in rows
     ]  # fmt: skip
     print(_table(head, body))
+    if rows[0]["graph"]:
+        check = graph_agreement(min(worlds), 50, device)
+        print(
+            f"\nWhole-step graph vs eager, {check['worlds']} worlds, {check['steps']} steps, same seed "
+            "(max |difference| over all steps; dones: largest share of worlds that differ in one step)"
+        )
+        cols = ("first_step", "actor", "critic", "reward", "dones")
+        pairs = (("graph vs eager", "graph_vs_eager"), ("eager vs eager", "eager_vs_eager"))
+        body = [[name, *(f"{check[key][k]:.3g}" for k in cols)] for name, key in pairs]
+        print(_table(["pair", "first step", "actor obs", "critic obs", "reward", "dones"], body))
     return rows
 
 

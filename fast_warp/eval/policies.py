@@ -61,6 +61,9 @@ def checkpoint_actor(
         train = from_dict(TrainConfig, cfg["train"], strict=False) if "train" in cfg else train_preset("cpu")
         actor_cfg = build_train_cfg(train)["actor"]
     actor_class, kwargs = resolve_class(actor_cfg)
+    # A residual actor's state dict holds its frozen base too: the base checkpoint it was adapted
+    # from (a path on the training machine) is not needed, and may not exist here.
+    kwargs = {k: v for k, v in kwargs.items() if k != "base_checkpoint"}
     actor = actor_class(obs, OBS_GROUPS, "actor", num_actions, **kwargs)
     actor.load_state_dict(data["actor_state_dict"])
     return actor.to(device).eval()

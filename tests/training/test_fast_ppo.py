@@ -269,3 +269,24 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     ]
     assert any(critic_moved)  # critic initialised from the base's, then fine-tuned
     assert adapted["config"]["adapt"]["variant"] == "fast"
+
+    # --resume keeps the rows already measured (no retraining) and adds the new variants
+    adapt.main(args + ["--eval_steps", "30", "--out", str(out), "--residual_hidden_dims", "64,32,16",
+                       "--variant", "fast,frozen", "--resume", "true"])  # fmt: skip
+    resumed = json.loads((out / "results.json").read_text())["rows"]
+    assert [r["variant"] for r in resumed] == ["base (before)", "frozen", "fast"]  # VARIANTS' order
+    assert resumed[2] == rows[1]  # kept as it was
+    assert resumed[1]["target"]["frames_tracked"] == rows[0]["target"]["frames_tracked"]  # frozen = base
+    with pytest.raises(SystemExit, match="budget: 2 there, 3 now"):
+        adapt.main([*args[:2], "--budget", "3", *args[4:], "--eval_steps", "30", "--out", str(out),
+                    "--residual_hidden_dims", "64,32,16", "--resume", "true"])  # fmt: skip
+    with pytest.raises(SystemExit, match="--variant 'fast,bogus'"):
+        adapt.main(["--variant", "fast,bogus", "--out", str(tmp_path / "x")])
+
+    # the adapted checkpoint evaluates without the base file it was adapted from (its state holds the base)
+    from fast_warp.eval.policies import checkpoint_actor
+
+    base_path.unlink()
+    obs = env.get_observations()
+    actor = checkpoint_actor(rows[1]["checkpoint"], obs, env.num_actions, torch.device("cpu"))
+    assert torch.isfinite(actor(obs)).all()
