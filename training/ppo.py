@@ -231,6 +231,8 @@ class ProgressLogger(Logger):
         row = {
             "iteration": it,
             "steps_per_s": steps / (collect_time + learn_time),
+            "collect_s": collect_time,
+            "learn_s": learn_time,
             "lr": self.alg.learning_rate,
             **self.alg.last_stats,
         }
@@ -273,6 +275,12 @@ class ProgressLogger(Logger):
             f"env steps       {self.tot_timesteps:,} in {self.tot_time:.1f} s "
             f"({self.tot_timesteps / max(self.tot_time, 1e-9):,.0f} steps/s)",
         ]
+        steady = self.history[1:] or self.history  # the first iteration compiles and captures graphs
+        lines.append(
+            f"per iteration   collection {statistics.median(r['collect_s'] for r in steady):.3f} s + update "
+            f"{statistics.median(r['learn_s'] for r in steady):.3f} s, "
+            f"{statistics.median(r['steps_per_s'] for r in steady):,.0f} steps/s (medians after the first)"
+        )
         rewards = [r["reward"] for r in self.history if "reward" in r]
         if rewards:
             lines.append(f"mean reward     {rewards[0]:.3f} -> {rewards[-1]:.3f} (best {max(rewards):.3f})")
