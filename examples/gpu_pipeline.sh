@@ -6,7 +6,8 @@
 #   examples/gpu_pipeline.sh adapt   # all seven adaptation variants on the low-quality set (+ video)
 #   ADAPT_VARIANTS=fast,residual,parseval examples/gpu_pipeline.sh adapt           # first call
 #   ADAPT_VARIANTS=kl,finetune,scratch ADAPT_FROM=prev_out examples/gpu_pipeline.sh adapt  # resumes
-#   examples/gpu_pipeline.sh all     # the three in a row (a machine without a per-call limit)
+#   examples/gpu_pipeline.sh export  # FAST's rollouts (both sets) to USD; needs usd-core
+#   examples/gpu_pipeline.sh all     # the four in a row (a machine without a per-call limit)
 #
 # Results go to $OUT (default ./gpu_results): at most 8 small files, so they come back from the
 # GPU machine. Runs live in $RUNS (default ~/fast_warp_runs) between stages.
@@ -69,10 +70,22 @@ adapt() {
   fi
 }
 
+export_rollouts() {
+  # FAST on both sets under the paper's protocol, each rollout to USD (needs usd-core: the GPU machine has
+  # no package registry, so this stage also runs where the results came back: EXPORT_FROM=that folder)
+  from=${EXPORT_FROM:-$OUT}
+  for set in lowq stable; do
+    python -m fast_warp.eval --policy "$from/fast_adapted.pt" --name fast --motions "bundled:$set" \
+      --protocol train --out "$RUNS/eval_fast_$set" --export-usd "$OUT/fast_$set.usdc" 2>&1 \
+      | tee "$OUT/eval_fast_$set.log"
+  done
+}
+
 case "${1:-all}" in
   bench) bench ;;
   train) train ;;
   adapt) adapt ;;
-  all) bench; train; adapt ;;
-  *) echo "usage: $0 bench|train|adapt|all" >&2; exit 2 ;;
+  export) export_rollouts ;;
+  all) bench; train; adapt; export_rollouts ;;
+  *) echo "usage: $0 bench|train|adapt|export|all" >&2; exit 2 ;;
 esac

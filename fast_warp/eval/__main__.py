@@ -43,7 +43,13 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--video", default=None, help="render world 0 of the rollout to this .gif/.mp4")
     p.add_argument("--device", default=None)
     p.add_argument("--backend", default="mujoco_warp", choices=BACKENDS, help="physics backend")
-    return p.parse_args(argv)
+    args = p.parse_args(argv)
+    # checked before the (long) evaluation, not after it
+    if args.export_usd and Path(args.export_usd).suffix.lower() not in (".usd", ".usda", ".usdc"):
+        p.error(f"--export-usd {args.export_usd}: the path must end in .usd, .usda or .usdc")
+    if args.video and Path(args.video).suffix.lower() not in (".gif", ".mp4"):
+        p.error(f"--video {args.video}: the path must end in .gif or .mp4")
+    return args
 
 
 def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:

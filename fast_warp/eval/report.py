@@ -121,18 +121,25 @@ def _pyplot():
     return plt
 
 
-def plot_curves(runs: dict[str, str | Path], tag: str, path: str | Path, ylabel: str | None = None) -> Path:
-    """One scalar (e.g. ``Episode/success_rate``) of several runs against the iteration."""
+def plot_curves(
+    runs: dict[str, str | Path], tag: str | list[str], path: str | Path, ylabel: str | list[str] | None = None
+) -> Path:
+    """Scalars (e.g. ``Episode/success_rate``) of several runs against the iteration: one panel per tag."""
+    tags = [tag] if isinstance(tag, str) else list(tag)
+    labels = [ylabel] if isinstance(ylabel, str) else list(ylabel or tags)
+    if len(labels) != len(tags):
+        raise ValueError(f"{len(tags)} tags but {len(labels)} axis labels")
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6, 4))
-    for label, src in runs.items():
-        data = read_scalars(src, [tag])
-        if tag in data:
-            ax.plot(*data[tag], label=label)
-    ax.set_xlabel("iteration")
-    ax.set_ylabel(ylabel or tag)
-    ax.grid(alpha=0.3)
-    ax.legend()
+    fig, axes = plt.subplots(1, len(tags), figsize=(6 * len(tags), 4), squeeze=False)
+    data = {label: read_scalars(src, tags) for label, src in runs.items()}
+    for ax, t, yl in zip(axes[0], tags, labels, strict=True):
+        for label, scalars in data.items():
+            if t in scalars:
+                ax.plot(*scalars[t], label=label)
+        ax.set_xlabel("iteration")
+        ax.set_ylabel(yl)
+        ax.grid(alpha=0.3)
+        ax.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -50,3 +50,15 @@ def test_whole_clip_fails_and_stops(env):
     length = int(env.motions.host["clip_length"][0])
     assert not res.per_motion["success"][0]  # standing still cannot follow a whole clip
     assert 0 < res.per_motion["frames"][0] < length - 2
+
+
+@pytest.mark.parametrize(
+    "flag, path, message",
+    [("--export-usd", "out/usd", ".usd, .usda or .usdc"), ("--video", "out/clip.avi", ".gif or .mp4")],
+)
+def test_cli_rejects_bad_export_paths_before_evaluating(flag, path, message, capsys):
+    from fast_warp.eval.__main__ import parse
+
+    with pytest.raises(SystemExit):
+        parse(["--policy", "missing.pt", flag, path])
+    assert message in capsys.readouterr().err

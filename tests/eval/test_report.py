@@ -47,3 +47,18 @@ def test_radar_and_curves(tmp_path):
     scalars = tmp_path / "run.csv"
     scalars.write_text("step,tag,value\n0,Episode/success_rate,0.1\n1,Episode/success_rate,0.4\n")
     assert plot_curves({"fast": scalars}, "Episode/success_rate", tmp_path / "c.png").stat().st_size > 1000
+
+
+def test_curves_cli_plots_a_panel_per_tag_and_names_bad_runs(tmp_path):
+    from fast_warp.eval import curves
+
+    rows = "".join(f"{i},{t},{v * i}\n" for i in range(5) for t, v in (("A", 0.1), ("B", 2.0)))
+    for name in ("a", "b"):
+        (tmp_path / f"{name}.csv").write_text("step,tag,value\n" + rows)
+    out = curves.main([f"one={tmp_path / 'a.csv'}", f"two={tmp_path / 'b.csv'}", "--tags", "A,B",
+                       "--out", str(tmp_path / "c.png")])  # fmt: skip
+    assert out.stat().st_size > 1000
+    with pytest.raises(SystemExit, match="no scalar C"):
+        curves.main([f"one={tmp_path / 'a.csv'}", "--tags", "A,C", "--out", str(tmp_path / "d.png")])
+    with pytest.raises(SystemExit, match="LABEL=PATH"):
+        curves.main([str(tmp_path / "missing.csv"), "--out", str(tmp_path / "e.png")])
