@@ -26,7 +26,7 @@ class EnvConfig:
     termination_protocol: str = "train"  # "train" | "base_comparison" | "com_ablation" (kernels.terminations)
     # CUDA: capture the whole env step (physics, task kernels, resets, observations) as one CUDA graph
     # after a warm-up step (TrackingEnv._step_device). Ignored on the CPU, which always runs eagerly.
-    # CUDA: capture the whole env step as one graph (experimental: not yet run on a GPU)
+    # Off: on an H100 it ran correctly but only 1 % faster (BENCHMARKS.md); the physics is always a graph.
     capture_graph: bool = False
     sim: SimConfig = field(default_factory=SimConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)
