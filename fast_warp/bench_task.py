@@ -11,8 +11,8 @@ relative to ``BatchedSim.step`` timed on the same state in the same process. muj
 re-kinematics of the reset path (``mjw.kinematics``/``com_pos``/``com_vel``, identical for both)
 is timed apart. ``env``: ``TrackingEnv.step`` with random actions beside ``BatchedSim.step`` alone,
 with the whole env step captured as one CUDA graph (``EnvConfig.capture_graph=True``; off by
-default until measured on a GPU) and
-eager (``capture_graph=False``: physics graph only, task kernels launched one by one).
+default: 1 % faster on an H100) and eager (``capture_graph=False``: physics graph only, task kernels
+launched one by one), then a graph-vs-eager agreement check beside eager-vs-eager.
 Both print Markdown tables for BENCHMARKS.md.
 """
 
