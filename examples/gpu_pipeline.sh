@@ -17,28 +17,31 @@ RUNS=${RUNS:-$HOME/fast_warp_runs}
 TRAIN_MIN=${TRAIN_MIN:-6}          # pretraining wall-clock budget (minutes)
 ADAPT_ITERS=${ADAPT_ITERS:-50}     # PPO iterations per adaptation variant (the same for all)
 ADAPT_VARIANTS=${ADAPT_VARIANTS:-all}  # all, or a comma list (split the seven over several calls)
+# the interpreter: python3 first (what the GPU machine's protocol uses; do not make a `python` symlink
+# to it in another folder: Python finds its virtual environment beside the path it was started as)
+PYTHON=${PYTHON:-$(command -v python3 || command -v python)}
 mkdir -p "$OUT" "$RUNS"
 export PYTHONUNBUFFERED=1 GIT_PYTHON_REFRESH=quiet
 
 bench() {
   run() { "$@" || echo "FAILED ($?): $*"; }
   {
-    run python -m fast_warp.bench physics --worlds 4096,8192 --steps 200
-    run python -m fast_warp.bench env --worlds 4096,8192 --steps 200
-    run python -m fast_warp.bench task --worlds 4096,8192 --steps 100
-    run python -m fast_warp.bench newton --worlds 4096 --steps 200
+    run "$PYTHON" -m fast_warp.bench physics --worlds 4096,8192 --steps 200
+    run "$PYTHON" -m fast_warp.bench env --worlds 4096,8192 --steps 200
+    run "$PYTHON" -m fast_warp.bench task --worlds 4096,8192 --steps 100
+    run "$PYTHON" -m fast_warp.bench newton --worlds 4096 --steps 200
     # smoke test of the training stack on this device (2 iterations), before the long run
-    run python -m fast_warp.train --preset gpu --env.num_worlds 512 --max_iterations 2 --out "$RUNS/smoke" \
+    run "$PYTHON" -m fast_warp.train --preset gpu --env.num_worlds 512 --max_iterations 2 --out "$RUNS/smoke" \
       --export_onnx false
   } 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/bench.log"
 }
 
 train() {
-  python -m fast_warp.train --preset gpu --max_minutes "$TRAIN_MIN" --out "$RUNS" --name gpu_base \
+  "$PYTHON" -m fast_warp.train --preset gpu --max_minutes "$TRAIN_MIN" --out "$RUNS" --name gpu_base \
     2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/train.log"
   run=$(ls -d "$RUNS"/*_gpu_base | tail -1)
   ckpt=$(ls -t "$run"/model_*.pt | head -1)
-  python -m fast_warp.training.checkpoint slim "$ckpt" "$OUT/base_gpu.pt"
+  "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$OUT/base_gpu.pt"
   cp "$run"/events.out.tfevents.* "$OUT/train.tfevents"
   echo "$ckpt" > "$RUNS/base_checkpoint"
 }
@@ -52,7 +55,7 @@ adapt() {
     cp "$ADAPT_FROM/adapt.json" "$dir/results.json"
     if [ -f "$ADAPT_FROM/events.tar" ]; then tar xf "$ADAPT_FROM/events.tar" -C "$dir"; fi
   fi
-  python -m fast_warp.adapt --preset gpu --base "$base" --variant "$ADAPT_VARIANTS" --budget "$ADAPT_ITERS" \
+  "$PYTHON" -m fast_warp.adapt --preset gpu --base "$base" --variant "$ADAPT_VARIANTS" --budget "$ADAPT_ITERS" \
     --resume true --out "$dir" ${ADAPT_ARGS:-} 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/adapt.log"
   cp "$dir/comparison.md" "$OUT/adapt.md"
   cp "$dir/results.json" "$OUT/adapt.json"
@@ -61,10 +64,10 @@ adapt() {
   out_abs=$(cd "$OUT" && pwd)
   (cd "$dir" && ls -d */events.out.tfevents.* 2>/dev/null | tar cf "$out_abs/events.tar" -T -) || true
   if [ -f "$dir/fast/adapted.pt" ]; then  # the FAST policy, fp16, for evaluation/export elsewhere
-    python -m fast_warp.training.checkpoint slim "$dir/fast/adapted.pt" "$OUT/fast_adapted.pt"
+    "$PYTHON" -m fast_warp.training.checkpoint slim "$dir/fast/adapted.pt" "$OUT/fast_adapted.pt"
   fi
   if [ -n "${ADAPT_VIDEO:-}" ] && [ -f "$dir/fast/adapted.pt" ]; then
-    python -m fast_warp.eval --policy "$dir/fast/adapted.pt" --name fast --motions bundled:lowq \
+    "$PYTHON" -m fast_warp.eval --policy "$dir/fast/adapted.pt" --name fast --motions bundled:lowq \
       --protocol train --out "$RUNS/eval_fast" --video "$OUT/fast_lowq.gif" > "$OUT/eval.log" 2>&1 \
       || echo "eval/video failed" >> "$OUT/eval.log"
   fi
@@ -75,7 +78,7 @@ export_rollouts() {
   # no package registry, so this stage also runs where the results came back: EXPORT_FROM=that folder)
   from=${EXPORT_FROM:-$OUT}
   for set in lowq stable; do
-    python -m fast_warp.eval --policy "$from/fast_adapted.pt" --name fast --motions "bundled:$set" \
+    "$PYTHON" -m fast_warp.eval --policy "$from/fast_adapted.pt" --name fast --motions "bundled:$set" \
       --protocol train --out "$RUNS/eval_fast_$set" --export-usd "$OUT/fast_$set.usdc" 2>&1 \
       | tee "$OUT/eval_fast_$set.log"
   done
