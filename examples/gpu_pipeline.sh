@@ -6,11 +6,13 @@
 #   examples/gpu_pipeline.sh adapt   # all seven adaptation variants on the low-quality set (+ video)
 #   ADAPT_VARIANTS=fast,residual,parseval examples/gpu_pipeline.sh adapt           # first call
 #   ADAPT_VARIANTS=kl,finetune,scratch ADAPT_FROM=prev_out examples/gpu_pipeline.sh adapt  # resumes
+#   (ADAPT_RESUME=1 instead of ADAPT_FROM resumes $RUNS/adapt_all in place on a still-warm machine)
 #   examples/gpu_pipeline.sh export  # FAST's rollouts (both sets) to USD; needs usd-core
 #   examples/gpu_pipeline.sh all     # the four in a row (a machine without a per-call limit)
 #
-# Results go to $OUT (default ./gpu_results): at most 8 small files, so they come back from the
-# GPU machine. Runs live in $RUNS (default ~/fast_warp_runs) between stages.
+# Results go to $OUT (default ./gpu_results): small files, at most 8 per stage (7 for adapt, 9 with
+# ADAPT_VIDEO), so one stage's come back from the GPU machine. Runs live in $RUNS (default
+# ~/fast_warp_runs) between stages.
 set -euo pipefail
 OUT=${OUT:-gpu_results}
 RUNS=${RUNS:-$HOME/fast_warp_runs}
@@ -50,19 +52,26 @@ adapt() {
   # base: this machine's pretraining run if there is one, else the bundled base policy
   base=$(cat "$RUNS/base_checkpoint" 2>/dev/null || echo fast_warp/data/checkpoints/base.pt)
   dir="$RUNS/adapt_all"
+  resume=false
   if [ -n "${ADAPT_FROM:-}" ]; then  # an earlier call's $OUT: resume its variants (results + curves)
-    mkdir -p "$dir"
+    rm -rf "$dir"; mkdir -p "$dir"
     cp "$ADAPT_FROM/adapt.json" "$dir/results.json"
     if [ -f "$ADAPT_FROM/events.tar" ]; then tar xf "$ADAPT_FROM/events.tar" -C "$dir"; fi
+    resume=true
+  elif [ -n "${ADAPT_RESUME:-}" ]; then  # this machine's earlier call (still warm): resume in place
+    resume=true
+  else
+    rm -rf "$dir"  # a fresh comparison: no stale rows from another base or another commit
   fi
   "$PYTHON" -m fast_warp.adapt --preset gpu --base "$base" --variant "$ADAPT_VARIANTS" --budget "$ADAPT_ITERS" \
-    --resume true --out "$dir" ${ADAPT_ARGS:-} 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/adapt.log"
+    --resume "$resume" --out "$dir" ${ADAPT_ARGS:-} 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/adapt.log"
   cp "$dir/comparison.md" "$OUT/adapt.md"
   cp "$dir/results.json" "$OUT/adapt.json"
   cp "$dir/radar.png" "$dir/curves_success.png" "$OUT/" 2>/dev/null || true
   # every variant's training curves (tfevents), in one file: to resume from, or to plot elsewhere
   out_abs=$(cd "$OUT" && pwd)
-  (cd "$dir" && ls -d */events.out.tfevents.* 2>/dev/null | tar cf "$out_abs/events.tar" -T -) || true
+  events=$(cd "$dir" && ls -d */events.out.tfevents.* 2>/dev/null || true)
+  if [ -n "$events" ]; then (cd "$dir" && tar cf "$out_abs/events.tar" $events); fi
   if [ -f "$dir/fast/adapted.pt" ]; then  # the FAST policy, fp16, for evaluation/export elsewhere
     "$PYTHON" -m fast_warp.training.checkpoint slim "$dir/fast/adapted.pt" "$OUT/fast_adapted.pt"
   fi
@@ -77,6 +86,10 @@ export_rollouts() {
   # FAST on both sets under the paper's protocol, each rollout to USD (needs usd-core: the GPU machine has
   # no package registry, so this stage also runs where the results came back: EXPORT_FROM=that folder)
   from=${EXPORT_FROM:-$OUT}
+  if [ ! -f "$from/fast_adapted.pt" ]; then
+    echo "export: no $from/fast_adapted.pt (run the adapt stage with fast among ADAPT_VARIANTS)" >&2; exit 2
+  fi
+  "$PYTHON" -c "import pxr" 2>/dev/null || { echo "export: needs usd-core (pip install usd-core)" >&2; exit 2; }
   for set in lowq stable; do
     "$PYTHON" -m fast_warp.eval --policy "$from/fast_adapted.pt" --name fast --motions "bundled:$set" \
       --protocol train --out "$RUNS/eval_fast_$set" --export-usd "$OUT/fast_$set.usdc" 2>&1 \

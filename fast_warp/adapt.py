@@ -15,7 +15,9 @@ E_mpd and frames tracked (docs/evaluation.md).
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -177,41 +179,53 @@ def comparison_table(rows: list[dict]) -> str:
 
 
 def parse_variants(spec: str) -> tuple[str, ...]:
-    """``all`` or a comma list of VARIANTS, in the given order."""
+    """``all`` or a comma list of VARIANTS, in the given order, each once."""
     if spec == "all":
         return VARIANTS
-    names = tuple(v.strip() for v in spec.split(",") if v.strip())
+    names = tuple(dict.fromkeys(v.strip() for v in spec.split(",") if v.strip()))
     unknown = [v for v in names if v not in VARIANTS]
     if unknown or not names:
         raise SystemExit(f"--variant {spec!r}: expected all or a comma list of {', '.join(VARIANTS)}")
     return names
 
 
-# Settings that must match for ``--resume`` to reuse a row: they decide what a row measured.
-RESUME_KEYS = ("base", "motions", "source", "preset", "num_worlds", "eval_worlds", "eval_steps",
-               "eval_protocol", "learning_rate", "seed", "parseval_coef", "parseval_scale", "kl_coef",
-               "residual_hidden_dims")  # fmt: skip
+# Flags that decide what a row measured (besides the resolved sizes, base file and device in run_settings).
+RESUME_KEYS = ("motions", "source", "preset", "eval_steps", "eval_protocol", "learning_rate", "seed",
+               "parseval_coef", "parseval_scale", "kl_coef", "residual_hidden_dims")  # fmt: skip
 
 
-def resumed_rows(args: AdaptRun, budget: int, path: Path) -> list[dict]:
+def run_settings(args: AdaptRun, budget: int, base_path: str, device: torch.device) -> dict:
+    """Everything a row of results.json depends on, resolved: ``--resume`` reuses rows only if equal."""
+    preset, now = PRESETS[args.preset], to_dict(args)
+    return {
+        **{k: now[k] for k in RESUME_KEYS},
+        "budget": budget,
+        "num_worlds": args.num_worlds or preset["num_worlds"],
+        "eval_worlds": args.eval_worlds or preset["eval_worlds"],
+        "base_sha256": hashlib.sha256(Path(base_path).read_bytes()).hexdigest(),
+        "device": device.type,  # CPU and CUDA physics differ in the last digits, which decide edge clips
+    }
+
+
+def resumed_rows(args: AdaptRun, settings: dict, path: Path) -> list[dict]:
     """Rows of an earlier run in ``path`` (results.json) with the same settings; [] if there is none."""
     if not args.resume or not path.exists():
         return []
     try:
         saved = json.loads(path.read_text())
-        old, rows = saved["args"], saved["rows"]
-    except (ValueError, KeyError) as e:
-        raise SystemExit(f"--resume: {path} is not a results file of fast_warp.adapt ({e})") from e
-    old_budget = old["budget"] if old.get("budget") is not None else PRESETS[old["preset"]]["budget"]
-    now = to_dict(args)
-    wrong = [f"{k}: {old.get(k)!r} there, {now[k]!r} now" for k in RESUME_KEYS if old.get(k) != now[k]]
-    if old_budget != budget:
-        wrong.append(f"budget: {old_budget} there, {budget} now")
+        old, rows = saved["settings"], list(saved["rows"])
+        names = [r["variant"] for r in rows]
+        known = names[:1] == ["base (before)"] and set(names[1:]) <= set(VARIANTS)
+        if not known or len(set(names)) < len(names):
+            raise ValueError(f"unexpected rows {names}")
+        for r in rows:
+            for split in ("target", "source"):
+                r[split] = MotionSetResult(**r[split])
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise SystemExit(f"--resume: {path} is not a results file of fast_warp.adapt ({e!r})") from e
+    wrong = [f"{k}: {old.get(k)!r} there, {v!r} now" for k, v in settings.items() if old.get(k) != v]
     if wrong:
         raise SystemExit(f"--resume: {path} was made with other settings ({'; '.join(wrong)})")
-    for r in rows:
-        for split in ("target", "source"):
-            r[split] = MotionSetResult(**r[split])
     return rows
 
 
@@ -255,7 +269,8 @@ def run(args: AdaptRun) -> list[dict]:
         print(f"{name:14s}target {result_line(res['target'])}\n{'':14s}source {result_line(res['source'])}")
 
     budget = args.budget if args.budget is not None else preset["budget"]
-    rows = resumed_rows(args, budget, out / "results.json")
+    settings = run_settings(args, budget, base_path, evaluators["target"].env.device)
+    rows = resumed_rows(args, settings, out / "results.json")
     done = {r["variant"] for r in rows}
     if done:
         print(f"resuming {out / 'results.json'}: keeping {', '.join(sorted(done))}")
@@ -269,21 +284,22 @@ def run(args: AdaptRun) -> list[dict]:
         if variant in done:
             report(variant, next(r for r in rows if r["variant"] == variant))
             continue
-        settings = {f.name: getattr(args, f.name) for f in dataclasses.fields(AdaptConfig)}
-        adapt = AdaptConfig(**{**settings, "variant": variant, "budget": budget})
+        method = {f.name: getattr(args, f.name) for f in dataclasses.fields(AdaptConfig)}
+        adapt = AdaptConfig(**{**method, "variant": variant, "budget": budget})
         start = time.time()
         if variant == "frozen":
             after, ckpt = {k: dataclasses.replace(v, method=variant) for k, v in before.items()}, base_path
         else:
             env = TrackingEnv(train_cfg)  # fresh: the adaptive sampler must not carry another variant's stats
+            shutil.rmtree(out / variant, ignore_errors=True)  # an interrupted attempt's logs and checkpoints
             runner = adapt_variant(env, train, adapt, base_path, out / variant)
             ckpt = str(out / variant / "adapted.pt")
             runner.save(ckpt)
             after = measure(runner.alg.get_policy().eval(), variant)
         rows.append({"variant": variant, **after, "checkpoint": ckpt, "wall_s": time.time() - start})
         report(variant, after)
-        write_results(args, budget, rows, out / "results.json")  # after every variant: resumable
-    write_results(args, budget, rows, out / "results.json")
+        write_results(args, settings, rows, out / "results.json")  # after every variant: resumable
+    write_results(args, settings, rows, out / "results.json")
     table = comparison_table(rows)
     (out / "comparison.md").write_text(table + "\n")
     write_per_motion_csv([r[split] for r in rows for split in ("target", "source")], out / "per_motion.csv")
@@ -297,14 +313,14 @@ def run(args: AdaptRun) -> list[dict]:
     return rows
 
 
-def write_results(args: AdaptRun, budget: int, rows: list[dict], path: Path) -> None:
-    """results.json (atomically): the settings and every row so far, base first, then VARIANTS' order."""
+def write_results(args: AdaptRun, settings: dict, rows: list[dict], path: Path) -> None:
+    """results.json (atomically): base first, then VARIANTS' order; ``args`` are the latest call's (the
+    rows may come from several ``--resume`` calls), ``settings`` what every row was measured with."""
     rows.sort(key=lambda r: -1 if r["variant"] == "base (before)" else VARIANTS.index(r["variant"]))
     serial = [{k: v.to_dict() if isinstance(v, MotionSetResult) else v for k, v in r.items()} for r in rows]
-    saved = {**to_dict(args), "budget": budget}
-    text = json.dumps({"args": saved, "rows": serial}, indent=2, default=_json_default)
+    saved = {"args": to_dict(args), "settings": settings, "rows": serial}
     tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(text + "\n")
+    tmp.write_text(json.dumps(saved, indent=2, default=_json_default) + "\n")
     tmp.replace(path)
 
 

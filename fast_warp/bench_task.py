@@ -23,6 +23,7 @@ import time
 from collections.abc import Callable
 
 import mujoco_warp as mjw
+import numpy as np
 import torch
 import warp as wp
 
@@ -301,17 +302,22 @@ def _trajectory(env: TrackingEnv, steps: int, seed: int) -> list[tuple[torch.Ten
 def graph_agreement(n: int, steps: int, device: str | None) -> dict:
     """Does the whole-step graph compute what the eager step computes? Max |difference| of observations
     and rewards, and the share of worlds whose done flag differs, graph vs eager, beside eager vs eager
-    (the physics' own run-to-run spread: mujoco-warp's contact and solver reductions use atomics)."""
-    runs = [_trajectory(_make_env(n, device, capture=c), steps, seed=1) for c in (True, False, False)]
+    (the physics' own run-to-run spread: mujoco-warp's contact and solver reductions use atomics).
+    ``graph`` says whether the first env really replayed a graph (False: the check compared eager runs)."""
+    envs = [_make_env(n, device, capture=c) for c in (True, False, False)]
+    graph = envs[0].use_graph
+    runs = [_trajectory(env, steps, seed=1) for env in envs]
 
     def diff(a: list, b: list) -> dict:
-        last = [max((x[i] - y[i]).abs().max().item() for x, y in zip(a, b, strict=True)) for i in (0, 1, 2)]
-        done = max((x[3] != y[3]).float().mean().item() for x, y in zip(a, b, strict=True))
-        first = max((a[0][i] - b[0][i]).abs().max().item() for i in (0, 1, 2))
-        return dict(first_step=first, actor=last[0], critic=last[1], reward=last[2], dones=done)
+        # torch's max and np.max propagate NaN (Python's max would drop it)
+        pairs = list(zip(a, b, strict=True))
+        worst = [float(np.max([(x[i] - y[i]).abs().max().item() for x, y in pairs])) for i in (0, 1, 2)]
+        done = max((x[3] != y[3]).float().mean().item() for x, y in pairs)
+        first = float(np.max([(a[0][i] - b[0][i]).abs().max().item() for i in (0, 1, 2)]))
+        return dict(first_step=first, actor=worst[0], critic=worst[1], reward=worst[2], dones=done)
 
-    graph_vs_eager, eager_vs_eager = diff(runs[0], runs[1]), diff(runs[1], runs[2])
-    return dict(worlds=n, steps=steps, graph_vs_eager=graph_vs_eager, eager_vs_eager=eager_vs_eager)
+    pairs = {"graph_vs_eager": diff(runs[0], runs[1]), "eager_vs_eager": diff(runs[1], runs[2])}
+    return dict(worlds=n, steps=steps, graph=graph, **pairs)
 
 
 def bench_env(worlds: list[int], steps: int = 200, device: str | None = None) -> list[dict]:
@@ -334,7 +340,10 @@ def bench_env(worlds: list[int], steps: int = 200, device: str | None = None) ->
     ]  # fmt: skip
     print(_table(head, body))
     if rows[0]["graph"]:
-        check = graph_agreement(min(worlds), 50, device)
+        check = graph_agreement(worlds[0], 50, device)
+        if not check["graph"]:
+            print("\nWhole-step graph vs eager: the graph fell back to eager; no agreement check")
+            return rows
         print(
             f"\nWhole-step graph vs eager, {check['worlds']} worlds, {check['steps']} steps, same seed "
             "(max |difference| over all steps; dones: largest share of worlds that differ in one step)"

@@ -34,3 +34,12 @@ def test_bench_env_runs(capsys):
     (r,) = bench_env([4], steps=2, device="cpu")
     assert r["env_sps"] > 0 and r["physics_sps"] > 0 and r["overhead_pct"] > -100.0
     assert r["eager_env_sps"] > 0 and r["graph"] is False
+
+
+def test_graph_agreement_on_cpu_compares_identical_eager_runs():
+    from fast_warp.bench_task import graph_agreement
+
+    check = graph_agreement(4, 3, "cpu")
+    assert check["graph"] is False  # the CPU never captures: the table must not claim a graph
+    for pair in ("graph_vs_eager", "eager_vs_eager"):  # same seed on the CPU: bit-identical runs
+        assert all(v == 0.0 for v in check[pair].values()), check[pair]

@@ -276,10 +276,11 @@ class ProgressLogger(Logger):
             f"({self.tot_timesteps / max(self.tot_time, 1e-9):,.0f} steps/s)",
         ]
         steady = self.history[1:] or self.history  # the first iteration compiles and captures graphs
+        which = "medians after the first" if len(self.history) > 1 else "the only iteration"
         lines.append(
             f"per iteration   collection {statistics.median(r['collect_s'] for r in steady):.3f} s + update "
             f"{statistics.median(r['learn_s'] for r in steady):.3f} s, "
-            f"{statistics.median(r['steps_per_s'] for r in steady):,.0f} steps/s (medians after the first)"
+            f"{statistics.median(r['steps_per_s'] for r in steady):,.0f} steps/s ({which})"
         )
         rewards = [r["reward"] for r in self.history if "reward" in r]
         if rewards:

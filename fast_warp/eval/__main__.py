@@ -13,6 +13,7 @@ and USD/video with --export-usd/--video) under --out.
 from __future__ import annotations
 
 import argparse
+import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -45,10 +46,19 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--backend", default="mujoco_warp", choices=BACKENDS, help="physics backend")
     args = p.parse_args(argv)
     # checked before the (long) evaluation, not after it
-    if args.export_usd and Path(args.export_usd).suffix.lower() not in (".usd", ".usda", ".usdc"):
-        p.error(f"--export-usd {args.export_usd}: the path must end in .usd, .usda or .usdc")
-    if args.video and Path(args.video).suffix.lower() not in (".gif", ".mp4"):
-        p.error(f"--video {args.video}: the path must end in .gif or .mp4")
+    if args.export_usd:
+        if Path(args.export_usd).suffix not in (".usd", ".usda", ".usdc"):
+            p.error(f"--export-usd {args.export_usd}: the path must end in .usd, .usda or .usdc")
+        if importlib.util.find_spec("pxr") is None:
+            p.error("--export-usd needs usd-core (pip install usd-core)")
+    if args.video:
+        suffix = Path(args.video).suffix.lower()
+        if suffix not in (".gif", ".mp4"):
+            p.error(f"--video {args.video}: the path must end in .gif or .mp4")
+        from fast_warp.export.video import ffmpeg_executable
+
+        if suffix == ".mp4" and ffmpeg_executable() is None:
+            p.error("--video *.mp4 needs ffmpeg (pip install imageio-ffmpeg), or write a .gif")
     return args
 
 
@@ -144,13 +154,10 @@ def main(argv: list[str] | None = None) -> MotionSetResult:
         rollout.save(out / "rollout.npz")
         print(f"rollout written to {out / 'rollout.npz'} (python -m fast_warp.export usd|video)")
     if rollout is not None and args.export_usd:
-        try:
-            from fast_warp.export.usd import export_usd
-        except ImportError as e:
-            print(f"USD export unavailable ({e})")
-        else:
-            export_usd(rollout, args.export_usd)
-            print(f"USD written to {args.export_usd}")
+        from fast_warp.export.usd import export_usd
+
+        export_usd(rollout, args.export_usd)
+        print(f"USD written to {args.export_usd}")
     if rollout is not None and args.video:
         from fast_warp.export.video import render_video
 

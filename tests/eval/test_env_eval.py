@@ -54,7 +54,11 @@ def test_whole_clip_fails_and_stops(env):
 
 @pytest.mark.parametrize(
     "flag, path, message",
-    [("--export-usd", "out/usd", ".usd, .usda or .usdc"), ("--video", "out/clip.avi", ".gif or .mp4")],
+    [
+        ("--export-usd", "out/usd", ".usd, .usda or .usdc"),
+        ("--export-usd", "out/x.USD", ".usd, .usda or .usdc"),  # as export_usd itself: case matters
+        ("--video", "out/clip.avi", ".gif or .mp4"),
+    ],
 )
 def test_cli_rejects_bad_export_paths_before_evaluating(flag, path, message, capsys):
     from fast_warp.eval.__main__ import parse

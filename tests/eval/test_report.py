@@ -57,7 +57,9 @@ def test_curves_cli_plots_a_panel_per_tag_and_names_bad_runs(tmp_path):
         (tmp_path / f"{name}.csv").write_text("step,tag,value\n" + rows)
     out = curves.main([f"one={tmp_path / 'a.csv'}", f"two={tmp_path / 'b.csv'}", "--tags", "A,B",
                        "--out", str(tmp_path / "c.png")])  # fmt: skip
-    assert out.stat().st_size > 1000
+    from PIL import Image
+
+    assert Image.open(out).size == (2 * 6 * 120, 4 * 120)  # two panels of 6 × 4 inches at 120 dpi
     with pytest.raises(SystemExit, match="no scalar C"):
         curves.main([f"one={tmp_path / 'a.csv'}", "--tags", "A,C", "--out", str(tmp_path / "d.png")])
     with pytest.raises(SystemExit, match="LABEL=PATH"):

@@ -270,16 +270,26 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     assert any(critic_moved)  # critic initialised from the base's, then fine-tuned
     assert adapted["config"]["adapt"]["variant"] == "fast"
 
-    # --resume keeps the rows already measured (no retraining) and adds the new variants
-    adapt.main(args + ["--eval_steps", "30", "--out", str(out), "--residual_hidden_dims", "64,32,16",
-                       "--variant", "fast,frozen", "--resume", "true"])  # fmt: skip
-    resumed = json.loads((out / "results.json").read_text())["rows"]
-    assert [r["variant"] for r in resumed] == ["base (before)", "frozen", "fast"]  # VARIANTS' order
-    assert resumed[2] == rows[1]  # kept as it was
-    assert resumed[1]["target"]["frames_tracked"] == rows[0]["target"]["frames_tracked"]  # frozen = base
-    with pytest.raises(SystemExit, match="budget: 2 there, 3 now"):
-        adapt.main([*args[:2], "--budget", "3", *args[4:], "--eval_steps", "30", "--out", str(out),
-                    "--residual_hidden_dims", "64,32,16", "--resume", "true"])  # fmt: skip
+    # --resume keeps the rows already measured (no retraining, no re-evaluation) and adds the new variants
+    common = args + ["--eval_steps", "30", "--out", str(out), "--residual_hidden_dims", "64,32,16"]
+    adapt.main(common + ["--variant", "fast,frozen,fast", "--resume", "true"])
+    saved = json.loads((out / "results.json").read_text())
+    resumed = saved["rows"]
+    assert [r["variant"] for r in resumed] == ["base (before)", "frozen", "fast"]  # VARIANTS' order, once
+    assert resumed[0] == rows[0] and resumed[2] == rows[1]  # kept exactly as measured
+    frozen = resumed[1]["target"]
+    assert frozen["method"] == "frozen" and frozen["per_motion"] == rows[0]["target"]["per_motion"]
+    assert saved["settings"]["num_worlds"] == 16 and len(saved["settings"]["base_sha256"]) == 64
+    for flag, value, message in (("--budget", "3", "budget: 2 there, 3 now"),
+                                 ("--kl_coef", "0.01", "kl_coef: 0.0001 there, 0.01 now")):  # fmt: skip
+        with pytest.raises(SystemExit, match=message):
+            adapt.main(common + [flag, value, "--resume", "true"])
+    torch.save(torch.load(base_path, weights_only=False) | {"iter": 99}, base_path)  # another base file
+    with pytest.raises(SystemExit, match="base_sha256"):
+        adapt.main(common + ["--resume", "true"])
+    (out / "results.json").write_text('{"settings": {}, "rows": null}')
+    with pytest.raises(SystemExit, match="not a results file of fast_warp.adapt"):
+        adapt.main(common + ["--resume", "true"])
     with pytest.raises(SystemExit, match="--variant 'fast,bogus'"):
         adapt.main(["--variant", "fast,bogus", "--out", str(tmp_path / "x")])
 
