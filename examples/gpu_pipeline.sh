@@ -102,6 +102,8 @@ case "${1:-all}" in
   train) train ;;
   adapt) adapt ;;
   export) export_rollouts ;;
-  all) bench; train; adapt; export_rollouts ;;
+  all) bench; train; adapt
+    if "$PYTHON" -c "import pxr" 2>/dev/null; then export_rollouts
+    else echo "export skipped: no usd-core here; run the export stage where it is (EXPORT_FROM=$OUT)"; fi ;;
   *) echo "usage: $0 bench|train|adapt|export|all" >&2; exit 2 ;;
 esac
