@@ -14,6 +14,7 @@ _ROOT = Path(__file__).resolve().parent.parent
 if importlib.util.find_spec("fast_warp.kernels") is None and (_ROOT / "kernels" / "__init__.py").exists():
     __path__.append(str(_ROOT))  # noqa: F821  (package __path__)
 
+
 # Offscreen rendering (videos): MuJoCo reads MUJOCO_GL when it first makes a GL context, and some
 # backends only work if chosen before mujoco is imported. EGL where an NVIDIA driver is present,
 # else OSMesa (apt-get install libosmesa6). An explicit MUJOCO_GL always wins.
