@@ -278,6 +278,7 @@ def run(args: AdaptRun) -> list[dict]:
     if "base (before)" not in done:
         before = measure(base_policy(env, train, data), "base (before)")
         rows = [{"variant": "base (before)", **before}, *rows]
+        write_results(args, settings, rows, out / "results.json")  # after every new row: resumable
     before = {split: rows[0][split] for split in ("target", "source")}
     report("base (before)", before)
     for variant in variants:
@@ -298,8 +299,7 @@ def run(args: AdaptRun) -> list[dict]:
             after = measure(runner.alg.get_policy().eval(), variant)
         rows.append({"variant": variant, **after, "checkpoint": ckpt, "wall_s": time.time() - start})
         report(variant, after)
-        write_results(args, settings, rows, out / "results.json")  # after every variant: resumable
-    write_results(args, settings, rows, out / "results.json")
+        write_results(args, settings, rows, out / "results.json")
     table = comparison_table(rows)
     (out / "comparison.md").write_text(table + "\n")
     write_per_motion_csv([r[split] for r in rows for split in ("target", "source")], out / "per_motion.csv")

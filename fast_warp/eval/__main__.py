@@ -46,14 +46,16 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--backend", default="mujoco_warp", choices=BACKENDS, help="physics backend")
     args = p.parse_args(argv)
     # checked before the (long) evaluation, not after it
+    from fast_warp.export import USD_SUFFIXES, VIDEO_SUFFIXES
+
     if args.export_usd:
-        if Path(args.export_usd).suffix not in (".usd", ".usda", ".usdc"):
+        if Path(args.export_usd).suffix not in USD_SUFFIXES:
             p.error(f"--export-usd {args.export_usd}: the path must end in .usd, .usda or .usdc")
         if importlib.util.find_spec("pxr") is None:
             p.error("--export-usd needs usd-core (pip install usd-core)")
     if args.video:
         suffix = Path(args.video).suffix.lower()
-        if suffix not in (".gif", ".mp4"):
+        if suffix not in VIDEO_SUFFIXES:
             p.error(f"--video {args.video}: the path must end in .gif or .mp4")
         from fast_warp.export.video import ffmpeg_executable
 

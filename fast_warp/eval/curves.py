@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fast_warp.eval.report import plot_curves, read_scalars
+from fast_warp.eval.report import plot_scalars, read_scalars
 
 DEFAULT_TAGS = "Episode/success_rate,Train/mean_reward,Train/mean_episode_length"
 
@@ -30,11 +30,12 @@ def main(argv: list[str] | None = None) -> Path:
             raise SystemExit(f"{spec!r}: expected LABEL=PATH of an existing run folder or event file")
         runs[label] = path
     tags = [t for t in args.tags.split(",") if t]
-    for label, path in runs.items():
-        missing = [t for t in tags if t not in read_scalars(path, tags)]
+    data = {label: read_scalars(path, tags) for label, path in runs.items()}
+    for label, scalars in data.items():
+        missing = [t for t in tags if t not in scalars]
         if missing:
-            raise SystemExit(f"{label}: no scalar {', '.join(missing)} in {path}")
-    out = plot_curves(runs, tags, args.out)
+            raise SystemExit(f"{label}: no scalar {', '.join(missing)} in {runs[label]}")
+    out = plot_scalars(data, tags, args.out)
     print(f"wrote {out}")
     return out
 

@@ -126,12 +126,18 @@ def plot_curves(
 ) -> Path:
     """Scalars (e.g. ``Episode/success_rate``) of several runs against the iteration: one panel per tag."""
     tags = [tag] if isinstance(tag, str) else list(tag)
+    return plot_scalars({label: read_scalars(src, tags) for label, src in runs.items()}, tags, path, ylabel)
+
+
+def plot_scalars(
+    data: dict[str, dict], tags: list[str], path: str | Path, ylabel: str | list[str] | None = None
+) -> Path:
+    """``plot_curves`` on scalars already read (``{label: read_scalars(...)}``)."""
     labels = [ylabel] if isinstance(ylabel, str) else list(ylabel or tags)
     if len(labels) != len(tags):
         raise ValueError(f"{len(tags)} tags but {len(labels)} axis labels")
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(tags), figsize=(6 * len(tags), 4), squeeze=False)
-    data = {label: read_scalars(src, tags) for label, src in runs.items()}
     for ax, t, yl in zip(axes[0], tags, labels, strict=True):
         for label, scalars in data.items():
             if t in scalars:

@@ -1,25 +1,15 @@
 """Rollout record and exporters: OpenUSD stages (usd-core) and videos (mujoco.Renderer).
 
-Importing this package picks an offscreen GL backend for mujoco if MUJOCO_GL is unset and mujoco
-is not imported yet: egl where an NVIDIA driver is present, else osmesa. The exporters are
-imported lazily (``from fast_warp.export.usd import export_usd`` etc. also works).
+The offscreen GL backend for mujoco is picked by ``import fast_warp`` (see ``fast_warp/__init__.py``).
+The exporters are imported lazily (``from fast_warp.export.usd import export_usd`` etc. also works).
 """
 
 from __future__ import annotations
 
-import os
-import sys
-from pathlib import Path
+from fast_warp.export.rollout import Rollout, RolloutError, load_rollout_or_motion
 
-
-def default_gl_backend() -> str:
-    return "egl" if Path("/proc/driver/nvidia/version").exists() else "osmesa"
-
-
-if "MUJOCO_GL" not in os.environ and "mujoco" not in sys.modules:
-    os.environ["MUJOCO_GL"] = default_gl_backend()
-
-from fast_warp.export.rollout import Rollout, RolloutError, load_rollout_or_motion  # noqa: E402
+USD_SUFFIXES = (".usd", ".usda", ".usdc")  # binary or text by suffix, as usd-core decides (case matters)
+VIDEO_SUFFIXES = (".gif", ".mp4")  # compared lower-cased
 
 
 def export_usd(*args, **kwargs):
@@ -40,7 +30,8 @@ render_video.__doc__ = "See fast_warp.export.video.render_video."
 __all__ = [
     "Rollout",
     "RolloutError",
-    "default_gl_backend",
+    "USD_SUFFIXES",
+    "VIDEO_SUFFIXES",
     "export_usd",
     "load_rollout_or_motion",
     "render_video",

@@ -19,6 +19,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
 
 from fast_warp import robot
 from fast_warp.assets import G1_XML
+from fast_warp.export import USD_SUFFIXES
 from fast_warp.export.rollout import Rollout, RolloutError
 
 VISUAL_GROUP, COLLISION_GROUP = 2, 3
@@ -282,7 +283,7 @@ def export_usd(
     """
     rollout.validate()
     path = Path(path)
-    if path.suffix not in (".usd", ".usda", ".usdc"):
+    if path.suffix not in USD_SUFFIXES:
         raise ValueError(f"{path}: USD path must end in .usd, .usda or .usdc")
     idx = list(range(rollout.num_worlds)) if worlds is None else [int(w) for w in worlds]
     if not idx or min(idx) < 0 or max(idx) >= rollout.num_worlds:

@@ -1,7 +1,8 @@
 """Rollout -> video (GIF with Pillow, MP4 through an ffmpeg executable) with mujoco.Renderer.
 
-The GL backend is fixed when mujoco is first imported: ``fast_warp.export`` sets MUJOCO_GL
-(egl with an NVIDIA driver, else osmesa) if it is unset and mujoco is not yet imported. The
+The GL backend is fixed when mujoco is first imported: ``import fast_warp`` sets MUJOCO_GL
+(egl with an NVIDIA driver, else osmesa where libOSMesa is found) if it is unset and mujoco is not
+yet imported. The
 reference is drawn as a translucent ghost (its geoms added to the scene with alpha), CoM/CoP as
 small spheres and foot contacts as discs; the camera follows the pelvis with smoothing.
 """
@@ -21,6 +22,7 @@ import numpy as np
 
 from fast_warp import robot
 from fast_warp.assets import G1_XML
+from fast_warp.export import VIDEO_SUFFIXES
 from fast_warp.export.rollout import Rollout, RolloutError
 
 GHOST_RGBA = (0.35, 0.65, 1.0, 0.3)
@@ -231,7 +233,7 @@ def render_video(
     """
     path = Path(path)
     suffix = path.suffix.lower()
-    if suffix not in (".gif", ".mp4"):
+    if suffix not in VIDEO_SUFFIXES:
         raise ValueError(f"{path}: video path must end in .gif or .mp4")
     fps = float(fps or rollout.fps)
     frames = render_frames(

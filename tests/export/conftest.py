@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import fast_warp.export  # noqa: F401  (first: picks MUJOCO_GL before mujoco is imported)
+import fast_warp.export  # noqa: F401  (first: `import fast_warp` picks MUJOCO_GL before mujoco)
 
 # isort: split
 import mujoco
