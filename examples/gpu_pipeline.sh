@@ -8,6 +8,8 @@
 #   ADAPT_VARIANTS=kl,finetune,scratch ADAPT_FROM=prev_out examples/gpu_pipeline.sh adapt  # resumes
 #   (ADAPT_RESUME=1 instead of ADAPT_FROM resumes $RUNS/adapt_all in place on a still-warm machine)
 #   examples/gpu_pipeline.sh export  # FAST's rollouts (both sets) to USD; needs usd-core
+#   MOTIONS=~/motions examples/gpu_pipeline.sh pretrain  # the general base on the real corpus (resumable)
+#   MOTIONS=~/motions examples/gpu_pipeline.sh evalreal  # that base on the train split and three OOD sets
 #   examples/gpu_pipeline.sh all     # the four in a row (a machine without a per-call limit)
 #
 # Results go to $OUT (default ./gpu_results): small files, at most 8 per stage (7 for adapt, 9 with
@@ -82,6 +84,41 @@ adapt() {
   fi
 }
 
+pretrain() {
+  # The general base: the gpu preset on $CORPUS for $TRAIN_MIN minutes. Continues exactly (weights, Adam,
+  # normaliser, sampler statistics, iteration, LR) from this machine's last pretraining checkpoint; else
+  # warm-starts from $PRETRAIN_FROM (a slim checkpoint: fresh Adam); else starts from scratch. Returns the
+  # newest checkpoint slim (base_real.pt), its training log and TensorBoard curves.
+  corpus=${CORPUS:-corpus:g1moves_train}
+  last=$(ls -t "$RUNS"/*_base_real/model_*.pt 2>/dev/null | head -1 || true)
+  resume=()
+  if [ -n "$last" ]; then resume=(--resume "$last")
+  elif [ -n "${PRETRAIN_FROM:-}" ]; then resume=(--resume "$PRETRAIN_FROM"); fi
+  "$PYTHON" -m fast_warp.train --preset gpu --env.motions "$corpus" --env.motion_root "${MOTIONS:?set MOTIONS}" \
+    --max_minutes "$TRAIN_MIN" --out "$RUNS" --name base_real "${resume[@]}" ${PRETRAIN_ARGS:-} 2>&1 \
+    | tr '\r' '\n' | grep -v "^train: " | tee -a "$OUT/pretrain.log"
+  run=$(ls -d "$RUNS"/*_base_real | tail -1)
+  ckpt=$(ls -t "$run"/model_*.pt | head -1)
+  "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$OUT/base_real.pt"
+  out_abs=$(cd "$OUT" && pwd)
+  (cd "$RUNS" && tar cf "$out_abs/pretrain_events.tar" */events.out.tfevents.* */train_log.txt 2>/dev/null) || true
+}
+
+evalreal() {
+  # One world per clip from frame 0, whole clips (and 10-s segments for the long ones), paper protocol.
+  policy=${EVAL_POLICY:-$OUT/base_real.pt}
+  for set in g1moves_bj g1moves_m asap_video twist2_walks; do
+    for seg in "" 10; do
+      tag=$set${seg:+_seg$seg}
+      "$PYTHON" -m fast_warp.eval --policy "$policy" --name base --motions "corpus:$set" \
+        --motion-root "${MOTIONS:?set MOTIONS}" --protocol base_comparison --out "$RUNS/eval_$tag" \
+        ${seg:+--segment-s $seg} > "$RUNS/eval_$tag.log" 2>&1 || echo "eval $tag failed" >> "$RUNS/eval_$tag.log"
+    done
+  done
+  out_abs=$(cd "$OUT" && pwd)
+  (cd "$RUNS" && tar cf "$out_abs/eval_real.tar" eval_*.log eval_*/results.json eval_*/per_motion.csv 2>/dev/null) || true
+}
+
 export_rollouts() {
   # FAST on both sets under the paper's protocol, each rollout to USD (needs usd-core: the GPU machine has
   # no package registry, so this stage also runs where the results came back: EXPORT_FROM=that folder)
@@ -102,8 +139,10 @@ case "${1:-all}" in
   train) train ;;
   adapt) adapt ;;
   export) export_rollouts ;;
+  pretrain) pretrain ;;
+  evalreal) evalreal ;;
   all) bench; train; adapt
     if "$PYTHON" -c "import pxr" 2>/dev/null; then export_rollouts
     else echo "export skipped: no usd-core here; run the export stage where it is (EXPORT_FROM=$OUT)"; fi ;;
-  *) echo "usage: $0 bench|train|adapt|export|all" >&2; exit 2 ;;
+  *) echo "usage: $0 bench|train|adapt|export|pretrain|evalreal|all" >&2; exit 2 ;;
 esac

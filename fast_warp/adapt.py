@@ -31,12 +31,12 @@ from fast_warp.config_cli import from_dict, parse_args, to_dict
 from fast_warp.env.config import EnvConfig
 from fast_warp.env.tracking import TrackingEnv
 from fast_warp.eval.metrics import MotionSetResult, summarize
-from fast_warp.eval.motion_sets import load_motion_set, motion_set_label, npz_motion_spec
 from fast_warp.eval.policies import TorchPolicy
 from fast_warp.eval.protocols import PROTOCOLS
 from fast_warp.eval.report import markdown_table, plot_curves, plot_radar, write_per_motion_csv
 from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
-from fast_warp.motions.format import ARRAY_FIELDS
+from fast_warp.motions.format import ARRAY_FIELDS, Motion
+from fast_warp.motions.sets import load_motions, motion_set_label
 from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.fast_ppo import VARIANTS, AdaptConfig
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
@@ -71,18 +71,19 @@ class AdaptRun(AdaptConfig):
 
 
 # --------------------------------------------------------------------------------- evaluation
-def eval_motions(spec: str, steps: int | None, workdir: Path) -> str:
-    """A motion spec for the evaluation env: ``spec`` itself, raw clips converted into ``workdir``, or,
-    with ``steps``, copies of every clip cut to its first ``steps`` policy steps (``steps + 1`` frames)."""
+def eval_motions(spec: str, steps: int | None, motion_root: str | None = None) -> list[Motion]:
+    """The motions of ``spec`` for the evaluation env; with ``steps``, every clip cut to its first
+    ``steps`` policy steps (``steps + 1`` frames)."""
+    motions = load_motions(spec, motion_root)
     if steps is None:
-        return npz_motion_spec(spec, workdir)
-    workdir.mkdir(parents=True, exist_ok=True)
-    for m in load_motion_set(spec):
+        return motions
+    out = []
+    for m in motions:
         n = min(m.num_frames, steps + 1)
         cut = dataclasses.replace(m, **{f: getattr(m, f)[:n] for f in ARRAY_FIELDS})
         cut.preprocessing = [*m.preprocessing, f"adapt: first {n} frames"]
-        cut.save(workdir / f"{m.name}.npz")
-    return str(workdir)
+        out.append(cut)
+    return out
 
 
 class MotionSetEvaluator:
@@ -90,12 +91,13 @@ class MotionSetEvaluator:
     (batches of at most ``max_worlds``), no randomisation or observation noise, the adaptive sampler off,
     ``protocol``'s terminations. The env is built once; every policy starts from the same states."""
 
-    def __init__(self, base_cfg: EnvConfig, spec: str, label: str, protocol: str, max_worlds: int):
-        from fast_warp.env.tracking import resolve_motions
-
-        num_clips = len(resolve_motions(spec))
-        cfg = eval_env_config(base_cfg, spec, protocol, max(1, min(max_worlds, num_clips)), base_cfg.device)
-        self.env, self.label, self.protocol = TrackingEnv(cfg), label, protocol
+    def __init__(
+        self, base_cfg: EnvConfig, motions: list[Motion], label: str, protocol: str, max_worlds: int
+    ):
+        cfg = eval_env_config(
+            base_cfg, label, protocol, max(1, min(max_worlds, len(motions))), base_cfg.device
+        )
+        self.env, self.label, self.protocol = TrackingEnv(cfg, motions), label, protocol
 
     def __call__(self, policy: torch.nn.Module, method: str) -> MotionSetResult:
         res = evaluate_in_env(TorchPolicy(policy, method), self.env)
@@ -254,7 +256,7 @@ def run(args: AdaptRun) -> list[dict]:
     evaluators = {
         split: MotionSetEvaluator(
             env_cfg,
-            eval_motions(spec, args.eval_steps, out / "eval_motions" / split),
+            eval_motions(spec, args.eval_steps, env_cfg.motion_root),
             f"{split} {motion_set_label(spec)}",
             args.eval_protocol,
             args.eval_worlds or preset["eval_worlds"],

@@ -80,8 +80,11 @@ class RewardConfig:
     balance_shape: str = "gaussian"  # one of BALANCE_SHAPES
 
     com_aware: bool = True  # False: w_track = 1 and no balance penalty (ablation)
-    track_tau: float = 0.12  # m, reference CoM–CoP distance where down-weighting starts
-    track_kappa: float = 0.05  # m, decay length
+    # τ, κ: from the reference CoM–CoP distance d of the real training corpus (g1moves_train: median
+    # 0.136 m, p90 0.243 m, p99 0.336 m). τ ≈ p90, so ~10 % of frames are down-weighted; κ halves the
+    # weight ~7 cm further out (w = 0.42 at p99). docs/rewards.md.
+    track_tau: float = 0.25  # m, reference CoM–CoP distance where down-weighting starts
+    track_kappa: float = 0.10  # m, decay length
     track_w_min: float = 0.2
 
     soft_limit_factor: float = 0.9  # soft joint limits: this fraction of each range, about its middle

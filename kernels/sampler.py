@@ -329,6 +329,28 @@ class AdaptiveSampler:
             device=self.device,
         )
 
+    # Smoothed statistics and the distributions built from them: what ``--resume`` must carry over.
+    STATE_ARRAYS = ("seg_fail", "seg_visit", "mot_fail", "mot_ep", "seg_rate", "seg_prob", "seg_cdf",
+                    "mot_rate", "mot_prob", "mot_cdf", "draws")  # fmt: skip
+
+    def state_dict(self) -> dict:
+        state = {k: wp.to_torch(getattr(self, k)).detach().cpu().clone() for k in self.STATE_ARRAYS}
+        state["steps"] = self._steps
+        state["num_segments"], state["num_motions"] = self.num_segments, self.num_motions
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore statistics saved by ``state_dict`` for the same motions and segmentation."""
+        shape = (state.get("num_segments"), state.get("num_motions"))
+        if shape != (self.num_segments, self.num_motions):
+            raise ValueError(
+                f"sampler state is for {shape[1]} motions / {shape[0]} segments, this env has "
+                f"{self.num_motions} / {self.num_segments}: resume with the same motions and segment_s"
+            )
+        for k in self.STATE_ARRAYS:
+            wp.to_torch(getattr(self, k)).copy_(state[k])
+        self._steps = int(state["steps"])
+
     def step(self) -> None:
         """Call once per env step; updates the distributions every ``update_every`` steps."""
         self._steps += 1

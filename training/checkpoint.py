@@ -9,6 +9,7 @@ action scale) and ``rng`` (torch RNG states). Writes are atomic: a crash leaves 
 from __future__ import annotations
 
 import contextlib
+import io
 import os
 import tempfile
 from pathlib import Path
@@ -86,15 +87,53 @@ def save_checkpoint(
     return atomic_torch_save(data, path)
 
 
+PART_SUFFIX = ".part"
+
+
+def part_paths(path: str | os.PathLike) -> list[Path]:
+    """``X.pt.part000``, ``X.pt.part001``, ... beside ``X.pt`` (written by ``split_checkpoint``)."""
+    path = Path(path)
+    return sorted(path.parent.glob(f"{path.name}{PART_SUFFIX}[0-9][0-9][0-9]"))
+
+
+def split_checkpoint(path: str | os.PathLike, part_mib: float = 16.0) -> list[Path]:
+    """Cut a checkpoint file into parts of at most ``part_mib`` MiB (for size-limited transfers);
+    ``load_checkpoint(path)`` reads the parts when ``path`` itself is absent."""
+    path = Path(path)
+    size = int(part_mib * 2**20)
+    if size < 1:
+        raise CheckpointError(f"part size must be positive, got {part_mib} MiB")
+    raw = path.read_bytes()
+    for old in part_paths(path):
+        old.unlink()
+    parts = []
+    for i in range(0, max(len(raw), 1), size):
+        part = path.with_name(f"{path.name}{PART_SUFFIX}{i // size:03d}")
+        part.write_bytes(raw[i : i + size])
+        parts.append(part)
+    return parts
+
+
+def _read_bytes(path: Path) -> bytes:
+    if path.is_file():
+        return path.read_bytes()
+    parts = part_paths(path)
+    if not parts:
+        raise CheckpointError(f"checkpoint not found: {path} (nor its parts {path.name}{PART_SUFFIX}NNN)")
+    numbers = [int(p.name[-3:]) for p in parts]
+    if numbers != list(range(len(parts))):
+        raise CheckpointError(f"checkpoint parts of {path} are incomplete: have {numbers}")
+    return b"".join(p.read_bytes() for p in parts)
+
+
 def load_checkpoint(
     path: str | os.PathLike, *, expected_obs_dims: dict[str, int] | None = None, map_location: str = "cpu"
 ) -> dict:
     """Load and validate a checkpoint; raises ``CheckpointError`` with a readable reason."""
     path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint not found: {path}")
+    raw = _read_bytes(path)
     try:
-        data = torch.load(path, map_location=map_location, weights_only=False)
+        data = torch.load(io.BytesIO(raw), map_location=map_location, weights_only=False)
     except Exception as e:  # truncated or foreign file
         raise CheckpointError(f"cannot read checkpoint {path}: {type(e).__name__}: {e}") from e
     if not isinstance(data, dict) or "format_version" not in data:
@@ -147,6 +186,7 @@ def slim_checkpoint(path: str | os.PathLike, out: str | os.PathLike) -> Path:
     data["optimizer_state_dict"] = {"state": {}, "param_groups": [{"lr": lr}]}
     data["slim"] = True
     data.pop("rng", None)
+    data.pop("env_state", None)
     return atomic_torch_save(data, out)
 
 
@@ -160,17 +200,31 @@ def restore_rng(data: dict) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """``python -m fast_warp.training.checkpoint slim IN.pt OUT.pt``: fp16 copy without Adam state."""
+    """``python -m fast_warp.training.checkpoint slim IN.pt OUT.pt`` (fp16 copy without Adam state) or
+    ``split IN.pt [--part-mib 16]`` (parts IN.pt.part000... that load like the file itself)."""
     import argparse
 
-    ap = argparse.ArgumentParser(description=main.__doc__)
-    ap.add_argument("command", choices=["slim"])
-    ap.add_argument("src")
-    ap.add_argument("dst")
+    ap = argparse.ArgumentParser(prog="python -m fast_warp.training.checkpoint", description=main.__doc__)
+    sub = ap.add_subparsers(dest="command", required=True)
+    slim = sub.add_parser("slim", help="fp16 weights, no Adam moments (deployable, warm start)")
+    slim.add_argument("src")
+    slim.add_argument("dst")
+    split = sub.add_parser("split", help="cut a checkpoint into parts of at most --part-mib MiB")
+    split.add_argument("src")
+    split.add_argument("--part-mib", type=float, default=16.0)
     args = ap.parse_args(argv)
-    out = slim_checkpoint(args.src, args.dst)
     size = lambda p: f"{Path(p).stat().st_size / 1e6:.1f} MB"  # noqa: E731
-    print(f"{args.src} ({size(args.src)}) -> {out} ({size(out)})")
+    try:
+        if args.command == "slim":
+            out = slim_checkpoint(args.src, args.dst)
+            print(f"{args.src} -> {out} ({size(out)})")
+        else:
+            parts = split_checkpoint(args.src, args.part_mib)
+            print(
+                f"{args.src} ({size(args.src)}) -> {len(parts)} part(s): {', '.join(p.name for p in parts)}"
+            )
+    except (CheckpointError, OSError) as e:
+        raise SystemExit(f"error: {e}") from None
 
 
 if __name__ == "__main__":

@@ -20,6 +20,8 @@ from rsl_rl.models import MLPModel
 from rsl_rl.utils import resolve_nn_activation
 from tensordict import TensorDict
 
+from fast_warp.training.normalizer import DEFAULT_CLIP, DEFAULT_STD_FLOOR, make_robust
+
 
 class ExpertLinear(nn.Module):
     """E independent affine layers y_e = x_e W_e + b_e, stored as weight (E, in, out), bias (E, 1, out)."""
@@ -125,6 +127,8 @@ class MoEModel(MLPModel):
         distribution_cfg: dict | None = None,
         num_experts: int = 12,
         gate_hidden_ratio: float = 0.5,
+        obs_clip: float | None = DEFAULT_CLIP,
+        obs_std_floor: float = DEFAULT_STD_FLOOR,
     ) -> None:
         # The parent builds a plain MLP that we replace; hidden dims [1] keep that throwaway MLP tiny.
         super().__init__(
@@ -138,6 +142,16 @@ class MoEModel(MLPModel):
         )
         if self.distribution is not None:
             self.distribution.init_mlp_weights(self.mlp)
+        make_robust(self, obs_clip, obs_std_floor)
+
+
+class TrackingMLPModel(MLPModel):
+    """rsl-rl's ``MLPModel`` with the robust observation normaliser (the ``kind="mlp"`` ablation)."""
+
+    def __init__(self, *args, obs_clip: float | None = DEFAULT_CLIP, obs_std_floor: float = DEFAULT_STD_FLOOR,
+                 **kwargs) -> None:  # fmt: skip
+        super().__init__(*args, **kwargs)
+        make_robust(self, obs_clip, obs_std_floor)
 
     @torch.no_grad()
     def gate_stats(self, obs: TensorDict) -> dict[str, float]:

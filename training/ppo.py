@@ -29,6 +29,8 @@ class ModelConfig:
     gate_hidden_ratio: float = 0.5  # gate hidden size = ratio * input size
     activation: str = "elu"  # activation of experts and gate
     obs_normalization: bool = True  # running mean/std normalisation of the input
+    obs_clip: float | None = 10.0  # normalised inputs clipped to ±this (None: rsl-rl's unclipped normaliser)
+    obs_std_floor: float = 0.05  # the normaliser divides by max(std, this): never-seen motion stays bounded
 
 
 @dataclass(frozen=True)
@@ -84,9 +86,11 @@ def _model_cfg(m: ModelConfig) -> dict:
         "hidden_dims": list(m.hidden_dims),
         "activation": m.activation,
         "obs_normalization": m.obs_normalization,
+        "obs_clip": m.obs_clip,
+        "obs_std_floor": m.obs_std_floor,
     }
     if m.kind == "mlp":
-        return {"class_name": "rsl_rl.models:MLPModel", **cfg}
+        return {"class_name": "fast_warp.training.moe:TrackingMLPModel", **cfg}
     return {
         "class_name": "fast_warp.training.moe:MoEModel",
         "num_experts": m.num_experts,
@@ -355,6 +359,8 @@ class FastRunner(OnPolicyRunner):
         state = self.alg.save()
         state["iter"] = self.current_learning_iteration
         state["infos"] = infos
+        if hasattr(self.env, "state_dict"):
+            state["env_state"] = self.env.state_dict()  # the adaptive sampler's statistics
         ckpt.save_checkpoint(
             path, state, config=self.run_config, obs_layouts=self.obs_layouts, obs_dims=self.obs_dims()
         )
@@ -380,5 +386,12 @@ class FastRunner(OnPolicyRunner):
                 group["lr"] = self.alg.learning_rate
         if self.alg.load(data, load_cfg, strict):
             self.current_learning_iteration = data["iter"] + 1
+        # A slim checkpoint is a warm start (possibly on other motions): its sampler state is not reused.
+        if (
+            data.get("env_state") is not None
+            and not data.get("slim")
+            and hasattr(self.env, "load_state_dict")
+        ):
+            self.env.load_state_dict(data["env_state"])
         ckpt.restore_rng(data)
         return data.get("infos")

@@ -17,8 +17,10 @@ class EnvConfig:
     device: str | None = None  # None: CUDA when available, else Warp's CPU device
     seed: int = 0
     backend: str = "mujoco_warp"  # physics: "mujoco_warp" | "newton" (fast_warp.sim.backend.BACKENDS)
-    # A motion file, a folder of them, or "bundled:stable" / "bundled:lowq" (shipped clips).
+    # A motion file, a folder of clips, "bundled:stable|lowq" (shipped procedural clips), "corpus:NAME"
+    # (fast_warp/data/corpora/NAME.yaml) or a corpus manifest .yaml (fast_warp.motions.sets).
     motions: str = "bundled:stable"
+    motion_root: str | None = None  # where a corpus's relative paths start (default $FAST_WARP_MOTIONS)
     episode_length_s: float = 10.0  # episodes also end (successfully) at the clip's last frame
     com_aware: bool = True  # CoM-aware tracking weight + balance reward (False: the ablation)
     randomize: bool = True  # domain randomisation and pushes (False: evaluation physics)

@@ -24,7 +24,6 @@ from __future__ import annotations
 import inspect
 import warnings
 from dataclasses import replace
-from pathlib import Path
 
 import mujoco_warp as mjw
 import numpy as np
@@ -52,30 +51,11 @@ from fast_warp.kernels.rewards import REWARD_TERMS, RewardComputer
 from fast_warp.kernels.sampler import AdaptiveSampler
 from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig
 from fast_warp.motions.library import MotionLibrary
+from fast_warp.motions.sets import load_motions
 from fast_warp.sim.backend import make_sim
 from fast_warp.sim.scene import FOOT_GEOM_RE, geom_ids
 
-BUNDLED_PREFIX = "bundled:"
 SUCCESS_DECAY = 0.99  # per step: the logged success rate averages the last ~100 steps' episodes
-
-
-def resolve_motions(spec: str) -> list[Path]:
-    """Motion files named by ``spec``: a file, a folder of .npz, or ``bundled:stable|lowq``."""
-    if spec.startswith(BUNDLED_PREFIX):
-        from fast_warp.motions.synth import bundled_motion_dir
-
-        path = bundled_motion_dir(spec.removeprefix(BUNDLED_PREFIX))
-    else:
-        path = Path(spec).expanduser()
-    if path.is_dir():
-        files = sorted(path.glob("*.npz"))
-    elif path.is_file():
-        files = [path]
-    else:
-        raise FileNotFoundError(f"motion set {spec!r}: {path} does not exist")
-    if not files:
-        raise ValueError(f"motion set {spec!r} is empty: no .npz files in {path}")
-    return files
 
 
 def _torch_allocations(device: torch.device) -> int:
@@ -86,7 +66,7 @@ def _torch_allocations(device: torch.device) -> int:
 class TrackingEnv(VecEnv):
     """Batched G1 motion tracking (FAST). See the module docstring for the step."""
 
-    def __init__(self, cfg: EnvConfig | None = None, motions: MotionLibrary | None = None):
+    def __init__(self, cfg: EnvConfig | None = None, motions: MotionLibrary | list | None = None):
         self.cfg = cfg = cfg or EnvConfig()
         if cfg.num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
@@ -98,7 +78,9 @@ class TrackingEnv(VecEnv):
             # buffers, so they must be ordered; Warp's stream (not the legacy default stream) also
             # allows the physics graph capture.
             torch.cuda.set_stream(wp.stream_to_torch(sim.device.stream))
-        self.motions = motions or MotionLibrary.from_files(resolve_motions(cfg.motions), str(sim.device))
+        if not isinstance(motions, MotionLibrary):  # None: cfg.motions; a list of Motion: those
+            motions = MotionLibrary(motions or load_motions(cfg.motions, cfg.motion_root), str(sim.device))
+        self.motions = motions
         n = self.num_envs = cfg.num_worlds
         self.num_actions = robot.NUM_JOINTS
         self.dt = sim.dt
@@ -439,6 +421,17 @@ class TrackingEnv(VecEnv):
     # ------------------------------------------------------------------------------ helpers
     def motion_names(self) -> list[str]:
         return list(self.motions.names)
+
+    def state_dict(self) -> dict:
+        """What a resumed run carries over: the adaptive sampler's statistics and the step counters
+        (the worlds themselves restart from fresh reference states)."""
+        return {"sampler": self.sampler.state_dict(), "step_count": self.step_count,
+                "step_counter": wp.to_torch(self.step_counter).cpu().clone()}  # fmt: skip
+
+    def load_state_dict(self, state: dict) -> None:
+        self.sampler.load_state_dict(state["sampler"])
+        self.step_count = int(state["step_count"])
+        wp.to_torch(self.step_counter).copy_(state["step_counter"])
 
     def __repr__(self) -> str:
         m = self.motions

@@ -19,10 +19,10 @@ from pathlib import Path
 import numpy as np
 
 from fast_warp.eval.metrics import MotionSetResult, summarize
-from fast_warp.eval.motion_sets import load_motion_set, motion_set_label, npz_motion_spec
 from fast_warp.eval.policies import EXTERNAL_NAMES
 from fast_warp.eval.protocols import PROTOCOLS, describe
 from fast_warp.eval.report import write_report
+from fast_warp.motions.sets import load_motions, motion_set_label
 from fast_warp.sim.backend import BACKENDS
 
 
@@ -31,7 +31,14 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--policy", required=True, help=f"checkpoint (.pt), ONNX export (.onnx) or one of {EXTERNAL_NAMES}"
     )
-    p.add_argument("--motions", default="bundled:stable", help="bundled:NAME, a folder or a file")
+    p.add_argument(
+        "--motions",
+        default="bundled:stable",
+        help="bundled:NAME, corpus:NAME, a corpus .yaml, a folder of clips or one clip file (any format)",
+    )
+    p.add_argument(
+        "--motion-root", default=None, help="where a corpus's relative paths start ($FAST_WARP_MOTIONS)"
+    )
     p.add_argument("--protocol", default="base_comparison", choices=PROTOCOLS)
     p.add_argument("--num-worlds", type=int, default=64, help="worlds per batch (ours)")
     p.add_argument("--segment-s", type=float, default=None, help="cut long clips into segments of S seconds")
@@ -66,16 +73,20 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
 
 def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
     from fast_warp.env.config import EnvConfig
-    from fast_warp.env.tracking import TrackingEnv, resolve_motions
+    from fast_warp.env.tracking import TrackingEnv
     from fast_warp.eval.policies import load_policy
     from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
 
-    spec = npz_motion_spec(args.motions, out / "motions")
-    n_jobs = len(resolve_motions(spec)) if args.segment_s is None else args.num_worlds
-    cfg = eval_env_config(EnvConfig(), spec, args.protocol, max(1, min(args.num_worlds, n_jobs)), args.device)
+    motions = load_motions(args.motions, args.motion_root)
+    print(f"evaluating {len(motions)} clip(s) of {args.motions}: {', '.join(m.name for m in motions[:8])}"
+          + (" ..." if len(motions) > 8 else ""))  # fmt: skip
+    n_jobs = len(motions) if args.segment_s is None else args.num_worlds
+    cfg = eval_env_config(
+        EnvConfig(), args.motions, args.protocol, max(1, min(args.num_worlds, n_jobs)), args.device
+    )
     cfg.com_aware = not args.no_com_aware
     cfg.backend = args.backend
-    env = TrackingEnv(cfg)
+    env = TrackingEnv(cfg, motions)
     res = evaluate_in_env(
         None,
         env,
@@ -111,7 +122,7 @@ def run_external_policy(args) -> tuple[MotionSetResult, object]:
     reason = external_available(args.policy)
     if reason:
         raise SystemExit(reason)
-    motions = load_motion_set(args.motions)
+    motions = load_motions(args.motions, args.motion_root)
     per_motion, episodes = evaluate_external(make_external(args.policy), motions, args.protocol)
     frames_total = np.array([m.num_frames - 2 for m in motions])
     names = [m.name for m in motions]

@@ -115,6 +115,9 @@ def frame_sample(env: TrackingEnv) -> FrameSample:
     )
 
 
+CHECK_EVERY = 10  # policy steps between checks whether any world of the batch is still tracking
+
+
 @dataclass
 class EnvEvalResult:
     per_motion: dict[str, np.ndarray]
@@ -162,6 +165,10 @@ def evaluate_in_env(
                 frames.append(_snapshot(env))
             reason = wp.to_torch(env.terminations.reason)
             acc.end_step(dones & ~time_out, time_out | (k + 1 >= steps), reason)
+            # Stop once every world has failed or finished (one host sync every CHECK_EVERY steps);
+            # the recorded frames are padded by repeating the last one.
+            if (k + 1) % CHECK_EVERY == 0 and not bool(acc.active.any()):
+                break
         res = acc.result()
         for key, v in res.items():
             per_world.setdefault(key, []).append(v[: len(idx)])

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from fast_warp.motions.convert import QUAT_ORDERS, SOURCES
 from fast_warp.motions.format import MotionFormatError
 
 DESCRIPTION = """Motion data tools for fast_warp (50 fps G1 motion npz files, docs/motions.md).
@@ -19,17 +20,47 @@ DESCRIPTION = """Motion data tools for fast_warp (50 fps G1 motion npz files, do
 
 
 def _convert(args: argparse.Namespace) -> int:
-    from fast_warp.motions.convert import convert_file
+    """Convert every input; a bad file is reported and skipped, and the exit code says so at the end."""
+    import warnings
+
+    from fast_warp.motions.annotate import MotionWarning
+    from fast_warp.motions.convert import clip_name, convert_file
 
     out = Path(args.out)
+    targets: dict[Path, list[str]] = {}
     for path in args.inputs:
-        motion = convert_file(path, args.format, fps_origin=args.fps_origin, max_seconds=args.max_seconds)
-        if args.licence is not None:
-            motion.licence = args.licence
-        target = out / f"{motion.name}.npz"
-        motion.save(target)
+        targets.setdefault(out / f"{clip_name(Path(path))}.npz", []).append(path)
+    clashes = {t: p for t, p in targets.items() if len(p) > 1}
+    if clashes:
+        detail = "; ".join(f"{', '.join(p)} -> {t}" for t, p in clashes.items())
+        print(
+            f"error: several inputs would write the same file ({detail}); convert them separately",
+            file=sys.stderr,
+        )
+        return 2
+    failed: list[str] = []
+    for target, (path,) in targets.items():
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", MotionWarning)
+                motion = convert_file(
+                    path, args.format, fps_origin=args.fps_origin, max_seconds=args.max_seconds,
+                    source=args.source, quat_order=args.quat_order,
+                )  # fmt: skip
+            if args.licence is not None:
+                motion.licence = args.licence
+            motion.save(target)
+        except (MotionFormatError, OSError) as e:
+            print(f"error: {e}", file=sys.stderr)
+            failed.append(path)
+            continue
+        for w in caught:
+            print(f"warning: {w.message}", file=sys.stderr)
         steps = "; ".join(motion.preprocessing) or "none"
         print(f"{path} -> {target}: {motion.num_frames} frames, {motion.duration:.2f} s ({steps})")
+    if failed:
+        print(f"{len(failed)} of {len(targets)} file(s) failed: {', '.join(failed)}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -60,12 +91,28 @@ def build_parser() -> argparse.ArgumentParser:
         choices=("auto", "lafan_csv", "pkl", "npz", "json"),
         help="input format (auto: by suffix)",
     )
+    conv.add_argument(
+        "--source",
+        default=None,
+        choices=tuple(SOURCES),
+        help="public source preset (format, fps, quaternion order, licence); the flags below override it: "
+        + "; ".join(
+            f"{k}: {v.label}, {v.fps or 'fps from file'}, {v.quat_order}" for k, v in SOURCES.items()
+        ),
+    )
+    conv.add_argument(
+        "--quat-order",
+        default=None,
+        choices=QUAT_ORDERS,
+        help="component order of the root quaternion in CSV/pickle inputs (default xyzw); a file that is not "
+        "unit or puts the pelvis on its side in this order is refused",
+    )
     conv.add_argument("--out", required=True, help="output directory (one <name>.npz per input)")
     conv.add_argument(
         "--fps-origin",
         type=float,
         default=None,
-        help="override the input frame rate (CSV default 30, JSON 50)",
+        help="override the input frame rate (CSV default 30, JSON 50, pickles: their 'fps' field)",
     )
     conv.add_argument("--max-seconds", type=float, default=None, help="keep only the first S seconds")
     conv.add_argument("--licence", default=None, help="licence string to record (overrides the detected one)")

@@ -8,6 +8,7 @@ q(t+1)·q(t−1)⁻¹ in the world frame. Contact and CoP definitions: docs/moti
 from __future__ import annotations
 
 import functools
+import warnings
 from dataclasses import dataclass
 
 import mujoco
@@ -26,6 +27,10 @@ from fast_warp.npquat import (
 from fast_warp.sim.scene import FOOT_GEOM_RE, build_model, geom_ids
 
 TARGET_FPS = 50.0
+
+
+class MotionWarning(UserWarning):
+    """A clip converts, but something in it deserves a look (e.g. feet below the floor)."""
 
 
 @dataclass
@@ -178,8 +183,12 @@ def annotate(
     licence: str = "",
     preprocessing: list[str] | None = None,
     contact_cfg: ContactConfig | None = None,
+    floor_warn_depth: float | None = 0.02,
 ) -> Motion:
-    """Build a validated 50 fps Motion from a root trajectory and joint angles at ``fps``."""
+    """Build a validated 50 fps Motion from a root trajectory and joint angles at ``fps``.
+
+    Issues a ``MotionWarning`` when the lowest foot point sits more than ``floor_warn_depth`` m below
+    the floor (None: no check)."""
     cfg = contact_cfg or ContactConfig()
     if not np.isfinite(fps) or fps <= 0:
         raise MotionFormatError(f"fps must be positive, got {fps!r}")
@@ -200,6 +209,16 @@ def annotate(
     dt = 1.0 / TARGET_FPS
 
     body_pos, body_quat, com, foot_points = forward_kinematics(root_pos, root_quat, joint_pos)
+    lowest = foot_points[..., 2].min(axis=(1, 2))
+    if floor_warn_depth is not None and (deep := np.flatnonzero(lowest < -floor_warn_depth)).size:
+        warnings.warn(
+            MotionWarning(
+                f"{name}: reference feet sit more than {100 * floor_warn_depth:g} cm below the floor in "
+                f"{deep.size} of {lowest.size} frames (deepest {-100 * lowest.min():.1f} cm, first at "
+                f"frame {deep[0]}); a height adjustment (corpus 'height') or a retargeting fix is needed"
+            ),
+            stacklevel=2,
+        )
     contact = contact_masks(foot_points, dt, cfg)
     cop = centre_of_pressure(foot_points, contact, com, cfg)
     f32 = np.float32

@@ -23,10 +23,11 @@ class Zero(torch.nn.Module):
 @pytest.fixture(scope="module")
 def env():
     from fast_warp.env.config import EnvConfig
-    from fast_warp.env.tracking import TrackingEnv, resolve_motions
+    from fast_warp.env.tracking import TrackingEnv
     from fast_warp.eval.rollout_runner import eval_env_config
+    from fast_warp.motions.sets import motion_files
 
-    clip = str(resolve_motions("bundled:stable")[0])
+    clip = str(motion_files("bundled:stable")[0])
     return TrackingEnv(eval_env_config(EnvConfig(), clip, "base_comparison", 3, "cpu"))
 
 

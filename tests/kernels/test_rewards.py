@@ -41,7 +41,7 @@ def _random_state(rng, n, lower, upper):
     # the anchor is a tracked body too: its relative target is the global one here (δ = identity)
     ref["body_pos_relative_w"][:, A] = ref["body_pos_w"][:, A]
     ref["body_quat_relative_w"][:, A] = ref["body_quat_w"][:, A]
-    d_ref = np.linspace(0.0, 0.4, n)  # below and above τ, beyond the w_min floor
+    d_ref = np.linspace(0.0, 0.5, n)  # below and above τ, beyond the w_min floor
     ang = rng.uniform(0, 2 * np.pi, size=n)
     ref["cop_w"] = ref["com_w"] + np.stack([d_ref * np.cos(ang), d_ref * np.sin(ang), rng.normal(size=n)], -1)
 
