@@ -1,6 +1,5 @@
 """fast_warp: FAST humanoid whole-body control on MuJoCo-Warp."""
 
-import importlib.util
 import os
 import sys
 from pathlib import Path
@@ -8,10 +7,23 @@ from pathlib import Path
 __version__ = "0.1.0"
 
 # The top-level folders kernels/, training/ and assets/ install as fast_warp.kernels,
-# fast_warp.training and fast_warp.assets (setuptools package-dir). When the package runs
-# straight from a checkout (PYTHONPATH=repo, e.g. on the GPU machine), map them the same way.
+# fast_warp.training and fast_warp.assets (setuptools package-dir). When the package runs from a
+# checkout, map that checkout's own folders: an editable install of another checkout would otherwise
+# supply its kernels/ and training/ through its meta-path finder (which comes after the PathFinder
+# that reads __path__). The checkout is recognised by its pyproject.toml, so a foreign top-level
+# ``kernels`` package next to an installed fast_warp (site-packages) is never picked up.
 _ROOT = Path(__file__).resolve().parent.parent
-if importlib.util.find_spec("fast_warp.kernels") is None and (_ROOT / "kernels" / "__init__.py").exists():
+
+
+def _is_checkout(root: Path) -> bool:
+    try:
+        marker = (root / "pyproject.toml").read_text(errors="replace")
+    except OSError:
+        return False
+    return 'name = "fast-warp"' in marker and (root / "kernels" / "__init__.py").is_file()
+
+
+if _is_checkout(_ROOT):
     __path__.append(str(_ROOT))  # noqa: F821  (package __path__)
 
 
