@@ -25,7 +25,6 @@ from typing import Literal
 
 import numpy as np
 import torch
-from rsl_rl.utils import resolve_class
 
 from fast_warp.config_cli import from_dict, parse_args, to_dict
 from fast_warp.env.config import EnvConfig
@@ -40,6 +39,7 @@ from fast_warp.motions.format import ARRAY_FIELDS
 from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.fast_ppo import VARIANTS, AdaptConfig
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
+from fast_warp.training.safe_classes import resolve_allowed
 
 BUNDLED_BASE = Path(__file__).resolve().parent / "data" / "checkpoints" / "base.pt"
 OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
@@ -121,7 +121,7 @@ def base_configs(data: dict, preset: str) -> tuple[TrainConfig, EnvConfig]:
 
 def base_policy(env: TrackingEnv, train: TrainConfig, data: dict) -> torch.nn.Module:
     """The pretrained actor, in eval mode, from a loaded checkpoint."""
-    actor_class, actor_cfg = resolve_class(build_train_cfg(train)["actor"])
+    actor_class, actor_cfg = resolve_allowed(build_train_cfg(train)["actor"], "base actor config")
     actor = actor_class(env.get_observations(), OBS_GROUPS, "actor", env.num_actions, **actor_cfg)
     actor.load_state_dict(data["actor_state_dict"])
     return actor.to(env.device).eval()

@@ -94,11 +94,16 @@ def load_checkpoint(
     if not path.is_file():
         raise CheckpointError(f"checkpoint not found: {path}")
     try:
-        data = torch.load(path, map_location=map_location, weights_only=False)
-    except Exception as e:  # truncated or foreign file
+        # weights_only: tensors and plain containers only; a pickled callable (os.system, ...) is refused
+        # before it can run. Everything save_checkpoint writes (configs, optimizer state, RNG) fits.
+        data = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # truncated, foreign or hostile file
         raise CheckpointError(f"cannot read checkpoint {path}: {type(e).__name__}: {e}") from e
     if not isinstance(data, dict) or "format_version" not in data:
         raise CheckpointError(f"{path} is not a fast_warp checkpoint (no format_version)")
+    from fast_warp.training.safe_classes import check_classes  # (imports this module)
+
+    check_classes(data.get("config"), str(path))  # stored model configs name only the project's classes
     if data["format_version"] != FORMAT_VERSION:
         raise CheckpointError(
             f"{path} has checkpoint format {data['format_version']}, this code reads format {FORMAT_VERSION}"

@@ -19,6 +19,7 @@ from rsl_rl.utils.logger import Logger
 from tqdm import tqdm
 
 from fast_warp.training import checkpoint as ckpt
+from fast_warp.training.safe_classes import check_classes
 
 
 @dataclass(frozen=True)
@@ -315,6 +316,7 @@ class FastRunner(OnPolicyRunner):
         run_config: dict | None = None,
         obs_layouts: dict | None = None,
     ) -> None:
+        check_classes(train_cfg, "train_cfg")  # before rsl-rl imports and calls its class_name strings
         super().__init__(env, train_cfg, log_dir, device)
         self.run_config = run_config or {"train_cfg": train_cfg}
         self.obs_layouts = obs_layouts

@@ -20,11 +20,12 @@ import torch.nn as nn
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import HiddenState
 from rsl_rl.modules.distribution import GaussianDistribution, HeteroscedasticGaussianDistribution
-from rsl_rl.utils import resolve_class, unpad_trajectories
+from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 
 from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.parseval import init_parseval_mlp
+from fast_warp.training.safe_classes import resolve_allowed
 
 
 def gaussian_kl(
@@ -74,7 +75,7 @@ class ResidualModel(MLPModel):
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization=False
         )
-        base_class, base_kwargs = resolve_class(base_cfg)
+        base_class, base_kwargs = resolve_allowed(base_cfg, "ResidualModel base_cfg")
         self.base: MLPModel = base_class(obs, obs_groups, obs_set, output_dim, **base_kwargs)
         if base_checkpoint is not None:
             self.base.load_state_dict(load_actor_state(base_checkpoint))

@@ -47,11 +47,10 @@ def checkpoint_actor(
     path: str | Path, obs: TensorDict, num_actions: int, device: torch.device
 ) -> torch.nn.Module:
     """Rebuild the actor of a fast_warp checkpoint (pretrained or adapted) and load its weights."""
-    from rsl_rl.utils import resolve_class
-
     from fast_warp.config_cli import from_dict
     from fast_warp.training.checkpoint import load_checkpoint
     from fast_warp.training.ppo import TrainConfig, build_train_cfg, train_preset
+    from fast_warp.training.safe_classes import resolve_allowed
 
     data = load_checkpoint(path)
     cfg = data.get("config") or {}
@@ -60,7 +59,7 @@ def checkpoint_actor(
     else:
         train = from_dict(TrainConfig, cfg["train"], strict=False) if "train" in cfg else train_preset("cpu")
         actor_cfg = build_train_cfg(train)["actor"]
-    actor_class, kwargs = resolve_class(actor_cfg)
+    actor_class, kwargs = resolve_allowed(actor_cfg, f"{path}: actor config")
     # A residual actor's state dict holds its frozen base too: the base checkpoint it was adapted
     # from (a path on the training machine) is not needed, and may not exist here.
     kwargs = {k: v for k, v in kwargs.items() if k != "base_checkpoint"}

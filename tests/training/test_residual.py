@@ -13,6 +13,7 @@ from fast_warp.training.checkpoint import save_checkpoint
 from fast_warp.training.onnx_export import export_policy_onnx
 from fast_warp.training.parseval import parseval_penalty
 from fast_warp.training.residual import ResidualModel, gaussian_kl
+from fast_warp.training.safe_classes import UnknownClassError
 
 N, D_POLICY, D_CRITIC, A = 64, 40, 52, 29
 GROUPS = {"actor": ["policy"], "critic": ["critic"]}
@@ -163,8 +164,9 @@ def test_export_base_plus_residual(base_ckpt, tmp_path, kind):
 
 
 def test_rejects_state_dependent_std(base_ckpt):
+    # Not one of the project's distributions: the class allow-list refuses it before the type check.
     cfg = dict(BASE_CFG, distribution_cfg={"class_name": "HeteroscedasticGaussianDistribution"})
-    with pytest.raises((TypeError, ValueError)):
+    with pytest.raises(UnknownClassError, match="HeteroscedasticGaussianDistribution"):
         ResidualModel(make_obs(), GROUPS, "actor", A, cfg, None, hidden_dims=(16, 16, 16))
 
 

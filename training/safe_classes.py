@@ -1,0 +1,61 @@
+"""The only classes a config (from a checkpoint or a run) may name: ``class_name`` strings are never imported
+blindly, since rsl-rl's ``resolve_class`` would call anything (``"builtins:print"``, ``"os:system"``)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from fast_warp.training.checkpoint import CheckpointError
+
+# The project's own models, distribution and algorithms (and the rsl-rl ones they build on).
+ALLOWED_CLASSES = frozenset(
+    {
+        "rsl_rl.models:MLPModel",
+        "fast_warp.training.moe:MoEModel",
+        "fast_warp.training.residual:ResidualModel",
+        "rsl_rl.modules.distribution:GaussianDistribution",
+        "fast_warp.training.ppo:FastPPO",
+        "fast_warp.training.fast_ppo:AdaptPPO",
+    }
+)
+
+
+class UnknownClassError(CheckpointError):
+    """A config names a class outside ``ALLOWED_CLASSES`` (or another importable callable)."""
+
+
+def check_classes(cfg: object, where: str = "config") -> None:
+    """Raise ``UnknownClassError`` if ``cfg`` (nested dicts/lists) names any class or callable that rsl-rl
+    would import and is not in the allow-list: every ``class_name``, ``*_func`` strings, another logger."""
+    for path, key, value in _items(cfg, ""):
+        bad = (
+            (key == "class_name" and value not in ALLOWED_CLASSES)
+            or (key.endswith("_func") and isinstance(value, str))
+            or (path == ".logger" and value not in ("tensorboard", None))
+        )
+        if bad:
+            raise UnknownClassError(
+                f"{where}: {path.lstrip('.')} = {value!r} is not one of fast_warp's classes "
+                f"({', '.join(sorted(ALLOWED_CLASSES))})"
+            )
+
+
+def resolve_allowed(cfg: dict, where: str = "config") -> tuple[Callable, dict]:
+    """rsl-rl's ``resolve_class`` for an allow-listed ``cfg`` (nested configs checked too)."""
+    from rsl_rl.utils import resolve_class
+
+    check_classes(cfg, where)
+    return resolve_class(cfg)
+
+
+def _items(node: object, path: str):
+    if isinstance(node, dict):
+        for k, v in node.items():
+            sub = f"{path}.{k}"
+            if isinstance(v, dict | list | tuple):
+                yield from _items(v, sub)
+            else:
+                yield sub, str(k), v
+    elif isinstance(node, list | tuple):
+        for i, v in enumerate(node):
+            yield from _items(v, f"{path}[{i}]")
