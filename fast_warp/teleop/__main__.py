@@ -33,9 +33,8 @@ def _track(a: argparse.Namespace) -> int:
     from fast_warp.teleop.tracker import Tracker, TrackerConfig
 
     states = StateConfig(a.stale_timeout, a.safe_blend, a.recover_blend)
-    cfg = TrackerConfig(
-        a.endpoint, a.rate, a.duration, a.queue, states, 0.0 if a.quiet else a.status_interval
-    )
+    cfg = TrackerConfig(endpoint=a.endpoint, rate=a.rate, duration_s=a.duration, queue=a.queue,
+                        states=states, status_interval_s=0.0 if a.quiet else a.status_interval)  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
         path = a.policy
         if path is None:

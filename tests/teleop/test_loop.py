@@ -114,7 +114,7 @@ def test_runs_in_real_time_and_reports(session):
     assert s.state_ticks["TRACKING"] > 100 and s.bad_actions == 0
     assert s.ticks == sum(s.state_ticks.values())
     assert np.percentile(s.rx_to_action_ms, 50) < 10.0  # acted on soon after arrival (loaded CI host)
-    assert len(s.rx_to_action_ms) == s.received
+    assert len(s.rx_to_action_ms) == s.received - s.superseded  # every used frame acted on once
     lines = session["log"].splitlines()
     assert len(lines) >= 6 and "rx→act" in lines[-1] and "err q" in lines[-1]
 

@@ -44,3 +44,21 @@ def test_recovering_goes_stale_if_the_stream_stops_again():
     m = StateMachine(StateConfig(stale_timeout_s=0.1, recover_blend_s=1.0))
     states = _run(m, [(0, True, True)] + [(t, False, False) for t in range(20, 200, 20)])
     assert states[0] is State.RECOVERING and states[-1] is State.STALE
+
+
+def test_late_ticks_hold_then_go_stale():
+    m = StateMachine(StateConfig(stale_timeout_s=0.3, late_tick_s=0.1, recover_blend_s=0.0))
+    assert _run(m, [(0, True, True), (20, True, False)]) == [State.RECOVERING, State.TRACKING]
+    # a fresh frame every tick, but the loop itself ran late: not TRACKING on that tick
+    assert m.update(200 * MS, True, 200 * MS, False, tick_gap_s=0.18) is State.HOLDING
+    assert m.update(220 * MS, True, 220 * MS, False, tick_gap_s=0.02) is State.TRACKING
+    assert m.update(1220 * MS, True, 1220 * MS, False, tick_gap_s=1.0) is State.STALE  # robot unsupervised
+
+
+def test_transition_history_is_bounded():
+    from fast_warp.teleop.states import TRANSITIONS_KEPT
+
+    m = StateMachine(StateConfig(recover_blend_s=0.0))
+    events = [(20 * i, i % 2 == 0, i == 0) for i in range(3 * TRANSITIONS_KEPT)]  # TRACKING ↔ HOLDING
+    _run(m, events)
+    assert len(m.transitions) == TRANSITIONS_KEPT and m.transition_count > 2 * TRANSITIONS_KEPT
