@@ -192,6 +192,11 @@ class TrackingEnv(VecEnv):
         self._termination_term = self._terms[:, REWARD_TERMS.index("termination")]
         scale = self.dt if rewards_cfg.scale_by_dt else 1.0
         self._nonfinite_reward = float(rewards_cfg.w_termination * scale)  # all a diverged world earns
+        # Buffers of the action/reward finiteness guard (the captured step must not allocate).
+        self._abs_actions, self._finite_actions = torch.empty_like(self.actions), torch.empty_like(self.dones)
+        self._finite_elems = torch.empty_like(self.actions, dtype=torch.bool)
+        self._bad_actions, self._bad_rewards = torch.empty_like(self.dones), torch.empty_like(self.dones)
+        self._abs_rewards = torch.empty_like(self._reward)
         c = self.contacts
         self._contact_outputs = [t(a) for a in (c.foot_force, c.foot_contact, c.foot_slip, c.cop)]
         d, r, c = sim.data, self.ref, self.contacts
@@ -312,6 +317,12 @@ class TrackingEnv(VecEnv):
         sim, d, t = self.sim, self.sim.data, self.terminations
         self.last_actions.copy_(self.actions)
         self.actions.copy_(self.action_in)
+        # A non-finite action (a diverged policy) never reaches the sim: zeroed, its world reset below.
+        torch.abs(self.actions, out=self._abs_actions)
+        torch.lt(self._abs_actions, float("inf"), out=self._finite_elems)  # False for NaN and ±inf
+        torch.all(self._finite_elems, dim=1, out=self._finite_actions)
+        torch.logical_not(self._finite_actions, out=self._bad_actions)
+        self.actions.masked_fill_(self._bad_actions.unsqueeze(1), 0.0)
         torch.mul(self.action_scale, self.actions, out=self._scaled_actions)
         torch.add(self.default_joint_pos, self._scaled_actions, out=sim.ctrl)
         self.randomizer.push(d.qpos, d.qvel, self.dt)
@@ -327,11 +338,17 @@ class TrackingEnv(VecEnv):
             d.qpos, d.qvel, d.xpos, d.xquat, self.ref, self.wp_episode_length, self.max_episode_length,
             self.wp_motion_time, self.wp_world_duration, self.dt,
         )  # fmt: skip
+        torch.bitwise_or(self._nonfinite, self._bad_actions, out=self._nonfinite)
         self.rewards.compute(
             d.qpos, d.xpos, d.xquat, self.body_lin_vel, self.body_ang_vel, self.com, self.contacts.cop,
             self.contacts.foot_contact, self.contacts.undesired_count, self.wp_actions, self.wp_last_actions,
             t.terminated, self.ref,
         )  # fmt: skip
+        torch.abs(self._reward, out=self._abs_rewards)  # a non-finite reward (finite state) diverged too
+        torch.lt(self._abs_rewards, float("inf"), out=self._bad_rewards)
+        torch.logical_not(self._bad_rewards, out=self._bad_rewards)
+        torch.bitwise_or(self._nonfinite, self._bad_rewards, out=self._nonfinite)
+        torch.bitwise_or(self._terminated, self._nonfinite, out=self._terminated)  # reset this step
         # A diverged (non-finite) world is reset this step; its reward and terms carry no meaning and
         # would poison GAE and the logs: only the termination penalty is kept.
         self._reward.masked_fill_(self._nonfinite, self._nonfinite_reward)

@@ -179,3 +179,36 @@ def test_randomisation_needs_per_world_model_fields(motion_dir):
 
     with pytest.raises(ValueError, match="per_world_model"):
         make_env(motion_dir, sim=SimConfig(per_world_model=False))
+
+
+def test_nonfinite_actions_and_rewards_reset_the_world_once(motion_dir):
+    env = make_env(motion_dir)
+    env.reset()
+    for _ in range(2):
+        env.step(torch.zeros(NUM_WORLDS, 29))
+    actions = torch.zeros(NUM_WORLDS, 29)
+    actions[1, 3], actions[3, 0] = float("nan"), float("inf")
+    obs, rew, dones, ex = env.step(actions)
+    assert bool(dones[1]) and bool(dones[3]) and int(dones.sum()) == 2
+    assert int(ex["log"]["Episode/nan_resets"]) == 2  # one per event
+    assert torch.isfinite(env.sim.qpos).all() and torch.isfinite(obs["policy"]).all()
+    assert torch.isfinite(rew).all() and torch.isfinite(env.actions).all()
+    for _ in range(3):  # the reset worlds run on normally: counted once, not again
+        _, rew, _, ex = env.step(torch.zeros(NUM_WORLDS, 29))
+    assert int(ex["log"]["Episode/nan_resets"]) == 2 and torch.isfinite(rew).all()
+
+
+def test_nonfinite_reward_resets_the_world(motion_dir, monkeypatch):
+    env = make_env(motion_dir)
+    env.reset()
+    env.step(torch.zeros(NUM_WORLDS, 29))
+    compute = env.rewards.compute
+
+    def poisoned(*args):
+        compute(*args)
+        env._reward[0] = float("nan")  # e.g. a finite but absurd reference overflowing a reward term
+
+    monkeypatch.setattr(env.rewards, "compute", poisoned)
+    _, rew, dones, ex = env.step(torch.zeros(NUM_WORLDS, 29))
+    assert bool(dones[0]) and torch.isfinite(rew).all() and float(rew[0]) < 0.0
+    assert int(ex["log"]["Episode/nan_resets"]) == 1
