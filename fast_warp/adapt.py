@@ -26,6 +26,7 @@ from typing import Literal
 import numpy as np
 import torch
 
+from fast_warp.cli_errors import user_errors
 from fast_warp.config_cli import from_dict, parse_args, to_dict
 from fast_warp.env.config import EnvConfig
 from fast_warp.env.tracking import TrackingEnv
@@ -233,7 +234,10 @@ def run(args: AdaptRun) -> list[dict]:
     preset = PRESETS[args.preset]
     variants = parse_variants(args.variant)
     base_path = str(args.base or BUNDLED_BASE)
-    data = load_checkpoint(base_path)
+    if args.budget is not None and args.budget < 1:  # before loading anything: an unadapted row is no result
+        raise SystemExit(f"python -m fast_warp.adapt: error: --budget {args.budget}: must be >= 1")
+    with user_errors("python -m fast_warp.adapt"):
+        data = load_checkpoint(base_path)
     train, env_cfg = base_configs(data, args.preset)
     # Adam's first steps have size ~LR whatever the gradient: at the pretraining's initial 1e-3 they would
     # knock a zero-initialised residual far from the base before the adaptive schedule reacts.

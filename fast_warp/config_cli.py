@@ -347,10 +347,9 @@ def from_dict(cls: type[T], data: dict, strict: bool = True, _prefix: str = "") 
 
 
 def save_json(obj: Any, path: str | Path) -> Path:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(to_dict(obj), indent=2) + "\n")
-    return path
+    from fast_warp.atomic import atomic_write_text
+
+    return atomic_write_text(path, json.dumps(to_dict(obj), indent=2) + "\n")
 
 
 def load_json(cls: type[T], path: str | Path, strict: bool = True) -> T:

@@ -20,10 +20,13 @@ import torch
 
 from fast_warp import config_cli as cc
 from fast_warp import distributed
+from fast_warp.cli_errors import fail, user_errors
 from fast_warp.env import EnvConfig, TrackingEnv
+from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.onnx_export import export_policy_onnx
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
 
+PROG = "python -m fast_warp.train"
 PRESETS = ("cpu", "gpu")
 # Env fields each preset sets (applied only where EnvConfig has the field).
 ENV_PRESETS: dict[str, dict[str, object]] = {
@@ -64,7 +67,37 @@ def parse(argv: list[str] | None = None) -> RunConfig:
 
 def make_env(cfg: EnvConfig) -> TrackingEnv:
     """The only env-dependent line: TrackingEnv builds and resets itself (the runner never resets)."""
-    return TrackingEnv(cfg)
+    with user_errors(PROG):  # missing/empty motion folder, truncated file, num_worlds 0: one line
+        return TrackingEnv(cfg)
+
+
+def check_args(cfg: RunConfig) -> None:
+    """Refuse values that would fail late (after the env is built) or train nothing."""
+    iters = cfg.train.max_iterations if cfg.max_iterations is None else cfg.max_iterations
+    bad = [f"--max_iterations {iters}: must be >= 1"] if iters < 1 else []
+    for k in ("num_mini_batches", "num_learning_epochs", "num_steps_per_env"):
+        if getattr(cfg.train, k) < 1:
+            bad.append(f"--train.{k} {getattr(cfg.train, k)}: must be >= 1")
+    if cfg.env.num_worlds < 1:
+        bad.append(f"--env.num_worlds {cfg.env.num_worlds}: must be >= 1")
+    if bad:
+        fail(PROG, "; ".join(bad))
+    if cfg.resume:
+        with user_errors(PROG):
+            load_checkpoint(cfg.resume)  # readable, a fast_warp checkpoint, safe classes
+
+
+def new_run_dir(out: str, name: str) -> Path:
+    """<out>/<stamp>_<name>, or with _2, _3, ... if a run of that name started in the same second."""
+    base = Path(out) / f"{time.strftime('%Y%m%d_%H%M%S')}_{name}"
+    for i in range(1, 1000):
+        path = base if i == 1 else base.with_name(f"{base.name}_{i}")
+        try:
+            path.mkdir(parents=True, exist_ok=False)
+            return path
+        except FileExistsError:
+            continue
+    raise FileExistsError(f"{base}: 999 runs of this name in one second")
 
 
 def train(cfg: RunConfig) -> Path:
@@ -82,7 +115,7 @@ def train(cfg: RunConfig) -> Path:
         dctx.attach(env)  # adaptive sampling from the failure statistics of all ranks
     run_dir = Path(cfg.out) / f"{time.strftime('%Y%m%d_%H%M%S')}_{cfg.name}"
     if main_rank:  # config.json keeps the user's config (total worlds, base seeds)
-        run_dir.mkdir(parents=True, exist_ok=False)
+        run_dir = new_run_dir(cfg.out, cfg.name)
         cc.save_json(replace(cfg, train=tc), run_dir / "config.json")
     if dctx is not None:
         run_dir = dctx.broadcast(run_dir)  # rank 0's folder; the other ranks write nothing
@@ -116,7 +149,9 @@ def train(cfg: RunConfig) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    train(parse(argv))
+    cfg = parse(argv)
+    check_args(cfg)
+    train(cfg)
 
 
 if __name__ == "__main__":

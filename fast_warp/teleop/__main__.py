@@ -8,6 +8,7 @@ import sys
 import tempfile
 from pathlib import Path
 
+from fast_warp.atomic import atomic_write_text
 from fast_warp.teleop.publisher import DEFAULT_ENDPOINT, FaultConfig, Publisher, PublisherConfig
 from fast_warp.teleop.states import StateConfig
 
@@ -47,7 +48,7 @@ def _track(a: argparse.Namespace) -> int:
                 stats = tracker.stats
     summary = json.dumps(stats.summary())
     if a.json:
-        Path(a.json).write_text(summary)
+        atomic_write_text(a.json, summary)
     if not a.quiet:
         print(summary)
     return 0
@@ -58,7 +59,7 @@ def _bench(a: argparse.Namespace) -> int:
 
     result = run_bench(BenchConfig(a.frames, a.rate, a.endpoint, a.policy, a.motion))
     if a.json:
-        Path(a.json).write_text(json.dumps(result))
+        atomic_write_text(a.json, json.dumps(result))
     print(markdown(result))
     return 0
 

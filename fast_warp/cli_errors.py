@@ -1,0 +1,28 @@
+"""Bad input to a CLI: one line naming the problem and exit code 2, not a traceback."""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+import zipfile
+from collections.abc import Iterator
+
+from fast_warp.training.checkpoint import CheckpointError
+
+# What bad paths, files and values raise; anything else is a bug and keeps its traceback.
+USER_ERRORS = (CheckpointError, FileNotFoundError, NotADirectoryError, IsADirectoryError, zipfile.BadZipFile,
+               EOFError, ValueError)  # fmt: skip
+
+
+def fail(prog: str, message: str) -> None:
+    print(f"{prog}: error: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+@contextlib.contextmanager
+def user_errors(prog: str) -> Iterator[None]:
+    """Turn ``USER_ERRORS`` raised inside (input checks, loading) into ``fail``."""
+    try:
+        yield
+    except USER_ERRORS as e:
+        fail(prog, str(e) or type(e).__name__)

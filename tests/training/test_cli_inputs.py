@@ -1,0 +1,59 @@
+"""CLI input checks: one line naming the problem, exit code 2, no run folder for a run that never started."""
+
+import json
+import os
+
+import pytest
+
+from fast_warp import train as train_cli
+from fast_warp.atomic import atomic_write_text
+
+
+def _fails(capsys, fn, argv, match: str) -> None:
+    with pytest.raises(SystemExit) as e:
+        fn(argv)
+    assert e.value.code == 2 or (isinstance(e.value.code, str) and match in e.value.code)
+    err = capsys.readouterr().err + (e.value.code if isinstance(e.value.code, str) else "")
+    assert match in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("flags", "match"),
+    [
+        (["--max_iterations", "0"], "--max_iterations 0: must be >= 1"),
+        (["--train.num_mini_batches", "0"], "--train.num_mini_batches 0"),
+        (["--env.num_worlds", "0"], "--env.num_worlds 0"),
+        (["--resume", "missing.pt"], "checkpoint not found: missing.pt"),
+    ],
+)
+def test_train_refuses_bad_input_before_making_a_run(tmp_path, capsys, flags, match):
+    _fails(capsys, train_cli.main, ["--out", str(tmp_path / "runs"), *flags], match)
+    assert not (tmp_path / "runs").exists()
+
+
+def test_train_refuses_a_truncated_resume_checkpoint(tmp_path, capsys):
+    bad = tmp_path / "cut.pt"
+    bad.write_bytes(b"PK\x03\x04 truncated")
+    _fails(capsys, train_cli.main, ["--out", str(tmp_path / "runs"), "--resume", str(bad)], "cannot read")
+
+
+def test_same_run_name_in_one_second_gets_its_own_folder(tmp_path, monkeypatch):
+    monkeypatch.setattr(train_cli.time, "strftime", lambda fmt: "20250101_000000")
+    a, b = (train_cli.new_run_dir(str(tmp_path), "x") for _ in range(2))
+    assert a.name == "20250101_000000_x" and b.name == "20250101_000000_x_2" and a.is_dir() and b.is_dir()
+
+
+def test_adapt_refuses_negative_budget_before_loading(tmp_path):
+    from fast_warp import adapt
+
+    with pytest.raises(SystemExit, match="--budget -1: must be >= 1"):
+        adapt.main(["--budget", "-1", "--base", str(tmp_path / "missing.pt"), "--out", str(tmp_path / "o")])
+    assert not (tmp_path / "o").exists()
+
+
+def test_atomic_write_replaces_whole_file_and_leaves_no_temp(tmp_path, monkeypatch):
+    path = atomic_write_text(tmp_path / "config.json", json.dumps({"a": 1}))
+    monkeypatch.setattr(os, "replace", lambda *a: (_ for _ in ()).throw(OSError("disk full")))
+    with pytest.raises(OSError):
+        atomic_write_text(path, json.dumps({"a": 2}))
+    assert json.loads(path.read_text()) == {"a": 1} and os.listdir(tmp_path) == ["config.json"]
