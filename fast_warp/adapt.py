@@ -25,8 +25,8 @@ from typing import Literal
 
 import numpy as np
 import torch
-from rsl_rl.utils import resolve_class
 
+from fast_warp.cli_errors import user_errors
 from fast_warp.config_cli import from_dict, parse_args, to_dict
 from fast_warp.env.config import EnvConfig
 from fast_warp.env.tracking import TrackingEnv
@@ -40,6 +40,7 @@ from fast_warp.motions.sets import load_motions, motion_set_label
 from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.fast_ppo import VARIANTS, AdaptConfig
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
+from fast_warp.training.safe_classes import resolve_allowed
 
 BUNDLED_BASE = Path(__file__).resolve().parent / "data" / "checkpoints" / "base.pt"
 OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
@@ -123,7 +124,7 @@ def base_configs(data: dict, preset: str) -> tuple[TrainConfig, EnvConfig]:
 
 def base_policy(env: TrackingEnv, train: TrainConfig, data: dict) -> torch.nn.Module:
     """The pretrained actor, in eval mode, from a loaded checkpoint."""
-    actor_class, actor_cfg = resolve_class(build_train_cfg(train)["actor"])
+    actor_class, actor_cfg = resolve_allowed(build_train_cfg(train)["actor"], "base actor config")
     actor = actor_class(env.get_observations(), OBS_GROUPS, "actor", env.num_actions, **actor_cfg)
     actor.load_state_dict(data["actor_state_dict"])
     return actor.to(env.device).eval()
@@ -235,7 +236,10 @@ def run(args: AdaptRun) -> list[dict]:
     preset = PRESETS[args.preset]
     variants = parse_variants(args.variant)
     base_path = str(args.base or BUNDLED_BASE)
-    data = load_checkpoint(base_path)
+    if args.budget is not None and args.budget < 1:  # before loading anything: an unadapted row is no result
+        raise SystemExit(f"python -m fast_warp.adapt: error: --budget {args.budget}: must be >= 1")
+    with user_errors("python -m fast_warp.adapt"):
+        data = load_checkpoint(base_path)
     train, env_cfg = base_configs(data, args.preset)
     # Adam's first steps have size ~LR whatever the gradient: at the pretraining's initial 1e-3 they would
     # knock a zero-initialised residual far from the base before the adaptive schedule reacts.
