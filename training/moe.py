@@ -144,6 +144,11 @@ class MoEModel(MLPModel):
             self.distribution.init_mlp_weights(self.mlp)
         make_robust(self, obs_clip, obs_std_floor)
 
+    @torch.no_grad()
+    def gate_stats(self, obs: TensorDict) -> dict[str, float]:
+        """Gate entropy / expert load on a batch of observations (normalised like the forward pass)."""
+        return self.mlp.gate_stats(self.get_latent(obs))
+
 
 class TrackingMLPModel(MLPModel):
     """rsl-rl's ``MLPModel`` with the robust observation normaliser (the ``kind="mlp"`` ablation)."""
@@ -152,8 +157,3 @@ class TrackingMLPModel(MLPModel):
                  **kwargs) -> None:  # fmt: skip
         super().__init__(*args, **kwargs)
         make_robust(self, obs_clip, obs_std_floor)
-
-    @torch.no_grad()
-    def gate_stats(self, obs: TensorDict) -> dict[str, float]:
-        """Gate entropy / expert load on a batch of observations (normalised like the forward pass)."""
-        return self.mlp.gate_stats(self.get_latent(obs))

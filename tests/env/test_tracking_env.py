@@ -8,6 +8,7 @@ from fast_warp import robot
 from fast_warp.env import EnvConfig, TrackingEnv
 from fast_warp.kernels.observations import ACTOR_LAYOUT, CRITIC_LAYOUT, layout_dim, layout_slices
 from fast_warp.motions.annotate import annotate
+from fast_warp.motions.format import MotionFormatError
 from fast_warp.motions.library import MotionLibrary
 
 NUM_WORLDS = 8
@@ -143,7 +144,7 @@ def test_diverging_world_is_reset_alone(motion_dir):
 def test_bad_configurations(motion_dir, tmp_path):
     with pytest.raises(ValueError, match="empty"):
         make_env(tmp_path)
-    with pytest.raises(FileNotFoundError, match="does not exist"):
+    with pytest.raises(MotionFormatError, match="does not exist"):
         make_env(tmp_path / "nope")
     with pytest.raises(ValueError, match="num_worlds"):
         TrackingEnv(EnvConfig(num_worlds=0, device="cpu", motions=str(motion_dir)))

@@ -36,7 +36,7 @@ def test_pickled_code_is_refused_and_never_runs(tmp_path):
     torch.save(_valid(infos=_Payload(f"touch {marker}")), path)
     with pytest.raises(ckpt.CheckpointError, match="cannot read checkpoint"):
         ckpt.load_checkpoint(path)
-    with pytest.raises(ckpt.CheckpointError):
+    with pytest.raises(SystemExit, match="cannot read checkpoint"):  # the CLI: one line, no traceback
         ckpt.main(["slim", str(path), str(tmp_path / "out.pt")])
     assert not marker.exists()
     assert not (tmp_path / "out.pt").exists()
