@@ -1,37 +1,26 @@
 """Restricted unpicklers for motion files: plain pickles and joblib dumps, numpy arrays and builtins only.
 
-A pickle can run arbitrary code through any global it names, so ``find_class`` admits an explicit
-allow-list: builtin containers and scalars, numpy's array reconstruction and dtypes, and for joblib
-files ``joblib.numpy_pickle.NumpyArrayWrapper``, which is replaced by our own inert class. joblib
-writes each array's raw bytes straight after the wrapper's BUILD opcode (outside the pickle frames),
-so the joblib reader is the pure-Python unpickler with that one opcode extended to read them; object
-arrays (whose payload would be a nested, unrestricted pickle) are refused. joblib itself is never
+A pickle can run arbitrary code through any global it names, so ``find_class`` maps an explicit
+allow-list to checked factories of our own: builtin containers and scalars, plain numeric numpy
+arrays and dtypes, and for joblib files ``joblib.numpy_pickle.NumpyArrayWrapper``, replaced by an
+inert class. joblib writes each array's raw bytes straight after the wrapper's BUILD opcode
+(outside the pickle frames), so the reader is the pure-Python unpickler with BUILD extended to read
+them. BUILD never hands unchecked state to numpy (a malformed dtype state can crash it), and object,
+string or record arrays (a nested, unrestricted pickle) are refused. joblib itself is never
 imported. Protocols 0-5 are read.
 """
 
 from __future__ import annotations
 
+import builtins
 import io
 import pickle
 from pathlib import Path
 
 import numpy as np
 
-_NUMPY_GLOBALS = {
-    ("numpy.core.multiarray", "_reconstruct"),
-    ("numpy._core.multiarray", "_reconstruct"),
-    ("numpy.core.multiarray", "scalar"),
-    ("numpy._core.multiarray", "scalar"),
-    ("numpy.core.numeric", "_frombuffer"),  # protocol-5 pickles of arrays
-    ("numpy._core.numeric", "_frombuffer"),
-    ("numpy", "ndarray"),
-    ("numpy", "dtype"),
-    ("_codecs", "encode"),  # protocol-2 pickles store ndarray bytes as latin-1 strings
-}
-_BUILTINS = ("dict", "list", "tuple", "set", "frozenset", "int", "float", "str", "bytes", "bool", "bytearray")
-SAFE_GLOBALS = _NUMPY_GLOBALS | {("builtins", n) for n in _BUILTINS}
-JOBLIB_WRAPPER = ("joblib.numpy_pickle", "NumpyArrayWrapper")
 MAX_ARRAY_BYTES = 1 << 30  # one array in a motion pickle; a larger header is corrupt or hostile
+NUMERIC_KINDS = "?biufc"  # numpy dtype kinds a motion array may have (no objects, strings or records)
 
 
 class UnsafePickleError(pickle.UnpicklingError):
@@ -44,13 +33,72 @@ def _refuse(module: str, name: str) -> UnsafePickleError:
     )
 
 
-class RestrictedUnpickler(pickle.Unpickler):
-    """C unpickler that can rebuild numpy arrays and builtin containers and nothing else."""
+def _numeric(dtype) -> np.dtype:
+    if not isinstance(dtype, np.dtype) or dtype.kind not in NUMERIC_KINDS or dtype.fields or dtype.subdtype:
+        raise UnsafePickleError(f"refusing numpy dtype {dtype!r}: motion arrays are plain numeric")
+    return dtype
 
-    def find_class(self, module: str, name: str):
-        if (module, name) not in SAFE_GLOBALS:
-            raise _refuse(module, name)
-        return super().find_class(module, name)
+
+def _dtype(spec, align=False, copy=True) -> np.dtype:
+    """numpy.dtype(spec) for plain numeric type codes only (object/record dtypes can crash numpy's
+    ``__setstate__`` or hold nested pickles)."""
+    if not isinstance(spec, str) or len(spec) > 4:
+        raise UnsafePickleError(f"refusing numpy dtype spec {spec!r}")
+    try:
+        return _numeric(np.dtype(spec))
+    except TypeError:
+        raise UnsafePickleError(f"refusing numpy dtype spec {spec!r}") from None
+
+
+def _reconstruct(cls, shape, typecode):
+    if cls is not np.ndarray:
+        raise UnsafePickleError(f"refusing array subclass {cls!r}")
+    return np.ndarray.__new__(np.ndarray, (0,), np.uint8)
+
+
+def _scalar(dtype, data: bytes):
+    dtype = _numeric(dtype)
+    if not isinstance(data, bytes) or len(data) != dtype.itemsize:
+        raise UnsafePickleError("malformed numpy scalar")
+    return np.frombuffer(data, dtype=dtype)[0]
+
+
+def _frombuffer(buf, dtype, shape, order):
+    dtype = _numeric(dtype)
+    data = bytes(buf)
+    shape = _checked_shape(shape, dtype, len(data))
+    array = np.frombuffer(data, dtype=dtype).copy()
+    return array.reshape(shape[::-1]).transpose() if order == "F" else array.reshape(shape)
+
+
+def _checked_shape(shape, dtype: np.dtype, nbytes: int | None) -> tuple[int, ...]:
+    if not isinstance(shape, tuple) or not all(isinstance(s, int) and s >= 0 for s in shape):
+        raise UnsafePickleError(f"malformed array shape {shape!r}")
+    want = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if want > MAX_ARRAY_BYTES:
+        raise UnsafePickleError(f"array of {want} bytes exceeds the {MAX_ARRAY_BYTES}-byte cap")
+    if nbytes is not None and nbytes != want:
+        raise UnsafePickleError(f"array data has {nbytes} bytes, its shape {shape} needs {want}")
+    return shape
+
+
+def _encode(text, encoding="latin1"):  # protocol-2 pickles store ndarray bytes as latin-1 strings
+    if not isinstance(text, str) or encoding != "latin1":
+        raise UnsafePickleError("malformed _codecs.encode call")
+    return text.encode("latin1")
+
+
+_NUMPY = {"_reconstruct": _reconstruct, "scalar": _scalar, "_frombuffer": _frombuffer}
+SAFE_GLOBALS: dict[tuple[str, str], object] = {
+    **{(f"numpy.{core}.{mod}", name): fn for core in ("core", "_core") for mod in ("multiarray", "numeric")
+       for name, fn in _NUMPY.items()},  # fmt: skip
+    ("numpy", "ndarray"): np.ndarray,
+    ("numpy", "dtype"): _dtype,
+    ("_codecs", "encode"): _encode,
+    **{("builtins", n): getattr(builtins, n) for n in
+       ("dict", "list", "tuple", "set", "frozenset", "int", "float", "str", "bytes", "bool", "bytearray")},
+}  # fmt: skip
+JOBLIB_WRAPPER = ("joblib.numpy_pickle", "NumpyArrayWrapper")
 
 
 class _ArrayWrapper:
@@ -65,16 +113,11 @@ class _ArrayWrapper:
         dtype = self.__dict__.get("dtype")
         shape = self.__dict__.get("shape")
         order = self.__dict__.get("order", "C")
-        if not isinstance(dtype, np.dtype) or not isinstance(shape, tuple):
-            raise UnsafePickleError("joblib array header lacks a numpy dtype and a shape tuple")
-        if dtype.hasobject:
-            raise UnsafePickleError("joblib object arrays hold a nested pickle and are refused")
-        if not all(isinstance(s, int) and s >= 0 for s in shape) or order not in ("C", "F"):
-            raise UnsafePickleError(f"joblib array header has shape {shape!r}, order {order!r}")
-        count = int(np.prod(shape, dtype=np.int64))
-        nbytes = count * dtype.itemsize
-        if nbytes > MAX_ARRAY_BYTES:
-            raise UnsafePickleError(f"joblib array of {nbytes} bytes exceeds the {MAX_ARRAY_BYTES}-byte cap")
+        dtype = _numeric(dtype)  # object arrays would hold a nested, unrestricted pickle
+        if order not in ("C", "F"):
+            raise UnsafePickleError(f"joblib array header has order {order!r}")
+        shape = _checked_shape(shape, dtype, None)
+        nbytes = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
         if self.__dict__.get("numpy_array_alignment_bytes") is not None:
             pad = read(1)
             if len(pad) != 1:
@@ -89,8 +132,12 @@ class _ArrayWrapper:
         return array.reshape(shape)
 
 
-class JoblibUnpickler(pickle._Unpickler):  # type: ignore[name-defined]  (the pure-Python unpickler)
-    """Reads ``joblib.dump`` files: the allow-list above plus joblib's array wrapper."""
+class SafeUnpickler(pickle._Unpickler):  # type: ignore[name-defined]  (pure Python: BUILD is hookable)
+    """Rebuilds builtins and plain numeric numpy arrays (and joblib's array wrapper), nothing else.
+
+    Every global resolves to one of the checked factories above; BUILD on a dtype applies only a byte
+    order, BUILD on an array goes through a shape/dtype/size check first, so no state reaches numpy's
+    own ``__setstate__`` unchecked."""
 
     dispatch = dict(pickle._Unpickler.dispatch)  # type: ignore[attr-defined]
 
@@ -99,14 +146,39 @@ class JoblibUnpickler(pickle._Unpickler):  # type: ignore[name-defined]  (the pu
             return _ArrayWrapper
         if (module, name) not in SAFE_GLOBALS:
             raise _refuse(module, name)
-        return super().find_class(module, name)
+        return SAFE_GLOBALS[(module, name)]
 
     def load_build(self) -> None:
+        state, inst = self.stack[-1], self.stack[-2]
+        if isinstance(inst, np.dtype):
+            self.stack.pop()
+            if not isinstance(state, tuple) or len(state) < 2 or state[1] not in ("<", ">", "|", "="):
+                raise UnsafePickleError(f"malformed numpy dtype state {state!r}")
+            if state[1] in "<>":
+                self.stack[-1] = inst.newbyteorder(state[1])
+            return
+        if isinstance(inst, np.ndarray):
+            self.stack.pop()
+            if not isinstance(state, tuple) or len(state) != 5:
+                raise UnsafePickleError("malformed numpy array state")
+            _, shape, dtype, fortran, data = state
+            dtype = _numeric(dtype)
+            if isinstance(data, bytearray):
+                data = bytes(data)
+            if not isinstance(data, bytes):
+                raise UnsafePickleError("numpy array state holds no raw bytes (object arrays are refused)")
+            shape = _checked_shape(shape, dtype, len(data))
+            array = np.frombuffer(data, dtype=dtype).copy()
+            self.stack[-1] = array.reshape(shape[::-1]).transpose() if fortran else array.reshape(shape)
+            return
         super().load_build()
         if isinstance(self.stack[-1], _ArrayWrapper):
             self.stack[-1] = self.stack[-1].read(self.read)
 
     dispatch[pickle.BUILD[0]] = load_build
+
+
+RestrictedUnpickler = SafeUnpickler  # the name the motion readers have always used
 
 
 def is_joblib(raw: bytes) -> bool:
@@ -117,9 +189,8 @@ def is_joblib(raw: bytes) -> bool:
 def safe_load(path: Path, raw: bytes | None = None):
     """Unpickle ``path`` (plain pickle or joblib dump) with the allow-list; raise UnsafePickleError."""
     raw = path.read_bytes() if raw is None else raw
-    reader = JoblibUnpickler if is_joblib(raw) else RestrictedUnpickler
     try:
-        return reader(io.BytesIO(raw)).load()
+        return SafeUnpickler(io.BytesIO(raw)).load()
     except UnsafePickleError:
         raise
     except (pickle.UnpicklingError, EOFError, ValueError, TypeError, KeyError, IndexError) as e:

@@ -21,6 +21,26 @@ def external(relative: str) -> Path:
     return path
 
 
+SHARED_MOTIONS = EXTERNAL.parent / "motions"
+
+
+def shared_motions(relative: str = "") -> Path:
+    path = SHARED_MOTIONS / relative
+    if not path.exists():
+        pytest.skip(f"real motion data {path} not present (needs ../shared/motions)")
+    return path
+
+
+def write_g1_csv(path: Path, root_pos, root_quat_wxyz, joints, order: str = "xyzw", gz: bool = False) -> Path:
+    """A headerless 36-column G1 CSV (root xyz, root quaternion in ``order``, 29 joints)."""
+    import gzip
+
+    quat = np.roll(root_quat_wxyz, -1, axis=1) if order == "xyzw" else root_quat_wxyz
+    text = "\n".join(",".join(f"{v:.6f}" for v in row) for row in np.hstack([root_pos, quat, joints]))
+    path.write_bytes(gzip.compress(text.encode()) if gz else text.encode())
+    return path
+
+
 def walking_clip(num_frames: int = 60, fps: float = 50.0, seed: int = 0) -> tuple[np.ndarray, ...]:
     """(root_pos, root_quat wxyz, joint_pos): default pose swaying gently, moving forward and turning."""
     t = np.arange(num_frames) / fps
