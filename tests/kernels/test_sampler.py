@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import warp as wp
 
 from fast_warp.kernels.sampler import AdaptiveSampler, SamplerConfig, segment_table
@@ -187,3 +188,20 @@ def test_draw_counter_on_device():
     sampler.draws.assign(np.array([0], np.int32))
     sampler.sample(mask)
     np.testing.assert_array_equal(sampler.start_time.numpy(), out[0])
+
+
+def test_state_round_trip_resumes_the_same_draws():
+    """--resume carries the smoothed statistics and the draw counter: a restored sampler draws exactly
+    what the original draws next."""
+    cfg = SamplerConfig(update_every=5)
+    a = _simulate(cfg, rounds=4, n=500)
+    b = AdaptiveSampler(CLIP_LENGTH, FPS, 500, cfg, DEV)
+    b.load_state_dict(a.state_dict())
+    for s in (a, b):
+        s.sample(_bool(np.ones(500)))
+    np.testing.assert_array_equal(a.clip_id.numpy(), b.clip_id.numpy())
+    np.testing.assert_array_equal(a.start_time.numpy(), b.start_time.numpy())
+    np.testing.assert_array_equal(a.seg_prob.numpy(), b.seg_prob.numpy())
+    other = AdaptiveSampler(CLIP_LENGTH[:-1], FPS, 500, cfg, DEV)
+    with pytest.raises(ValueError, match="same motions"):
+        other.load_state_dict(a.state_dict())

@@ -121,7 +121,9 @@ def test_asap_joblib_dump_converts_23_to_29_dof(tmp_path):
     m = convert_file(path, source="asap")
     np.testing.assert_allclose(m.joint_pos[0, GMT_23], joints[0, GMT_23], atol=1e-5)
     wrists = [i for i, n in enumerate(robot.JOINT_NAMES) if "wrist" in n]
-    np.testing.assert_allclose(m.joint_pos[:, wrists], robot.DEFAULT_JOINT_POS[wrists][None].repeat(m.num_frames, 0))
+    np.testing.assert_allclose(
+        m.joint_pos[:, wrists], robot.DEFAULT_JOINT_POS[wrists][None].repeat(m.num_frames, 0)
+    )
     assert "ASAP" in m.source and m.licence.startswith("MIT")
 
 

@@ -102,3 +102,46 @@ def test_resume_restores_identical_state(tmp_path):
     assert b.alg.learning_rate == a.alg.learning_rate and b.current_learning_iteration == 3
     with pytest.raises(ckpt.CheckpointError, match="does not match the current env"):
         _runner(0, obs_dim=9).load(str(path))
+
+
+def test_parts_load_like_the_file(tmp_path):
+    path = _save(tmp_path / "m.pt", 5)
+    whole = ckpt.load_checkpoint(path)
+    parts = ckpt.split_checkpoint(path, part_mib=0.001)  # ~1 KB parts
+    assert len(parts) > 1 and all(p.stat().st_size <= 1048 for p in parts)
+    path.unlink()
+    torch.testing.assert_close(ckpt.load_checkpoint(path)["actor_state_dict"], whole["actor_state_dict"])
+    parts[1].unlink()
+    with pytest.raises(ckpt.CheckpointError, match="incomplete"):
+        ckpt.load_checkpoint(path)
+    for p in ckpt.part_paths(path):
+        p.unlink()
+    with pytest.raises(ckpt.CheckpointError, match="not found"):
+        ckpt.load_checkpoint(path)
+
+
+def test_resume_restores_env_state_and_slim_warm_start_skips_it(tmp_path):
+    class StatefulToy(ToyEnv):
+        state = {"n": 0}
+
+        def state_dict(self):
+            return dict(self.state)
+
+        def load_state_dict(self, s):
+            self.state = dict(s)
+
+    torch.manual_seed(0)
+    env = StatefulToy(ToyEnvConfig(num_worlds=16, obs_dim=8))
+    cfg = build_train_cfg(replace(train_preset("cpu"), actor=TINY, critic=TINY, save_interval=100))
+    a = FastRunner(env, cfg, log_dir=str(tmp_path), run_config={}, obs_layouts=env.obs_layouts)
+    env.state = {"n": 7}
+    a.save(str(tmp_path / "full.pt"))
+    env2 = StatefulToy(ToyEnvConfig(num_worlds=16, obs_dim=8))
+    b = FastRunner(env2, cfg, log_dir=None, run_config={}, obs_layouts=env2.obs_layouts)
+    b.load(str(tmp_path / "full.pt"))
+    assert env2.state == {"n": 7}
+    ckpt.slim_checkpoint(tmp_path / "full.pt", tmp_path / "slim.pt")
+    env3 = StatefulToy(ToyEnvConfig(num_worlds=16, obs_dim=8))
+    c = FastRunner(env3, cfg, log_dir=None, run_config={}, obs_layouts=env3.obs_layouts)
+    c.load(str(tmp_path / "slim.pt"))
+    assert env3.state == {"n": 0}  # a warm start (maybe on other motions) keeps a fresh sampler
