@@ -107,8 +107,8 @@ pretrain() {
 evalreal() {
   # One world per clip from frame 0, whole clips (and 10-s segments for the long ones), paper protocol.
   policy=${EVAL_POLICY:-$OUT/base_real.pt}
-  for set in g1moves_bj g1moves_m asap_video twist2_walks; do
-    for seg in "" 10; do
+  for set in ${EVAL_SETS:-g1moves_bj g1moves_m asap_video twist2_walks}; do
+    for seg in "" ${EVAL_SEGMENT_S-10}; do
       tag=$set${seg:+_seg$seg}
       "$PYTHON" -m fast_warp.eval --policy "$policy" --name base --motions "corpus:$set" \
         --motion-root "${MOTIONS:?set MOTIONS}" --protocol base_comparison --out "$RUNS/eval_$tag" \
