@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import sys
 import zipfile
@@ -26,3 +27,14 @@ def user_errors(prog: str) -> Iterator[None]:
         yield
     except USER_ERRORS as e:
         fail(prog, str(e) or type(e).__name__)
+
+
+def deprecated_alias(new: str) -> type[argparse.Action]:
+    """argparse action for an old flag spelling: stores like ``new`` and says to use ``new``."""
+
+    class _Alias(argparse._StoreAction):
+        def __call__(self, parser, namespace, values, option_string=None) -> None:
+            print(f"{parser.prog}: note: {option_string} is deprecated; use {new}", file=sys.stderr)
+            setattr(namespace, self.dest, values)
+
+    return _Alias

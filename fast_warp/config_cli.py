@@ -5,6 +5,10 @@ Every leaf field of a (nested) dataclass becomes a dotted flag: ``--env.num_worl
 true), ``--train.device none`` for optional fields. Literal and Enum fields are validated against their
 choices; help text comes from ``field(metadata={"help": ...})`` or the field's trailing ``# comment``.
 A typo'd flag fails with the closest valid names. ``to_dict``/``from_dict`` round-trip through JSON.
+
+One home per value: a dataclass may list nested fields it sets itself in a ``DERIVED`` class attribute
+(``{"sim.num_worlds": ("num_worlds",)}``: nested path -> the fields it follows). Those get no flag, and a
+flag or override naming one is refused with the field(s) to set instead (see docs/CONTRACTS.md).
 """
 
 from __future__ import annotations
@@ -77,6 +81,14 @@ def _metavar(tp: Any) -> str:
     return getattr(tp, "__name__", "VALUE").upper()
 
 
+def _fixed_len(tp: Any) -> int:
+    """Number of values of a fixed-length ``tuple[X, Y, ...]`` of scalars; 0 for anything else."""
+    args = typing.get_args(tp)
+    if typing.get_origin(tp) is not tuple or not args or args[-1] is Ellipsis:
+        return 0
+    return len(args) if all(typing.get_origin(a) is None for a in args) else 0
+
+
 def convert(text: Any, tp: Any, name: str = "value") -> Any:
     """Convert a string (CLI) or JSON value to type ``tp``; raises ConfigError with the field name."""
     inner = _optional_inner(tp)
@@ -99,6 +111,11 @@ def convert(text: Any, tp: Any, name: str = "value") -> Any:
         items = [s.strip() for s in text.split(",") if s.strip()] if isinstance(text, str) else list(text)
         args = typing.get_args(tp)
         if origin is tuple and args and args[-1] is not Ellipsis:  # fixed-length tuple[X, Y]
+            sizes = [_fixed_len(a) for a in args]
+            if isinstance(text, str) and all(sizes) and len(items) == sum(sizes) != len(args):
+                # nested fixed tuples from one flat list: "a,b,c,d,e,f" -> ((a, b), (c, d), (e, f))
+                ends = [sum(sizes[: i + 1]) for i in range(len(sizes))]
+                items = [",".join(items[e - n : e]) for e, n in zip(ends, sizes, strict=True)]
             if len(items) != len(args):
                 raise ConfigError(f"{name}: expected {len(args)} comma-separated values, got {len(items)}")
             return tuple(convert(v, a, name) for v, a in zip(items, args, strict=True))
@@ -181,24 +198,50 @@ class _Leaf:
     help: str
 
 
-def _leaves(obj: Any, prefix: str = "") -> list[_Leaf]:
+def derived_fields(obj: Any, prefix: str = "") -> dict[str, tuple[str, ...]]:
+    """Dotted paths of the nested fields that ``obj``'s dataclasses set themselves -> their sources."""
+    out: dict[str, tuple[str, ...]] = {}
+    for path, sources in getattr(type(obj), "DERIVED", {}).items():
+        out[prefix + path] = tuple(prefix + s for s in sources)
+    for f in dataclasses.fields(obj):
+        value = getattr(obj, f.name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            out.update(derived_fields(value, prefix + f.name + "."))
+    return out
+
+
+def _leaves(obj: Any, prefix: str = "", _skip: frozenset[str] | None = None) -> list[_Leaf]:
+    """Every settable leaf field (derived ones excluded: they have no flag)."""
+    skip = frozenset(derived_fields(obj, prefix)) if _skip is None else _skip
     cls = type(obj)
     hints, comments = _hints(cls), _field_comments(cls)
     out = []
     for f in dataclasses.fields(obj):
         value, tp, path = getattr(obj, f.name), hints[f.name], prefix + f.name
+        if path in skip:
+            continue
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            out += _leaves(value, path + ".")
+            out += _leaves(value, path + ".", skip)
         else:
             out.append(_Leaf(path, tp, value, f.metadata.get("help") or comments.get(f.name, "")))
     return out
+
+
+def flag_paths(obj: Any) -> list[str]:
+    """The dotted field names that ``build_parser(obj)`` turns into ``--flags``."""
+    return [leaf.path for leaf in _leaves(obj)]
+
+
+def derived_msg(path: str, sources: tuple[str, ...], dash: str = "") -> str:
+    src = " and ".join(dash + s for s in sources)
+    return f"{dash}{path} is not settable: it follows {src} (one value for both); set {src} instead"
 
 
 def _fmt_default(v: Any) -> str:
     if isinstance(v, enum.Enum):
         return str(v.value)
     if isinstance(v, (tuple, list)):
-        return ",".join(map(str, v))
+        return ",".join(_fmt_default(x) for x in v)  # nested tuples flat, as the flag takes them
     if isinstance(v, bool):
         return str(v).lower()
     return "none" if v is None else str(v)
@@ -220,7 +263,10 @@ def apply_overrides(obj: T, overrides: dict[str, Any], strict: bool = True) -> T
 
     ``strict=False`` skips paths that do not exist (for presets over configs owned elsewhere)."""
     leaves = {leaf.path: leaf for leaf in _leaves(obj)}
+    derived = derived_fields(obj)
     for path, value in overrides.items():
+        if path in derived:
+            raise ConfigError(derived_msg(path, derived[path]))
         if path not in leaves:
             if strict:
                 raise ConfigError(_unknown_msg(path, list(leaves)))
@@ -301,6 +347,9 @@ def parse_args(
     if unknown:
         valid = [a for action in parser._actions for a in action.option_strings]
         flag = next((u for u in unknown if u.startswith("-")), unknown[0])
+        derived = derived_fields(default)
+        if (name := flag.split("=", 1)[0].removeprefix("--")) in derived:
+            parser.error(derived_msg(name, derived[name], "--"))
         msg = _unknown_msg(flag.split("=", 1)[0], valid) if flag.startswith("-") else f"unexpected {flag!r}"
         parser.error(msg)
     out = default

@@ -75,6 +75,10 @@ def check_args(cfg: RunConfig) -> None:
     """Refuse values that would fail late (after the env is built) or train nothing."""
     iters = cfg.train.max_iterations if cfg.max_iterations is None else cfg.max_iterations
     bad = [f"--max_iterations {iters}: must be >= 1"] if iters < 1 else []
+    preset_iters = default_config(cfg.preset).train.max_iterations
+    if cfg.max_iterations is not None and preset_iters != cfg.train.max_iterations != cfg.max_iterations:
+        bad.append(f"--max_iterations {cfg.max_iterations} and --train.max_iterations "
+                   f"{cfg.train.max_iterations}: give one of them")  # fmt: skip
     for k in ("num_mini_batches", "num_learning_epochs", "num_steps_per_env"):
         if getattr(cfg.train, k) < 1:
             bad.append(f"--train.{k} {getattr(cfg.train, k)}: must be >= 1")

@@ -362,15 +362,14 @@ class ObservationWriter:
 
     def __init__(self, inputs: ObsInputs, noise: ObsNoiseConfig | None = None, seed: int = 0):
         self.inputs = inputs
+        self.noise_cfg = noise or ObsNoiseConfig()
         self.seed = int(seed)
         self.num_worlds = inputs.qpos.shape[0]
         dev = inputs.qpos.device
         self.keypoints = wp.array(robot.body_indices(robot.ACTOR_KEYPOINT_BODIES), dtype=int, device=dev)
         self.tracked = wp.array(robot.body_indices(robot.TRACKED_BODIES), dtype=int, device=dev)
         self.anchor = robot.body_index(robot.ANCHOR_BODY)
-        self.noise_scale = wp.array(
-            (noise or ObsNoiseConfig()).scale_vector(ACTOR_LAYOUT), dtype=float, device=dev
-        )
+        self.noise_scale = wp.array(self.noise_cfg.scale_vector(ACTOR_LAYOUT), dtype=float, device=dev)
         self.actor_dim = layout_dim(ACTOR_LAYOUT)
         self.critic_dim = layout_dim(CRITIC_LAYOUT)
 

@@ -1,8 +1,16 @@
-"""Configuration of the tracking environment (dataclasses; every field is a CLI override)."""
+"""Configuration of the tracking environment (dataclasses; every field is a CLI override).
+
+One home per value: the world count, device, seed and CoM-aware switch live here, and the nested
+configs that also carry them (``SimConfig.num_worlds``, ``RewardConfig.com_aware``, the sampler and
+randomiser seeds, ``RewardConfig.dt`` = physics timestep × substeps) are set from them in
+``__post_init__`` (``DERIVED``). They have no flag of their own; naming one is refused
+(``fast_warp.config_cli``), so every value a run is given reaches the object it names.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
+from typing import ClassVar
 
 from fast_warp.kernels.observations import ObsNoiseConfig
 from fast_warp.kernels.randomization import RandomizationConfig
@@ -35,3 +43,25 @@ class EnvConfig:
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     noise: ObsNoiseConfig = field(default_factory=ObsNoiseConfig)
     sampler: SamplerConfig = field(default_factory=SamplerConfig)
+
+    # nested field -> the field(s) of this config it follows (no flag of its own; see the module docstring)
+    DERIVED: ClassVar[dict[str, tuple[str, ...]]] = {
+        "sim.num_worlds": ("num_worlds",),
+        "sim.device": ("device",),
+        "rewards.com_aware": ("com_aware",),
+        "rewards.dt": ("sim.scene.timestep", "sim.substeps"),
+        "sampler.seed": ("seed",),
+        "randomization.seed": ("seed",),
+    }
+
+    def __post_init__(self) -> None:
+        # New nested objects (replace), never edits: dataclasses.replace shares them with the source config.
+        self.sim = replace(self.sim, num_worlds=self.num_worlds, device=self.device)
+        dt = self.sim.scene.timestep * self.sim.substeps
+        self.rewards = replace(self.rewards, com_aware=self.com_aware, dt=dt)
+        self.sampler = replace(self.sampler, seed=self.seed)
+        self.randomization = replace(self.randomization, seed=self.seed)
+
+    def resolved(self) -> EnvConfig:
+        """A copy with the derived fields set again (after in-place edits like ``cfg.com_aware = False``)."""
+        return replace(self)

@@ -51,7 +51,7 @@ from fast_warp.kernels.rewards import REWARD_TERMS, RewardComputer
 from fast_warp.kernels.sampler import AdaptiveSampler
 from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig
 from fast_warp.motions.library import MotionLibrary
-from fast_warp.motions.sets import load_motions
+from fast_warp.motions.sets import is_corpus_spec, load_motions
 from fast_warp.sim.backend import make_sim
 from fast_warp.sim.scene import FOOT_GEOM_RE, geom_ids
 
@@ -67,10 +67,18 @@ class TrackingEnv(VecEnv):
     """Batched G1 motion tracking (FAST). See the module docstring for the step."""
 
     def __init__(self, cfg: EnvConfig | None = None, motions: MotionLibrary | list | None = None):
-        self.cfg = cfg = cfg or EnvConfig()
+        # resolved(): the nested configs carry this config's world count, device, seeds and com_aware
+        # (EnvConfig.DERIVED), also after in-place edits; each component gets its nested config as is.
+        self.cfg = cfg = (cfg or EnvConfig()).resolved()
         if cfg.num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
-        self.sim = sim = make_sim(replace(cfg.sim, num_worlds=cfg.num_worlds, device=cfg.device), cfg.backend)
+        if motions is None and cfg.motion_root is not None and not is_corpus_spec(cfg.motions):
+            raise ValueError(
+                f"motion_root {cfg.motion_root!r} is only read for a corpus, not for motions {cfg.motions!r}"
+            )
+        self.sim = sim = make_sim(cfg.sim, cfg.backend)
+        if abs(sim.dt - cfg.rewards.dt) > 1e-9:
+            raise ValueError(f"backend {cfg.backend!r}: policy step {sim.dt} s, not timestep × substeps")
         self.wp_device = sim.device
         self.device = torch.device("cuda", sim.device.ordinal) if sim.device.is_cuda else torch.device("cpu")
         if sim.device.is_cuda:
@@ -139,7 +147,7 @@ class TrackingEnv(VecEnv):
         self.contacts = ContactSensor(sim.mjm, n, sim.device, self_only=True)
         self.ref = ReferenceState.zeros(n, sim.device)
         self.origin = wp.zeros(n, dtype=wp.vec3)
-        rewards_cfg = replace(cfg.rewards, com_aware=cfg.com_aware, dt=self.dt)
+        rewards_cfg = cfg.rewards
         self.rewards = RewardComputer(rewards_cfg, sim.mjm, n, sim.device)
         term_cfg = TerminationConfig.from_protocol(cfg.termination_protocol)
         self.terminations = TerminationChecker(term_cfg, n, sim.device)
@@ -147,7 +155,7 @@ class TrackingEnv(VecEnv):
             self.motions.host["clip_length"],
             self.motions.fps,
             n,
-            replace(cfg.sampler, seed=cfg.seed),
+            cfg.sampler,
             sim.device,
         )
         self.randomizer = DomainRandomizer(
@@ -155,7 +163,8 @@ class TrackingEnv(VecEnv):
             geom_ids(sim.mjm, FOOT_GEOM_RE),
             sim.mjm.body_ipos[robot.body_index(robot.ANCHOR_BODY) + 1],
             sim.mjm.jnt_range[1:],
-            replace(cfg.randomization, seed=cfg.seed, pushes=cfg.randomization.pushes and cfg.randomize),
+            # randomize=False switches every randomisation off, pushes included
+            replace(cfg.randomization, pushes=cfg.randomization.pushes and cfg.randomize),
             sim.device,
         )
         w = wp.from_torch

@@ -1,33 +1,44 @@
 """Evaluate a tracking policy on a motion set under a named protocol; print and write the report.
 
     python -m fast_warp.eval --policy CKPT_OR_ONNX|twist2|unitree_mimic --motions bundled:stable|DIR|FILE
-        --protocol base_comparison [--num-worlds N] [--segment-s S] [--out DIR] [--export-usd PATH]
+        --protocol base_comparison [--num_worlds N] [--segment-s S] [--out DIR] [--export-usd PATH]
         [--device cpu|cuda:0] [--name LABEL]
 
 Our policies (rsl-rl checkpoint or ONNX export) run batched in TrackingEnv (randomisation and
-observation noise off); ``twist2`` and ``unitree_mimic`` run the released controllers on CPU MuJoCo
-with their own gains and observations. Writes results.md/json, per_motion.csv (and the rollout npz
-and USD/video with --export-usd/--video) under --out.
+observation noise off) built from the env config stored in the checkpoint (physics, CoM-aware
+setting, backend; defaults for an ONNX export); ``twist2`` and ``unitree_mimic`` run the released
+controllers on CPU MuJoCo with their own gains and observations. Writes results.md/json,
+per_motion.csv (and the rollout npz and USD/video with --export-usd/--video) under --out.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from fast_warp.cli_errors import deprecated_alias, fail, user_errors
 from fast_warp.eval.metrics import MotionSetResult, summarize
 from fast_warp.eval.policies import EXTERNAL_NAMES
 from fast_warp.eval.protocols import PROTOCOLS, describe
 from fast_warp.eval.report import write_report
+from fast_warp.motions.corpus import is_corpus_spec
 from fast_warp.motions.sets import load_motions, motion_set_label
 from fast_warp.sim.backend import BACKENDS
 
+if TYPE_CHECKING:
+    from fast_warp.env.config import EnvConfig
+
+
+PROG = "python -m fast_warp.eval"
+
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
-    p = argparse.ArgumentParser(prog="python -m fast_warp.eval", description=__doc__.split("\n")[0])
+    p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     p.add_argument(
         "--policy", required=True, help=f"checkpoint (.pt), ONNX export (.onnx) or one of {EXTERNAL_NAMES}"
     )
@@ -40,18 +51,30 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         "--motion-root", default=None, help="where a corpus's relative paths start ($FAST_WARP_MOTIONS)"
     )
     p.add_argument("--protocol", default="base_comparison", choices=PROTOCOLS)
-    p.add_argument("--num-worlds", type=int, default=64, help="worlds per batch (ours)")
+    p.add_argument("--num_worlds", type=int, default=64, help="worlds per batch (ours)")
+    p.add_argument("--num-worlds", type=int, dest="num_worlds", help=argparse.SUPPRESS,
+                   action=deprecated_alias("--num_worlds"))  # fmt: skip
     p.add_argument("--segment-s", type=float, default=None, help="cut long clips into segments of S seconds")
     p.add_argument(
-        "--no-com-aware", action="store_true", help="env built for a policy trained without CoM terms"
+        "--no-com-aware",
+        action="store_true",
+        help="check only: the CoM-aware setting is read from the checkpoint; refused if it says otherwise",
     )
     p.add_argument("--out", default="logs/eval")
     p.add_argument("--name", default=None, help="method label in the table (default: the policy's name)")
     p.add_argument("--export-usd", default=None, help="write the rollout as USD here (fast_warp.export.usd)")
     p.add_argument("--video", default=None, help="render world 0 of the rollout to this .gif/.mp4")
     p.add_argument("--device", default=None)
-    p.add_argument("--backend", default="mujoco_warp", choices=BACKENDS, help="physics backend")
+    p.add_argument(
+        "--backend", default=None, choices=BACKENDS, help="physics backend (default: the checkpoint's)"
+    )
     args = p.parse_args(argv)
+    if args.num_worlds < 1:
+        p.error(f"--num_worlds {args.num_worlds}: must be >= 1")
+    if args.motion_root is not None and not is_corpus_spec(args.motions):
+        p.error(
+            f"--motion-root is only read for a corpus (corpus:NAME or a .yaml), not --motions {args.motions}"
+        )
     # checked before the (long) evaluation, not after it
     from fast_warp.export import USD_SUFFIXES, VIDEO_SUFFIXES
 
@@ -72,7 +95,6 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
-    from fast_warp.env.config import EnvConfig
     from fast_warp.env.tracking import TrackingEnv
     from fast_warp.eval.policies import load_policy
     from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
@@ -81,11 +103,10 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
     print(f"evaluating {len(motions)} clip(s) of {args.motions}: {', '.join(m.name for m in motions[:8])}"
           + (" ..." if len(motions) > 8 else ""))  # fmt: skip
     n_jobs = len(motions) if args.segment_s is None else args.num_worlds
+    base = env_config_of(args)
     cfg = eval_env_config(
-        EnvConfig(), args.motions, args.protocol, max(1, min(args.num_worlds, n_jobs)), args.device
+        base, args.motions, args.protocol, max(1, min(args.num_worlds, n_jobs)), args.device
     )
-    cfg.com_aware = not args.no_com_aware
-    cfg.backend = args.backend
     env = TrackingEnv(cfg, motions)
     res = evaluate_in_env(
         None,
@@ -107,6 +128,23 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
             fps=env.motions.fps, names=[res.names[c] for c in _job_clips(env, args.segment_s)], **t
         )
     return summary, rollout
+
+
+def env_config_of(args) -> EnvConfig:
+    """The checkpoint's env config (defaults for an ONNX export), with ``--backend`` if given.
+
+    ``--no-com-aware`` only confirms what the checkpoint says: it is refused when the checkpoint was
+    trained CoM-aware or stores no env config (evaluation reads no rewards, so it could change nothing)."""
+    from fast_warp.env.config import EnvConfig
+    from fast_warp.eval.policies import stored_env_config
+
+    with user_errors(PROG):
+        stored = stored_env_config(args.policy)
+    if args.no_com_aware and (stored is None or stored.com_aware):
+        said = "stores no env config" if stored is None else "was trained with com_aware=True"
+        fail(PROG, f"--no-com-aware: {args.policy} {said}; the env setting comes from the checkpoint")
+    base = stored or EnvConfig()
+    return dataclasses.replace(base, backend=args.backend or base.backend)
 
 
 def _job_clips(env, segment_s):

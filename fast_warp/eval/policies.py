@@ -9,11 +9,14 @@ env's device). External released controllers (TWIST2, BeyondMimic/mjlab exports)
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 import torch
 from tensordict import TensorDict
+
+if TYPE_CHECKING:
+    from fast_warp.env.config import EnvConfig
 
 EXTERNAL_NAMES = ("twist2", "unitree_mimic")
 OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
@@ -66,6 +69,18 @@ def checkpoint_actor(
     actor = actor_class(obs, OBS_GROUPS, "actor", num_actions, **kwargs)
     actor.load_state_dict(data["actor_state_dict"])
     return actor.to(device).eval()
+
+
+def stored_env_config(path: str | Path) -> EnvConfig | None:
+    """The env config a checkpoint was trained with (None: an ONNX export, or a checkpoint without one)."""
+    from fast_warp.config_cli import from_dict
+    from fast_warp.env.config import EnvConfig
+    from fast_warp.training.checkpoint import load_checkpoint
+
+    if Path(path).suffix == ".onnx":
+        return None
+    env = (load_checkpoint(path).get("config") or {}).get("env")
+    return None if env is None else from_dict(EnvConfig, env, strict=False)
 
 
 class OnnxPolicy:

@@ -1,0 +1,43 @@
+"""fast_warp.eval builds its env from the checkpoint's stored env config (issue 20)."""
+
+from __future__ import annotations
+
+import pytest
+
+from fast_warp.config_cli import to_dict
+from fast_warp.env.config import EnvConfig
+from fast_warp.eval.__main__ import env_config_of, parse
+from fast_warp.training.checkpoint import save_checkpoint
+
+
+def _checkpoint(tmp_path, **env):
+    state = {"actor_state_dict": {}, "critic_state_dict": {}, "optimizer_state_dict": {}}
+    cfg = {"env": to_dict(EnvConfig(**env))}
+    return str(save_checkpoint(tmp_path / "m.pt", state, config=cfg, obs_layouts=None, obs_dims={}))
+
+
+def test_env_config_comes_from_the_checkpoint(tmp_path):
+    path = _checkpoint(tmp_path, com_aware=False, backend="newton")
+    cfg = env_config_of(parse(["--policy", path]))
+    assert cfg.com_aware is False and cfg.rewards.com_aware is False and cfg.backend == "newton"
+    assert env_config_of(parse(["--policy", path, "--backend", "mujoco_warp"])).backend == "mujoco_warp"
+    assert env_config_of(parse(["--policy", path, "--no-com-aware"])).com_aware is False  # agrees: fine
+
+
+@pytest.mark.parametrize("stored", [True, None])
+def test_no_com_aware_contradicting_the_checkpoint_is_refused(tmp_path, capsys, stored):
+    path = _checkpoint(tmp_path, com_aware=True) if stored else str(tmp_path / "policy.onnx")
+    with pytest.raises(SystemExit) as e:
+        env_config_of(parse(["--policy", path, "--no-com-aware"]))
+    assert e.value.code == 2
+    assert "--no-com-aware" in capsys.readouterr().err
+
+
+def test_world_count_spellings(capsys):
+    assert parse(["--policy", "x.pt", "--num_worlds", "8"]).num_worlds == 8
+    assert parse(["--policy", "x.pt", "--num-worlds", "6"]).num_worlds == 6  # old spelling, with a note
+    assert "--num-worlds is deprecated; use --num_worlds" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parse(["--policy", "x.pt", "--num_worlds", "0"])
+    with pytest.raises(SystemExit):
+        parse(["--policy", "x.pt", "--motion-root", "/data"])  # bundled motions read no root
