@@ -22,6 +22,7 @@ from fast_warp import config_cli as cc
 from fast_warp import distributed
 from fast_warp.cli_errors import fail, user_errors
 from fast_warp.env import EnvConfig, TrackingEnv
+from fast_warp.motions.corpus import is_corpus_spec
 from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.onnx_export import export_policy_onnx
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
@@ -84,6 +85,8 @@ def check_args(cfg: RunConfig) -> None:
             bad.append(f"--train.{k} {getattr(cfg.train, k)}: must be >= 1")
     if cfg.env.num_worlds < 1:
         bad.append(f"--env.num_worlds {cfg.env.num_worlds}: must be >= 1")
+    if cfg.env.motion_root is not None and not is_corpus_spec(cfg.env.motions):
+        bad.append(f"--env.motion_root is only read for a corpus, not --env.motions {cfg.env.motions}")
     if bad:
         fail(PROG, "; ".join(bad))
     if cfg.resume:

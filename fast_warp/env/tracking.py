@@ -51,7 +51,7 @@ from fast_warp.kernels.rewards import REWARD_TERMS, RewardComputer
 from fast_warp.kernels.sampler import AdaptiveSampler
 from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig
 from fast_warp.motions.library import MotionLibrary
-from fast_warp.motions.sets import is_corpus_spec, load_motions
+from fast_warp.motions.sets import load_motions
 from fast_warp.sim.backend import make_sim
 from fast_warp.sim.scene import FOOT_GEOM_RE, geom_ids
 
@@ -72,10 +72,6 @@ class TrackingEnv(VecEnv):
         self.cfg = cfg = (cfg or EnvConfig()).resolved()
         if cfg.num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
-        if motions is None and cfg.motion_root is not None and not is_corpus_spec(cfg.motions):
-            raise ValueError(
-                f"motion_root {cfg.motion_root!r} is only read for a corpus, not for motions {cfg.motions!r}"
-            )
         self.sim = sim = make_sim(cfg.sim, cfg.backend)
         if abs(sim.dt - cfg.rewards.dt) > 1e-9:
             raise ValueError(f"backend {cfg.backend!r}: policy step {sim.dt} s, not timestep × substeps")

@@ -167,7 +167,7 @@ def test_every_env_flag_has_a_target():
         assert path in ENV_TARGETS or path in SEPARATE or parts[1] in COMPONENTS, path
 
 
-def test_env_backend_and_motion_root_reach_the_env(monkeypatch):
+def test_env_backend_reaches_make_sim(monkeypatch):
     from fast_warp.env import tracking
 
     class Built(Exception):
@@ -184,8 +184,14 @@ def test_env_backend_and_motion_root_reach_the_env(monkeypatch):
     with pytest.raises(Built):
         tracking.TrackingEnv(cfg)
     assert seen["backend"] == "newton" and seen["sim"] == cfg.sim
-    with pytest.raises(ValueError, match="motion_root .* is only read for a corpus"):
-        tracking.TrackingEnv(parse_one("env.motion_root", "/data").env)
+    assert parse_one("env.motion_root", "/data").env.motion_root == "/data"  # read by load_motions
+
+
+def test_motion_root_without_a_corpus_is_refused(capsys):
+    with pytest.raises(SystemExit):
+        train.check_args(parse_one("env.motion_root", "/data"))
+    assert "--env.motion_root is only read for a corpus" in capsys.readouterr().err
+    train.check_args(train.parse(["--env.motions", "corpus:g1moves_train", "--env.motion_root", "/data"]))
 
 
 @pytest.mark.slow
