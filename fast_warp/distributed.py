@@ -32,10 +32,9 @@ import warp as wp
 
 from fast_warp.training.ppo import FastRunner, TimeBudgetReached, TrainConfig
 
-if TYPE_CHECKING:  # fast_warp.train imports this module
-    from fast_warp.env import TrackingEnv
+if TYPE_CHECKING:
+    from fast_warp.env import EnvConfig, TrackingEnv
     from fast_warp.kernels.sampler import AdaptiveSampler
-    from fast_warp.train import RunConfig
 
 # NVLink SHARP / multicast stays off (unreliable on the lent machines); setdefault so a user can override.
 NO_MULTICAST_ENV = {
@@ -114,20 +113,19 @@ class DistContext:
     def is_main(self) -> bool:
         return self.rank == 0
 
-    def localize(self, cfg: RunConfig, tc: TrainConfig) -> tuple[RunConfig, TrainConfig]:
-        """This rank's configs: its share of the worlds, its device and its seeds."""
+    def localize(self, env: EnvConfig, tc: TrainConfig) -> tuple[EnvConfig, TrainConfig]:
+        """This rank's env and train configs: its share of the worlds, its device and its seeds."""
         if tc.device is not None and torch.device(tc.device).type != torch.device(self.device).type:
             raise ValueError(
                 f"--train.device {tc.device!r} under torchrun: leave it unset (= the env's device)"
             )
         env = replace(
-            cfg.env,
-            num_worlds=split_worlds(cfg.env.num_worlds, self.world_size),
+            env,
+            num_worlds=split_worlds(env.num_worlds, self.world_size),
             device=self.device,
-            seed=cfg.env.seed + self.rank,
+            seed=env.seed + self.rank,
         )
-        tc = replace(tc, seed=tc.seed + self.rank, device=self.device)
-        return replace(cfg, env=env, train=tc), tc
+        return env, replace(tc, seed=tc.seed + self.rank, device=self.device)
 
     def attach(self, env: TrackingEnv) -> None:
         """Merge the adaptive-sampling statistics of all ranks before every sampler update."""
@@ -154,7 +152,7 @@ class DistContext:
             dist.destroy_process_group()
 
 
-def init_from_env(cfg: RunConfig) -> DistContext | None:
+def init_from_env(env: EnvConfig) -> DistContext | None:
     """Start the process group when launched by torchrun with WORLD_SIZE > 1; None for a single process.
 
     The world count and device are checked before any communication, so a bad value fails every rank with
@@ -162,8 +160,8 @@ def init_from_env(cfg: RunConfig) -> DistContext | None:
     world_size, rank, local_rank = torchrun_world()
     if world_size == 1:
         return None
-    split_worlds(cfg.env.num_worlds, world_size)
-    device = rank_device(cfg.env.device, local_rank)
+    split_worlds(env.num_worlds, world_size)
+    device = rank_device(env.device, local_rank)
     backend = "nccl" if device.startswith("cuda") else "gloo"
     for key, value in NO_MULTICAST_ENV.items():
         os.environ.setdefault(key, value)

@@ -113,11 +113,11 @@ def train(cfg: RunConfig) -> Path:
     if cfg.torch_threads > 0:
         torch.set_num_threads(cfg.torch_threads)
     # torchrun (WORLD_SIZE > 1): process group up; this rank's worlds (num_worlds is the total), device, seeds
-    dctx = distributed.init_from_env(cfg)
+    dctx = distributed.init_from_env(cfg.env)
     main_rank = dctx is None or dctx.is_main
-    rank_cfg, rank_tc = (cfg, tc) if dctx is None else dctx.localize(cfg, tc)
+    rank_env, rank_tc = (cfg.env, tc) if dctx is None else dctx.localize(cfg.env, tc)
     torch.manual_seed(rank_tc.seed)
-    env = make_env(rank_cfg.env)  # before the run folder, so a bad env config leaves no empty run behind
+    env = make_env(rank_env)  # before the run folder, so a bad env config leaves no empty run behind
     if dctx is not None:
         dctx.attach(env)  # adaptive sampling from the failure statistics of all ranks
     run_dir = Path(cfg.out) / f"{time.strftime('%Y%m%d_%H%M%S')}_{cfg.name}"
@@ -126,7 +126,7 @@ def train(cfg: RunConfig) -> Path:
         cc.save_json(replace(cfg, train=tc), run_dir / "config.json")
     if dctx is not None:
         run_dir = dctx.broadcast(run_dir)  # rank 0's folder; the other ranks write nothing
-        dctx.write_info(run_dir, rank_cfg.env.num_worlds)
+        dctx.write_info(run_dir, rank_env.num_worlds)
     device = rank_tc.device or str(env.device)
     runner = (FastRunner if dctx is None else distributed.DistributedRunner)(
         env, build_train_cfg(tc), log_dir=str(run_dir), device=device,

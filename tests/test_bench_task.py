@@ -3,7 +3,8 @@
 import pytest
 import warp as wp
 
-from fast_warp.bench_task import GROUPS, bench_env, bench_task, main
+from fast_warp.bench.__main__ import main
+from fast_warp.bench.task import GROUPS, bench_env, bench_task
 
 
 @pytest.fixture(autouse=True)
@@ -24,7 +25,7 @@ def test_bench_task_runs(capsys):
 
 
 def test_bench_env_runs(capsys):
-    main(["env", "--worlds", "4", "--steps", "2", "--device", "cpu"])
+    main(["env", "--num_worlds", "4", "--steps", "2", "--device", "cpu"])
     out = capsys.readouterr().out
     assert (
         "| worlds | TrackingEnv env-steps/s | BatchedSim env-steps/s |" in out and "tracking overhead" in out
@@ -37,9 +38,19 @@ def test_bench_env_runs(capsys):
 
 
 def test_graph_agreement_on_cpu_compares_identical_eager_runs():
-    from fast_warp.bench_task import graph_agreement
+    from fast_warp.bench.task import graph_agreement
 
     check = graph_agreement(4, 3, "cpu")
     assert check["graph"] is False  # the CPU never captures: the table must not claim a graph
     for pair in ("graph_vs_eager", "eager_vs_eager"):  # same seed on the CPU: bit-identical runs
         assert all(v == 0.0 for v in check[pair].values()), check[pair]
+
+
+def test_bench_cli_spells_the_world_count_num_worlds(capsys):
+    with pytest.raises(SystemExit):  # old spelling: accepted with a note; --steps 0 stops before any run
+        main(["physics", "--worlds", "4", "--steps", "0"])
+    err = capsys.readouterr().err
+    assert "--worlds is deprecated; use --num_worlds" in err and "--steps 0: must be >= 1" in err
+    with pytest.raises(SystemExit):
+        main(["physics", "--num_worlds", "0"])
+    assert "expected comma-separated world counts >= 1" in capsys.readouterr().err

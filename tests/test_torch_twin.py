@@ -8,9 +8,9 @@ import torch
 import warp as wp
 
 from fast_warp import robot
+from fast_warp.bench.torch_twin import TorchTwin
 from fast_warp.env import EnvConfig, TrackingEnv
 from fast_warp.kernels.rewards import RewardComputer
-from fast_warp.torch_twin import TorchTwin
 
 N = 4
 TOL = dict(rtol=1e-4, atol=1e-5)

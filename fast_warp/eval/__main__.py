@@ -218,5 +218,10 @@ def main(argv: list[str] | None = None) -> MotionSetResult:
     return summary
 
 
+def script() -> None:
+    """Console entry point: ``main`` returns the summary, which a script would turn into exit status 1."""
+    main()
+
+
 if __name__ == "__main__":
     main()

@@ -40,5 +40,10 @@ def main(argv: list[str] | None = None) -> Path:
     return out
 
 
+def script() -> None:
+    """Console entry point: ``main`` returns the figure path, which a script would make exit status 1."""
+    main()
+
+
 if __name__ == "__main__":
     main()

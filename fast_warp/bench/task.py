@@ -1,12 +1,12 @@
 """Task-side benchmarks: our Warp task kernels vs their eager-PyTorch twin, and full env-step throughput.
 
-    python -m fast_warp.bench task [--worlds 4096,8192] [--steps 100]
-    python -m fast_warp.bench env  [--worlds 4096,8192] [--steps 200]
+    python -m fast_warp.bench task [--num_worlds 4096,8192] [--steps 100]
+    python -m fast_warp.bench env  [--num_worlds 4096,8192] [--steps 200]
 
 ``task``: per env step, the task kernels TrackingEnv runs after the physics (body velocities, CoM,
 contacts/CoP, reference lookup, terminations, rewards, observations, and the push + reset path on
 ``RESET_FRACTION`` of the worlds: sampler record/sample, randomisation, reference-state init,
-re-measure) against ``fast_warp.torch_twin.TorchTwin`` (the same computation in eager PyTorch), both
+re-measure) against ``fast_warp.bench.torch_twin.TorchTwin`` (the same computation in eager PyTorch), both
 relative to ``BatchedSim.step`` timed on the same state in the same process. mujoco-warp's
 re-kinematics of the reset path (``mjw.kinematics``/``com_pos``/``com_vel``, identical for both)
 is timed apart. ``env``: ``TrackingEnv.step`` with random actions beside ``BatchedSim.step`` alone,
@@ -18,7 +18,6 @@ Both print Markdown tables for BENCHMARKS.md.
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Callable
 
@@ -27,12 +26,12 @@ import numpy as np
 import torch
 import warp as wp
 
+from fast_warp.bench.torch_twin import TorchTwin
 from fast_warp.env import EnvConfig, TrackingEnv
 from fast_warp.kernels.body_state import compute_body_velocities
 from fast_warp.kernels.com import compute_com
 from fast_warp.kernels.randomization import advance_counter
 from fast_warp.kernels.reference import lookup_reference
-from fast_warp.torch_twin import TorchTwin
 
 GROUPS = ("body_vel", "com", "contacts", "reference", "terminations", "rewards", "observations", "reset")
 RESET_FRACTION = 0.02  # worlds reset per step: ~1/50 (4–5 s clips, random starts, early falls)
@@ -353,21 +352,3 @@ def bench_env(worlds: list[int], steps: int = 200, device: str | None = None) ->
         body = [[name, *(f"{check[key][k]:.3g}" for k in cols)] for name, key in pairs]
         print(_table(["pair", "first step", "actor obs", "critic obs", "reward", "dones"], body))
     return rows
-
-
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["task", "env"])
-    ap.add_argument("--worlds", default="4096,8192", help="comma-separated world counts")
-    ap.add_argument("--steps", type=int, default=None, help="steps timed per size (task 100, env 200)")
-    ap.add_argument("--device", default=None, help="warp device (default: cuda if available)")
-    args = ap.parse_args(argv)
-    worlds = [int(w) for w in args.worlds.split(",")]
-    if args.what == "task":
-        bench_task(worlds, args.steps or 100, args.device)
-    else:
-        bench_env(worlds, args.steps or 200, args.device)
-
-
-if __name__ == "__main__":
-    main()

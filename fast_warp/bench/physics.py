@@ -1,10 +1,4 @@
-"""Throughput benchmarks; each prints a table. Run on the GPU machine (see BENCHMARKS.md).
-
-    python -m fast_warp.bench physics [--worlds 1024,4096,8192] [--steps 200]
-    python -m fast_warp.bench contacts [--worlds 1024] [--steps 500]
-    python -m fast_warp.bench task [--worlds 4096,8192] [--steps 100]   # task kernels vs PyTorch twin
-    python -m fast_warp.bench env [--worlds 4096,8192] [--steps 200]    # TrackingEnv.step vs raw physics
-    python -m fast_warp.bench newton [--worlds 4096] [--steps 200]      # Newton backend vs BatchedSim
+"""Physics benchmarks (``python -m fast_warp.bench physics|contacts``).
 
 ``physics`` times raw mujoco-warp (``mjw.step`` × substeps in one CUDA graph, the baseline)
 and ``BatchedSim.step`` side by side in the same process. ``contacts`` measures the peak
@@ -13,7 +7,6 @@ contact and constraint counts per world under random actions, to size the buffer
 
 from __future__ import annotations
 
-import argparse
 import time
 from collections.abc import Callable
 
@@ -94,30 +87,3 @@ def bench_contacts(worlds: int, steps: int, device: str | None) -> dict:
     out = dict(worlds=worlds, mean_contacts_per_world_peak=peak_con, max_constraints_per_world=peak_efc)
     print(out)
     return out
-
-
-def main(argv: list[str] | None = None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["physics", "contacts", "task", "env", "newton"])
-    ap.add_argument("--worlds", default="1024,4096,8192", help="comma-separated world counts")
-    ap.add_argument("--steps", type=int, default=200, help="policy steps timed per size")
-    ap.add_argument("--device", default=None, help="warp device (default: cuda if available)")
-    args = ap.parse_args(argv)
-    worlds = [int(w) for w in args.worlds.split(",")]
-    if args.what == "physics":
-        bench_physics(worlds, args.steps, args.device)
-    elif args.what == "contacts":
-        bench_contacts(worlds[0], args.steps, args.device)
-    elif args.what in ("task", "env"):
-        from fast_warp.bench_task import bench_env, bench_task
-
-        (bench_task if args.what == "task" else bench_env)(worlds, args.steps, args.device)
-    else:
-        from fast_warp.sim.newton_sim import bench_newton
-
-        for n in worlds:
-            print(bench_newton(n, args.steps, args.device))
-
-
-if __name__ == "__main__":
-    main()

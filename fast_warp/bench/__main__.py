@@ -1,0 +1,75 @@
+"""Throughput benchmarks; each prints a table. Run on the GPU machine (see BENCHMARKS.md).
+
+    python -m fast_warp.bench physics [--num_worlds 1024,4096,8192] [--steps 200]
+    python -m fast_warp.bench contacts [--num_worlds 1024] [--steps 500]
+    python -m fast_warp.bench task [--num_worlds 4096,8192] [--steps 100]  # task kernels vs PyTorch twin
+    python -m fast_warp.bench env [--num_worlds 4096,8192] [--steps 200]   # TrackingEnv.step vs raw physics
+    python -m fast_warp.bench newton [--num_worlds 4096] [--steps 200]     # Newton backend vs BatchedSim
+
+``physics`` and ``contacts``: ``fast_warp.bench.physics``; ``task`` and ``env``: ``fast_warp.bench.task``.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from fast_warp.cli_errors import deprecated_alias
+
+PROG = "python -m fast_warp.bench"
+BENCHMARKS = ("physics", "contacts", "task", "env", "newton")
+
+
+def world_counts(text: str) -> list[int]:
+    try:
+        worlds = [int(w) for w in text.split(",") if w.strip()]
+    except ValueError:
+        worlds = []
+    if not worlds or min(worlds) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated world counts >= 1")
+    return worlds
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(
+        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("what", choices=BENCHMARKS)
+    ap.add_argument(
+        "--num_worlds",
+        type=world_counts,
+        default=world_counts("1024,4096,8192"),
+        help="comma-separated world counts (contacts: the first)",
+    )
+    ap.add_argument(
+        "--worlds",
+        type=world_counts,
+        dest="num_worlds",
+        help=argparse.SUPPRESS,
+        action=deprecated_alias("--num_worlds"),
+    )
+    ap.add_argument("--steps", type=int, default=200, help="policy steps timed per size")
+    ap.add_argument("--device", default=None, help="warp device (default: cuda if available)")
+    args = ap.parse_args(argv)
+    worlds, steps = args.num_worlds, args.steps
+    if steps < 1:
+        ap.error(f"--steps {steps}: must be >= 1")
+    if args.what in ("physics", "contacts"):
+        from fast_warp.bench.physics import bench_contacts, bench_physics
+
+        if args.what == "physics":
+            bench_physics(worlds, steps, args.device)
+        else:
+            bench_contacts(worlds[0], steps, args.device)  # the first count
+    elif args.what in ("task", "env"):
+        from fast_warp.bench.task import bench_env, bench_task
+
+        (bench_task if args.what == "task" else bench_env)(worlds, steps, args.device)
+    else:
+        from fast_warp.sim.newton_sim import bench_newton
+
+        for n in worlds:
+            print(bench_newton(n, steps, args.device))
+
+
+if __name__ == "__main__":
+    main()
