@@ -22,6 +22,7 @@ from fast_warp import config_cli as cc
 from fast_warp import distributed
 from fast_warp.cli_errors import fail, user_errors
 from fast_warp.env import EnvConfig, TrackingEnv
+from fast_warp.motions.corpus import is_corpus_spec
 from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.onnx_export import export_policy_onnx
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
@@ -75,11 +76,17 @@ def check_args(cfg: RunConfig) -> None:
     """Refuse values that would fail late (after the env is built) or train nothing."""
     iters = cfg.train.max_iterations if cfg.max_iterations is None else cfg.max_iterations
     bad = [f"--max_iterations {iters}: must be >= 1"] if iters < 1 else []
+    preset_iters = default_config(cfg.preset).train.max_iterations
+    if cfg.max_iterations is not None and preset_iters != cfg.train.max_iterations != cfg.max_iterations:
+        bad.append(f"--max_iterations {cfg.max_iterations} and --train.max_iterations "
+                   f"{cfg.train.max_iterations}: give one of them")  # fmt: skip
     for k in ("num_mini_batches", "num_learning_epochs", "num_steps_per_env"):
         if getattr(cfg.train, k) < 1:
             bad.append(f"--train.{k} {getattr(cfg.train, k)}: must be >= 1")
     if cfg.env.num_worlds < 1:
         bad.append(f"--env.num_worlds {cfg.env.num_worlds}: must be >= 1")
+    if cfg.env.motion_root is not None and not is_corpus_spec(cfg.env.motions):
+        bad.append(f"--env.motion_root is only read for a corpus, not --env.motions {cfg.env.motions}")
     if bad:
         fail(PROG, "; ".join(bad))
     if cfg.resume:
@@ -106,11 +113,11 @@ def train(cfg: RunConfig) -> Path:
     if cfg.torch_threads > 0:
         torch.set_num_threads(cfg.torch_threads)
     # torchrun (WORLD_SIZE > 1): process group up; this rank's worlds (num_worlds is the total), device, seeds
-    dctx = distributed.init_from_env(cfg)
+    dctx = distributed.init_from_env(cfg.env)
     main_rank = dctx is None or dctx.is_main
-    rank_cfg, rank_tc = (cfg, tc) if dctx is None else dctx.localize(cfg, tc)
+    rank_env, rank_tc = (cfg.env, tc) if dctx is None else dctx.localize(cfg.env, tc)
     torch.manual_seed(rank_tc.seed)
-    env = make_env(rank_cfg.env)  # before the run folder, so a bad env config leaves no empty run behind
+    env = make_env(rank_env)  # before the run folder, so a bad env config leaves no empty run behind
     if dctx is not None:
         dctx.attach(env)  # adaptive sampling from the failure statistics of all ranks
     run_dir = Path(cfg.out) / f"{time.strftime('%Y%m%d_%H%M%S')}_{cfg.name}"
@@ -119,7 +126,7 @@ def train(cfg: RunConfig) -> Path:
         cc.save_json(replace(cfg, train=tc), run_dir / "config.json")
     if dctx is not None:
         run_dir = dctx.broadcast(run_dir)  # rank 0's folder; the other ranks write nothing
-        dctx.write_info(run_dir, rank_cfg.env.num_worlds)
+        dctx.write_info(run_dir, rank_env.num_worlds)
     device = rank_tc.device or str(env.device)
     runner = (FastRunner if dctx is None else distributed.DistributedRunner)(
         env, build_train_cfg(tc), log_dir=str(run_dir), device=device,

@@ -67,10 +67,14 @@ class TrackingEnv(VecEnv):
     """Batched G1 motion tracking (FAST). See the module docstring for the step."""
 
     def __init__(self, cfg: EnvConfig | None = None, motions: MotionLibrary | list | None = None):
-        self.cfg = cfg = cfg or EnvConfig()
+        # resolved(): the nested configs carry this config's world count, device, seeds and com_aware
+        # (EnvConfig.DERIVED), also after in-place edits; each component gets its nested config as is.
+        self.cfg = cfg = (cfg or EnvConfig()).resolved()
         if cfg.num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
-        self.sim = sim = make_sim(replace(cfg.sim, num_worlds=cfg.num_worlds, device=cfg.device), cfg.backend)
+        self.sim = sim = make_sim(cfg.sim, cfg.backend)
+        if abs(sim.dt - cfg.rewards.dt) > 1e-9:
+            raise ValueError(f"backend {cfg.backend!r}: policy step {sim.dt} s, not timestep × substeps")
         self.wp_device = sim.device
         self.device = torch.device("cuda", sim.device.ordinal) if sim.device.is_cuda else torch.device("cpu")
         if sim.device.is_cuda:
@@ -139,7 +143,7 @@ class TrackingEnv(VecEnv):
         self.contacts = ContactSensor(sim.mjm, n, sim.device, self_only=True)
         self.ref = ReferenceState.zeros(n, sim.device)
         self.origin = wp.zeros(n, dtype=wp.vec3)
-        rewards_cfg = replace(cfg.rewards, com_aware=cfg.com_aware, dt=self.dt)
+        rewards_cfg = cfg.rewards
         self.rewards = RewardComputer(rewards_cfg, sim.mjm, n, sim.device)
         term_cfg = TerminationConfig.from_protocol(cfg.termination_protocol)
         self.terminations = TerminationChecker(term_cfg, n, sim.device)
@@ -147,7 +151,7 @@ class TrackingEnv(VecEnv):
             self.motions.host["clip_length"],
             self.motions.fps,
             n,
-            replace(cfg.sampler, seed=cfg.seed),
+            cfg.sampler,
             sim.device,
         )
         self.randomizer = DomainRandomizer(
@@ -155,7 +159,8 @@ class TrackingEnv(VecEnv):
             geom_ids(sim.mjm, FOOT_GEOM_RE),
             sim.mjm.body_ipos[robot.body_index(robot.ANCHOR_BODY) + 1],
             sim.mjm.jnt_range[1:],
-            replace(cfg.randomization, seed=cfg.seed, pushes=cfg.randomization.pushes and cfg.randomize),
+            # randomize=False switches every randomisation off, pushes included
+            replace(cfg.randomization, pushes=cfg.randomization.pushes and cfg.randomize),
             sim.device,
         )
         w = wp.from_torch
