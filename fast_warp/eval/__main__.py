@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.util
+import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -119,6 +120,10 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
     summary = summarize(
         res.per_motion, res.names, res.frames_total, name, motion_set_label(args.motions), args.protocol
     )
+    summary.nonfinite_actions = res.nonfinite_actions
+    if res.nonfinite_actions:
+        print(f"warning: the policy produced NaN/inf actions in {res.nonfinite_actions} world-steps: it has "
+              "diverged, and the numbers below measure a broken policy", file=sys.stderr)  # fmt: skip
     rollout = None
     if res.trajectories is not None:
         from fast_warp.export.rollout import Rollout
@@ -199,7 +204,8 @@ def main(argv: list[str] | None = None) -> MotionSetResult:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(describe(args.protocol))
-    summary, rollout = run_external_policy(args) if args.policy in EXTERNAL_NAMES else run_ours(args, out)
+    with user_errors(PROG):  # bad motions, checkpoints, values: one line, exit code 2
+        summary, rollout = run_external_policy(args) if args.policy in EXTERNAL_NAMES else run_ours(args, out)
     print(write_report([summary], out, metrics=("mpjpe", "mpkpe", "vel", "slip", "mpd")))
     if rollout is not None:
         rollout.save(out / "rollout.npz")

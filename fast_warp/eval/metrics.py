@@ -121,6 +121,7 @@ class MotionSetResult:
     frames_tracked: int
     frames_total: int
     per_motion: list[dict] = field(default_factory=list)
+    nonfinite_actions: int = 0  # policy steps (world x step) whose action held NaN/inf: a diverged policy
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)

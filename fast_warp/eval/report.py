@@ -9,11 +9,13 @@ adaptation (target set) vs retention (source set), every axis scaled so the best
 from __future__ import annotations
 
 import csv
+import io
 import json
 from pathlib import Path
 
 import numpy as np
 
+from fast_warp.atomic import atomic_write_text
 from fast_warp.eval.metrics import METRICS, UNITS, MotionSetResult
 
 TABLE1_METRICS = ("mpjpe", "mpkpe", "vel")
@@ -30,8 +32,8 @@ LABELS = {
 def _cell(r: MotionSetResult | None, k: str) -> str:
     if r is None:
         return "–"
-    if k == "succ":
-        return f"{r.succ:.2f}"
+    if k == "succ":  # a policy that emitted NaN/inf actions is flagged, never shown as a plain 0 %
+        return f"{r.succ:.2f}" + (f" (NaN actions: {r.nonfinite_actions})" if r.nonfinite_actions else "")
     if k == "frames":
         return f"{r.frames_tracked}/{r.frames_total}"
     return f"{r.mean[k]:.3f} ± {r.std[k]:.3f}"
@@ -59,15 +61,14 @@ def markdown_table(results: list[MotionSetResult], metrics: tuple[str, ...] = TA
 
 
 def write_per_motion_csv(results: list[MotionSetResult], path: str | Path) -> Path:
-    path = Path(path)
     fields = ["method", "motion_set", "protocol", "motion", "success", "frames", "frames_total", *METRICS]
-    with path.open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=fields)
-        w.writeheader()
-        for r in results:
-            for row in r.per_motion:
-                w.writerow({"method": r.method, "motion_set": r.motion_set, "protocol": r.protocol, **row})
-    return path
+    buf = io.StringIO(newline="")
+    w = csv.DictWriter(buf, fieldnames=fields)
+    w.writeheader()
+    for r in results:
+        for row in r.per_motion:
+            w.writerow({"method": r.method, "motion_set": r.motion_set, "protocol": r.protocol, **row})
+    return atomic_write_text(path, buf.getvalue())
 
 
 def write_report(
@@ -77,8 +78,8 @@ def write_report(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     table = markdown_table(results, metrics)
-    (out / "results.md").write_text(table + "\n")
-    (out / "results.json").write_text(json.dumps([r.to_dict() for r in results], indent=2) + "\n")
+    atomic_write_text(out / "results.md", table + "\n")
+    atomic_write_text(out / "results.json", json.dumps([r.to_dict() for r in results], indent=2) + "\n")
     write_per_motion_csv(results, out / "per_motion.csv")
     return table
 

@@ -124,6 +124,7 @@ class EnvEvalResult:
     names: list[str]
     frames_total: np.ndarray  # per motion: reference frames that could have been tracked
     trajectories: dict[str, np.ndarray] | None  # (W, T, ...) per job, if recorded
+    nonfinite_actions: int = 0  # world-steps whose action held NaN/inf (the env zeroes and resets them)
 
 
 @torch.no_grad()
@@ -144,6 +145,7 @@ def evaluate_in_env(
     jobs = len(plan.clip)
     per_world = {}
     traj: dict[str, list] = {}
+    nonfinite = torch.zeros((), dtype=torch.long, device=dev)
     for b0 in range(0, jobs, n):
         idx = np.arange(b0, min(b0 + n, jobs))
         pad = np.concatenate([idx, np.full(n - len(idx), idx[-1])])
@@ -157,7 +159,9 @@ def evaluate_in_env(
         acc.end_step(torch.zeros_like(live), ~live)  # padding worlds never count
         obs, frames = env.get_observations(), []
         for k in range(int(plan.steps[idx].max())):
-            obs, _, dones, extras = env.step(policy.act(obs))
+            actions = policy.act(obs)
+            nonfinite += (~torch.isfinite(actions).all(dim=1) & live).sum()
+            obs, _, dones, extras = env.step(actions)
             dones = dones.bool()
             time_out = extras["time_outs"].bool()
             acc.update(frame_sample(env), active=~dones)
@@ -182,7 +186,7 @@ def evaluate_in_env(
     # Measurable frames: every step of every job, but the clip's last frame (reset by the env).
     frames_total = np.bincount(plan.clip, weights=plan.steps, minlength=lib.num_clips).astype(np.int64) - 1
     trajectories = {k: _pad_cat(v) for k, v in traj.items()} if record else None
-    return EnvEvalResult(per_motion, list(lib.names), frames_total, trajectories)
+    return EnvEvalResult(per_motion, list(lib.names), frames_total, trajectories, int(nonfinite))
 
 
 def _snapshot(env: TrackingEnv) -> dict[str, torch.Tensor]:

@@ -6,6 +6,7 @@ import argparse
 import sys
 import time
 
+from fast_warp.cli_errors import user_errors
 from fast_warp.export import load_rollout_or_motion
 
 
@@ -35,7 +36,8 @@ def main(argv: list[str] | None = None) -> int:
     vid.add_argument("--duration", type=float, default=None, help="s (default: to the end)")
     args = ap.parse_args(argv)
 
-    rollout = load_rollout_or_motion(args.input)
+    with user_errors(ap.prog):  # a missing or malformed input: one line, exit code 2
+        rollout = load_rollout_or_motion(args.input)
     t0 = time.perf_counter()
     if args.cmd == "usd":
         from fast_warp.export.usd import export_usd

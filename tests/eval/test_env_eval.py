@@ -53,6 +53,37 @@ def test_whole_clip_fails_and_stops(env):
     assert 0 < res.per_motion["frames"][0] < length - 2
 
 
+def test_evaluation_stops_once_every_world_failed(env, monkeypatch):
+    """Standing still fails a whole clip within seconds; the loop must not step on to the clip's end."""
+    from fast_warp.eval import rollout_runner
+
+    steps = []
+    plain = env.step
+    monkeypatch.setattr(env, "step", lambda a: (steps.append(1), plain(a))[1])
+    res = rollout_runner.evaluate_in_env(TorchPolicy(Zero()), env)
+    length = int(env.motions.host["clip_length"][0])
+    tracked = int(res.per_motion["frames"][0])
+    assert len(steps) <= tracked + 2 + rollout_runner.CHECK_EVERY < length - 2
+
+
+class NaNPolicy(torch.nn.Module):
+    def forward(self, obs):
+        return torch.full((obs["policy"].shape[0], 29), float("nan"))
+
+
+def test_nan_policy_is_reported_as_diverged(env):
+    from fast_warp.eval.metrics import summarize
+    from fast_warp.eval.report import markdown_table
+    from fast_warp.eval.rollout_runner import evaluate_in_env
+
+    res = evaluate_in_env(TorchPolicy(NaNPolicy()), env)
+    assert res.nonfinite_actions > 0
+    summary = summarize(res.per_motion, res.names, res.frames_total, "nan", "set", "base_comparison")
+    summary.nonfinite_actions = res.nonfinite_actions
+    assert "NaN actions" in markdown_table([summary])
+    assert evaluate_in_env(TorchPolicy(Zero()), env).nonfinite_actions == 0
+
+
 @pytest.mark.parametrize(
     "flag, path, message",
     [
