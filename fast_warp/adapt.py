@@ -139,6 +139,7 @@ def variant_train_cfg(train: TrainConfig, adapt: AdaptConfig, base_path: str) ->
         parseval_coef=parseval_coef,
         parseval_scale=adapt.parseval_scale,
         kl_coef=kl_coef,
+        log_grad_norms=adapt.is_residual,  # per-term gradient norms, first minibatch of each update
     )
     if adapt.is_residual:
         cfg["actor"] = {
@@ -148,6 +149,8 @@ def variant_train_cfg(train: TrainConfig, adapt: AdaptConfig, base_path: str) ->
             "hidden_dims": list(adapt.residual_hidden_dims),
             "activation": "elu",
             "parseval_scale": adapt.parseval_scale,
+            "std_mode": adapt.std_mode,
+            "init": adapt.init(),
         }
     cfg["save_interval"] = max(1, adapt.budget)
     cfg["experiment_name"] = f"adapt_{adapt.variant}"

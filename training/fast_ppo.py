@@ -7,6 +7,16 @@ symmetry augmentation are not supported (FAST uses neither). The KL term is eval
 minibatch states, i.e. on the state distribution of the adapted policy's own rollouts.
 ``AdaptPPO`` derives from the pretraining ``FastPPO`` (an rsl-rl PPO subclass) for its LR bounds and the
 post-update statistics its runner logs.
+
+Reductions (what the coefficients multiply): the KL term is the *mean over minibatch samples* of the
+closed-form diagonal-Gaussian KL *summed over action dimensions* (``gaussian_kl``); the Parseval term is
+the *sum over hidden layers* of ‖G_l − sI‖²_F (a sum over matrix entries; ``parseval_penalty``). The PPO
+surrogate is a mean over samples, so λ_k·KL is on the same per-sample scale, while λ_p·Parseval grows
+with the layer widths.
+
+With ``log_grad_norms`` the first minibatch of every update also reports ‖∇_θ L‖₂ over the trainable actor
+parameters, separately for the PPO actor loss (surrogate − entropy bonus), λ_k·KL and λ_p·Parseval
+(before gradient clipping): whether the regularisers bind is read from these ratios.
 """
 
 from __future__ import annotations
@@ -18,34 +28,72 @@ import torch.nn as nn
 
 from fast_warp.training.parseval import parseval_penalty
 from fast_warp.training.ppo import FastPPO
-from fast_warp.training.residual import ResidualModel
+from fast_warp.training.residual import RESIDUAL_INITS, STD_MODES, ResidualModel
 
 VARIANTS = ("frozen", "scratch", "finetune", "residual", "parseval", "kl", "fast")
+# Not in the paper's seven (not in ``--variant all``): the unregularised residual with the √s-orthogonal
+# init of the Parseval variants, to report the residual with both inits.
+EXTRA_VARIANTS = ("residual_orth",)
+ALL_VARIANTS = VARIANTS + EXTRA_VARIANTS
+RESIDUAL_VARIANTS = ("residual", "residual_orth", "parseval", "kl", "fast")
+PAPER_COEFS = {"parseval_coef": 1e-7, "kl_coef": 1e-4}  # the paper's hyper-parameter table (λ_p, λ_k)
 
 
 @dataclass
 class AdaptConfig:
-    """Adaptation settings. Defaults: the paper's hyper-parameter table."""
+    """Adaptation settings. Coefficient defaults: the paper's hyper-parameter table (PAPER_COEFS)."""
 
-    variant: str = "fast"  # one of VARIANTS (adapt.py also accepts "all")
+    variant: str = "fast"  # one of VARIANTS or EXTRA_VARIANTS (adapt.py also accepts "all")
     parseval_coef: float = 1e-7  # λ_p
     parseval_scale: float = 2.0  # s
     kl_coef: float = 1e-4  # λ_k
     budget: int = 50  # PPO iterations, the same for every variant
     seed: int = 0
     residual_hidden_dims: tuple[int, ...] = (512, 256, 128)
+    # residual policy std: base (the frozen base's, Proposition 2), shared (one learnable std, also π_b's
+    # covariance in the KL) or learned (its own learnable std, KL to the base's std)
+    std_mode: str = "base"
+    # residual hidden-layer init: auto (standard for residual and kl, orthogonal for parseval, fast and
+    # residual_orth), orthogonal (√s-orthogonal) or standard (PyTorch default); last layer always zero
+    residual_init: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.std_mode not in STD_MODES:
+            raise ValueError(f"std_mode {self.std_mode!r}: expected one of {STD_MODES}")
+        if self.residual_init not in ("auto", *RESIDUAL_INITS):
+            choices = ("auto", *RESIDUAL_INITS)
+            raise ValueError(f"residual_init {self.residual_init!r}: expected one of {choices}")
+
+    def _check_variant(self) -> None:
+        if self.variant not in ALL_VARIANTS:
+            raise ValueError(f"unknown variant {self.variant!r}; expected one of {ALL_VARIANTS}")
 
     def coefs(self) -> tuple[float, float]:
         """(λ_p, λ_k) actually used by this variant: the ablations switch the terms off."""
-        if self.variant not in VARIANTS:
-            raise ValueError(f"unknown variant {self.variant!r}; expected one of {VARIANTS}")
+        self._check_variant()
         use_p = self.variant in ("parseval", "fast")
         use_k = self.variant in ("kl", "fast")
         return (self.parseval_coef if use_p else 0.0), (self.kl_coef if use_k else 0.0)
 
+    def init(self) -> str:
+        """The residual's hidden-layer init for this variant ("orthogonal" or "standard").
+
+        Auto: the Parseval variants start at the Parseval optimum (√s-orthogonal), the others from a
+        standard init, so the Parseval ablation does not compare two nets that both start at its optimum.
+        """
+        self._check_variant()
+        if self.variant == "residual_orth":
+            if self.residual_init == "standard":
+                raise ValueError("residual_init standard contradicts variant residual_orth (orthogonal init)")
+            return "orthogonal"
+        if self.residual_init != "auto":
+            return self.residual_init
+        return "orthogonal" if self.variant in ("parseval", "fast") else "standard"
+
     @property
     def is_residual(self) -> bool:
-        return self.variant in ("residual", "parseval", "kl", "fast")
+        self._check_variant()
+        return self.variant in RESIDUAL_VARIANTS
 
 
 class AdaptPPO(FastPPO):
@@ -57,6 +105,7 @@ class AdaptPPO(FastPPO):
         parseval_coef: float = 0.0,
         parseval_scale: float = 2.0,
         kl_coef: float = 0.0,
+        log_grad_norms: bool = False,
         **kwargs,
     ) -> None:
         if kwargs.get("rnd_cfg") or kwargs.get("symmetry_cfg"):
@@ -65,6 +114,7 @@ class AdaptPPO(FastPPO):
         self.parseval_coef = parseval_coef
         self.parseval_scale = parseval_scale
         self.kl_coef = kl_coef
+        self.log_grad_norms = log_grad_norms and isinstance(self._raw_actor, ResidualModel)
         if (parseval_coef or kl_coef) and not isinstance(self._raw_actor, ResidualModel):
             raise TypeError("Parseval/KL terms need a ResidualModel actor.")
 
@@ -82,6 +132,25 @@ class AdaptPPO(FastPPO):
         }
         return self.parseval_coef * parseval + self.kl_coef * kl, terms
 
+    def gradient_norms(
+        self, ppo_actor_loss: torch.Tensor, terms: dict[str, torch.Tensor]
+    ) -> dict[str, torch.Tensor]:
+        """‖∇L‖₂ over the trainable actor parameters of the PPO actor loss, λ_k·KL and λ_p·Parseval (the
+        graph is kept for the real backward pass)."""
+        params = [p for p in self.actor.parameters() if p.requires_grad]
+
+        def norm(loss: torch.Tensor) -> torch.Tensor:
+            if not loss.requires_grad:
+                return torch.zeros((), device=self.device)
+            grads = torch.autograd.grad(loss, params, retain_graph=True, allow_unused=True)
+            return torch.sqrt(sum(g.detach().square().sum() for g in grads if g is not None))
+
+        return {
+            "grad_norm_ppo": norm(ppo_actor_loss),
+            "grad_norm_kl": norm(self.kl_coef * terms["kl_to_base"]),
+            "grad_norm_parseval": norm(self.parseval_coef * terms["parseval_loss"]),
+        }
+
     def update(self) -> dict[str, float]:
         loss_dict = self._ppo_update()
         self.last_stats = self.rollout_stats()  # what FastPPO.update adds after PPO.update
@@ -90,6 +159,7 @@ class AdaptPPO(FastPPO):
     def _ppo_update(self) -> dict[str, float]:
         """rsl-rl 5.5 ``PPO.update`` (no RND/symmetry) with ``adaptation_loss`` added to the loss."""
         sums: dict[str, float] = {}
+        firsts: dict[str, float] = {}  # measured on the first minibatch only
         if self.actor.is_recurrent or self.critic.is_recurrent:
             generator = self.storage.recurrent_mini_batch_generator(
                 self.num_mini_batches, self.num_learning_epochs
@@ -97,7 +167,7 @@ class AdaptPPO(FastPPO):
         else:
             generator = self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
 
-        for batch in generator:
+        for i, batch in enumerate(generator):
             if self.normalize_advantage_per_mini_batch:
                 with torch.no_grad():
                     batch.advantages = (batch.advantages - batch.advantages.mean()) / (
@@ -149,6 +219,10 @@ class AdaptPPO(FastPPO):
                 # FAST: the only change to PPO's loss
                 extra_loss, terms = self.adaptation_loss()
                 loss = loss + extra_loss
+                grad_norms = {}
+                if self.log_grad_norms and i == 0:
+                    ppo_actor_loss = surrogate_loss - self.entropy_coef * entropy.mean()
+                    grad_norms = self.gradient_norms(ppo_actor_loss, terms)
 
             self.optimizer.zero_grad()
             loss.backward()
@@ -161,13 +235,14 @@ class AdaptPPO(FastPPO):
             logged = {"value": value_loss, "surrogate": surrogate_loss, "entropy": entropy.mean(), **terms}
             for key, val in logged.items():
                 sums[key] = sums.get(key, 0.0) + val.item()
+            firsts.update({key: val.item() for key, val in grad_norms.items()})
 
         obs = self.storage.observations.flatten(0, 1)
         self.actor.update_normalization(obs)
         self.critic.update_normalization(obs)
         self.storage.clear()
         num_updates = self.num_learning_epochs * self.num_mini_batches
-        return {key: val / num_updates for key, val in sums.items()}
+        return {**{key: val / num_updates for key, val in sums.items()}, **firsts}
 
     def _adapt_learning_rate(
         self, old_params: tuple[torch.Tensor, ...], params: tuple[torch.Tensor, ...]

@@ -47,8 +47,16 @@ def hidden_linears(mlp: nn.Module) -> list[nn.Linear]:
 
 
 def parseval_penalty(mlp: nn.Module, scale: float) -> torch.Tensor:
-    """Σ_l ‖G_l − sI‖²_F over the hidden layers of ``mlp`` (unweighted; multiply by λ_p)."""
+    """Σ_l ‖G_l − sI‖²_F over the hidden layers of ``mlp``: a *sum* over layers of the squared Frobenius
+    norm (a sum over matrix entries), not a mean; unweighted (multiply by λ_p)."""
     return torch.stack([parseval_loss(m.weight, scale) for m in hidden_linears(mlp)]).sum()
+
+
+def zero_last_layer(mlp: nn.Module) -> None:
+    """Zero weight and bias of the last linear layer of ``mlp`` (its output is then 0 for any input)."""
+    last = [m for m in mlp.modules() if isinstance(m, nn.Linear)][-1]
+    nn.init.zeros_(last.weight)
+    nn.init.zeros_(last.bias)
 
 
 def init_parseval_mlp(mlp: nn.Module, scale: float) -> None:
@@ -60,5 +68,4 @@ def init_parseval_mlp(mlp: nn.Module, scale: float) -> None:
     for m in linears[:-1]:
         nn.init.orthogonal_(m.weight, gain=scale**0.5)
         nn.init.zeros_(m.bias)
-    nn.init.zeros_(linears[-1].weight)
-    nn.init.zeros_(linears[-1].bias)
+    zero_last_layer(mlp)

@@ -6,9 +6,14 @@ Design decisions:
   sees; the normaliser is never updated (``update_normalization`` is a no-op), else μ_b would drift.
 - The base is kept in eval mode and has ``requires_grad=False``: PPO's optimizer holds its parameters but
   they never get a gradient, so Adam leaves them bit-identical.
-- The Gaussian std is a trainable copy of the base's learned std, so KL(π‖π_b) = 0 at start.
-- The residual's last layer is zero (π = π_b at start) and its hidden layers are √s-orthogonal (Parseval
-  loss 0 at start). Consequence: on the first update only the last layer gets a PPO gradient.
+- The Gaussian std starts at the base's learned std, so KL(π‖π_b) = 0 at start. ``std_mode`` (STD_MODES):
+  "base": it stays the frozen base's (not trainable), so π and π_b share Σ as Proposition 2 assumes and the
+  KL is ½ μ_rᵀΣ⁻¹μ_r; "shared": one learnable std, used for π *and* as π_b's Σ in the KL (Proposition 2's
+  shared covariance; detached there, so the anchor cannot be lowered by inflating Σ); "learned": a
+  trainable std of π only, the KL also penalising its drift from the base's (the behaviour before #18).
+- The residual's last layer is zero (π = π_b at start). ``init`` (RESIDUAL_INITS): "orthogonal" makes its
+  hidden layers √s-orthogonal (Parseval loss 0 at start), "standard" keeps PyTorch's default Linear init
+  for them. Consequence of the zero layer: on the first update only the last layer gets a PPO gradient.
 """
 
 from __future__ import annotations
@@ -24,14 +29,18 @@ from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 
 from fast_warp.training.checkpoint import load_checkpoint
-from fast_warp.training.parseval import init_parseval_mlp
+from fast_warp.training.parseval import init_parseval_mlp, zero_last_layer
 from fast_warp.training.safe_classes import resolve_allowed
+
+STD_MODES = ("base", "shared", "learned")
+RESIDUAL_INITS = ("orthogonal", "standard")
 
 
 def gaussian_kl(
     mean: torch.Tensor, std: torch.Tensor, mean_b: torch.Tensor, std_b: torch.Tensor
 ) -> torch.Tensor:
-    """KL(N(mean, std²) ‖ N(mean_b, std_b²)) for diagonal Gaussians, summed over the last dimension."""
+    """KL(N(mean, std²) ‖ N(mean_b, std_b²)) for diagonal Gaussians, summed over the last dimension
+    (the action dimensions): Σ_i log(σ_b,i/σ_i) + (σ_i² + (μ_i − μ_b,i)²)/(2σ_b,i²) − ½, per sample."""
     var, var_b = std.square(), std_b.square()
     return (torch.log(std_b / std) + (var + (mean - mean_b).square()) / (2.0 * var_b) - 0.5).sum(dim=-1)
 
@@ -58,6 +67,9 @@ class ResidualModel(MLPModel):
             adapted actor (base included) is loaded afterwards with ``load_state_dict``.
         hidden_dims, activation: residual MLP (paper: [512, 256, 128], ELU).
         parseval_scale: s of the √s-orthogonal initialisation.
+        std_mode: "base" (π's std is the frozen base's), "shared" (one learnable std, π_b's Σ in the KL
+            too) or "learned" (π's own learnable std); see the module docstring.
+        init: hidden layers "orthogonal" (gain √s) or "standard" (PyTorch default); last layer zero.
     """
 
     def __init__(
@@ -71,7 +83,13 @@ class ResidualModel(MLPModel):
         hidden_dims: tuple[int, ...] | list[int] = (512, 256, 128),
         activation: str = "elu",
         parseval_scale: float = 2.0,
+        std_mode: str = "base",
+        init: str = "orthogonal",
     ) -> None:
+        if std_mode not in STD_MODES:
+            raise ValueError(f"std_mode {std_mode!r}: expected one of {STD_MODES}")
+        if init not in RESIDUAL_INITS:
+            raise ValueError(f"init {init!r}: expected one of {RESIDUAL_INITS}")
         super().__init__(
             obs, obs_groups, obs_set, output_dim, hidden_dims, activation, obs_normalization=False
         )
@@ -87,10 +105,14 @@ class ResidualModel(MLPModel):
             dist, HeteroscedasticGaussianDistribution
         ):
             raise TypeError("ResidualModel needs a base with a state-independent GaussianDistribution.")
-        self.distribution = copy.deepcopy(dist)  # std starts at the base's learned std, then trains
+        self.std_mode = std_mode
+        self.distribution = copy.deepcopy(dist)  # std starts at the base's learned std
         self.distribution._distribution = None
-        self.distribution.requires_grad_(True)
-        init_parseval_mlp(self.mlp, parseval_scale)
+        self.distribution.requires_grad_(std_mode != "base")  # "base": Adam never sees a gradient for it
+        if init == "orthogonal":
+            init_parseval_mlp(self.mlp, parseval_scale)
+        else:
+            zero_last_layer(self.mlp)
 
         # Filled by forward(): what the loss terms of FastPPO need.
         self.base_mean: torch.Tensor | None = None
@@ -130,8 +152,12 @@ class ResidualModel(MLPModel):
         return gaussian_std(self.base.distribution)
 
     def kl_to_base(self) -> torch.Tensor:
-        """Per-sample KL(π(·|s) ‖ π_b(·|s)) for the states of the last stochastic forward pass."""
+        """Per-sample KL(π(·|s) ‖ π_b(·|s)) (summed over action dimensions) for the states of the last
+        stochastic forward pass. With std_mode "shared" π_b is N(μ_b, Σ) with π's (detached) Σ."""
         std = self.distribution.std
+        if self.std_mode == "shared":
+            std = std.detach()
+            return gaussian_kl(self.distribution.mean, std, self.base_mean, std)
         return gaussian_kl(self.distribution.mean, std, self.base_mean, self.base_std().expand_as(std))
 
     def as_jit(self) -> nn.Module:

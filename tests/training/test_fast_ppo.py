@@ -12,7 +12,7 @@ from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
 from fast_warp.training.checkpoint import save_checkpoint
-from fast_warp.training.fast_ppo import VARIANTS, AdaptConfig, AdaptPPO
+from fast_warp.training.fast_ppo import EXTRA_VARIANTS, VARIANTS, AdaptConfig, AdaptPPO
 from fast_warp.training.moe import MoEModel
 from fast_warp.training.parseval import hidden_linears, parseval_penalty
 from fast_warp.training.ppo import FastPPO
@@ -48,10 +48,12 @@ def base_ckpt(tmp_path_factory) -> str:
     return str(path)
 
 
-def make_alg(base_ckpt: str, cls=AdaptPPO, seed: int = 1, **coefs) -> AdaptPPO:
+def make_alg(base_ckpt: str, cls=AdaptPPO, seed: int = 1, actor_kw: dict | None = None, **coefs) -> AdaptPPO:
     torch.manual_seed(seed)
     obs = obs_batch(torch.Generator().manual_seed(0))
-    actor = ResidualModel(obs, GROUPS, "actor", A, BASE_CFG, base_ckpt, hidden_dims=(64, 32, 16))
+    actor = ResidualModel(
+        obs, GROUPS, "actor", A, BASE_CFG, base_ckpt, hidden_dims=(64, 32, 16), **(actor_kw or {})
+    )
     critic = MLPModel(obs, GROUPS, "critic", 1, hidden_dims=(32, 32), obs_normalization=True)
     storage = RolloutStorage("rl", N, T, obs, [A], "cpu")
     return cls(actor, critic, storage, num_learning_epochs=2, num_mini_batches=2, device="cpu", **coefs)
@@ -95,6 +97,26 @@ def test_adaptation_config_variants():
     ]
     with pytest.raises(ValueError):
         AdaptConfig(variant="bogus").coefs()
+    # the extra variant: the unregularised residual, √s-orthogonal init; not one of the paper's seven
+    assert EXTRA_VARIANTS == ("residual_orth",) and "residual_orth" not in VARIANTS
+    assert AdaptConfig(variant="residual_orth").coefs() == (0.0, 0.0)
+    assert AdaptConfig(variant="residual_orth").is_residual
+
+
+def test_init_and_std_mode_options():
+    """Fair ablations: standard init without Parseval, √s-orthogonal with it; an explicit init overrides."""
+    auto = {v: AdaptConfig(variant=v).init() for v in ("residual", "kl", "parseval", "fast", "residual_orth")}
+    assert auto == {"residual": "standard", "kl": "standard", "parseval": "orthogonal",
+                    "fast": "orthogonal", "residual_orth": "orthogonal"}  # fmt: skip
+    for init in ("orthogonal", "standard"):
+        assert {AdaptConfig(variant=v, residual_init=init).init() for v in ("residual", "fast")} == {init}
+    with pytest.raises(ValueError, match="contradicts"):
+        AdaptConfig(variant="residual_orth", residual_init="standard").init()
+    assert AdaptConfig().std_mode == "base"
+    with pytest.raises(ValueError, match="std_mode"):
+        AdaptConfig(std_mode="bogus")
+    with pytest.raises(ValueError, match="residual_init"):
+        AdaptConfig(residual_init="bogus")
 
 
 def test_terms_need_a_residual_actor():
@@ -174,6 +196,72 @@ def test_adaptation_loop_learns_logs_and_keeps_base(base_ckpt):
     assert "kl" in alg.last_stats  # FastPPO's post-update statistics still flow to the runner's logger
 
 
+def test_kl_reduction_is_sample_mean_of_dim_sum(base_ckpt):
+    """λ_k multiplies the mean over minibatch samples of the per-sample KL summed over action dims (float64
+    numpy by hand, independent of gaussian_kl)."""
+    alg = make_alg(base_ckpt, kl_coef=0.5, actor_kw={"std_mode": "learned"})
+    actor = alg._raw_actor
+    with torch.no_grad():
+        actor.mlp[-1].bias.normal_(0.0, 0.3)
+        actor.distribution.std_param.mul_(0.8)
+    actor(obs_batch(torch.Generator().manual_seed(9)), stochastic_output=True)
+    extra, terms = alg.adaptation_loss()
+    mu, mu_b = actor.output_mean.detach().double().numpy(), actor.base_mean.double().numpy()
+    sig, sig_b = actor.output_std.detach().double().numpy(), actor.base_std().double().numpy()
+    per_dim = np.log(sig_b / sig) + (sig**2 + (mu - mu_b) ** 2) / (2 * sig_b**2) - 0.5
+    assert per_dim.shape == (N, A)
+    assert terms["kl_to_base"].item() == pytest.approx(per_dim.sum(axis=1).mean(), rel=1e-5)
+    assert extra.item() == pytest.approx(0.5 * per_dim.sum(axis=1).mean(), rel=1e-5)
+
+
+@pytest.mark.parametrize("std_mode", ["base", "shared", "learned"])
+def test_std_mode_in_updates(base_ckpt, std_mode):
+    """ "base": the std never gets a gradient or changes, the entropy stays constant; otherwise it trains."""
+    alg = make_alg(base_ckpt, parseval_coef=1e-3, kl_coef=1.0, actor_kw={"std_mode": std_mode})
+    alg.learning_rate = 1e-2
+    for group in alg.optimizer.param_groups:
+        group["lr"] = 1e-2
+    std = alg._raw_actor.distribution.std_param
+    before = std.detach().clone()
+    g = torch.Generator().manual_seed(8)
+    entropies = []
+    for _ in range(3):
+        collect(alg, g)
+        entropies.append(alg.update()["entropy"])
+    if std_mode == "base":
+        assert std.grad is None and torch.equal(std.detach(), before)
+        assert torch.equal(std.detach(), alg._raw_actor.base_std().detach())
+        assert entropies[0] == entropies[1] == entropies[2]
+    else:
+        assert not torch.equal(std.detach(), before)
+        assert entropies[0] != entropies[2]
+
+
+def test_gradient_norms_logged(base_ckpt):
+    """Per-term gradient norms on the first minibatch: zero for a switched-off term, λ-proportional."""
+    out = {}
+    for name, coefs in {"off": {}, "kl": {"kl_coef": 1.0}, "kl10": {"kl_coef": 10.0}}.items():
+        alg = make_alg(base_ckpt, log_grad_norms=True, actor_kw={"std_mode": "learned"}, **coefs)
+        with torch.no_grad():
+            alg._raw_actor.mlp[-1].bias.normal_(0.0, 0.3)  # π ≠ π_b so the KL has a gradient
+        collect(alg, torch.Generator().manual_seed(10))
+        torch.manual_seed(3)
+        out[name] = alg.update()
+    for stats in out.values():
+        assert stats["grad_norm_ppo"] > 0 and np.isfinite(stats["grad_norm_ppo"])
+    assert out["off"]["grad_norm_kl"] == 0.0 and out["off"]["grad_norm_parseval"] == 0.0
+    assert out["kl"]["grad_norm_kl"] > 0
+    assert out["kl10"]["grad_norm_kl"] == pytest.approx(10 * out["kl"]["grad_norm_kl"], rel=1e-4)
+    assert out["kl"]["grad_norm_ppo"] == out["kl10"]["grad_norm_ppo"]  # same first minibatch
+    # measuring does not change the update
+    ref = make_alg(base_ckpt, actor_kw={"std_mode": "learned"}, kl_coef=1.0)
+    with torch.no_grad():
+        ref._raw_actor.mlp[-1].bias.normal_(0.0, 0.3)
+    collect(ref, torch.Generator().manual_seed(10))
+    torch.manual_seed(3)
+    assert ref.update()["surrogate"] == out["kl"]["surrogate"]
+
+
 def test_kl_anchor_limits_drift_and_parseval_restores_orthogonality(base_ckpt):
     runs = {}
     for name, coefs in {"free": {}, "anchored": {"kl_coef": 5.0, "parseval_coef": 1e-2}}.items():
@@ -197,7 +285,7 @@ def test_variant_train_cfgs():
     from fast_warp.training.ppo import train_preset
 
     train = train_preset("cpu")
-    for variant in VARIANTS[1:]:
+    for variant in VARIANTS[1:] + EXTRA_VARIANTS:
         adapt = AdaptConfig(variant=variant, budget=3)
         cfg = variant_train_cfg(train, adapt, "base.pt")
         alg = cfg["algorithm"]
@@ -208,6 +296,8 @@ def test_variant_train_cfgs():
             assert cfg["actor"]["base_checkpoint"] == "base.pt"
             assert cfg["actor"]["base_cfg"]["class_name"] == "fast_warp.training.moe:MoEModel"
             assert cfg["actor"]["hidden_dims"] == [512, 256, 128]
+            assert cfg["actor"]["std_mode"] == "base" and cfg["actor"]["init"] == adapt.init()
+            assert alg["log_grad_norms"] is True
         else:
             assert cfg["actor"]["class_name"] == "fast_warp.training.moe:MoEModel"
 

@@ -99,3 +99,22 @@ def test_minimising_the_loss_reaches_parseval():
     assert parseval_error(w, S) < 1e-3
     sv = torch.linalg.svdvals(w.detach())
     assert torch.allclose(sv, torch.full_like(sv, S**0.5), atol=1e-3)
+
+
+def test_penalty_reduction_float64_by_hand():
+    """parseval_penalty = Σ over hidden layers (a sum, not a mean) of ‖WᵀW − sI‖²_F in the paper's form,
+    less the constant s²·(in − out) of a wide layer (in > out); by hand, entry by entry, in float64."""
+    torch.manual_seed(6)
+    layers = [nn.Linear(10, 24), nn.ELU(), nn.Linear(24, 12), nn.ELU(), nn.Linear(12, 12), nn.ELU()]
+    mlp = nn.Sequential(*layers, nn.Linear(12, 3)).double()  # tall, wide, square hidden layers
+    total = 0.0
+    for m in (mlp[0], mlp[2], mlp[4]):  # every linear layer but the last
+        w = m.weight.detach().numpy()  # torch layout (out, in)
+        out, inp = w.shape
+        paper = sum(
+            (sum(w[k, i] * w[k, j] for k in range(out)) - S * (i == j)) ** 2
+            for i in range(inp)
+            for j in range(inp)
+        )  # ‖WᵀW − sI_in‖²_F entry by entry
+        total += paper - (S**2 * (inp - out) if inp > out else 0.0)
+    assert parseval_penalty(mlp, S).item() == pytest.approx(total, rel=1e-12)

@@ -60,9 +60,9 @@ def base_ckpt(tmp_path_factory) -> str:
     return pretrained_base_checkpoint(tmp_path_factory.mktemp("base") / "base.pt")
 
 
-def make_residual(base_ckpt: str, hidden=(64, 32, 16)) -> ResidualModel:
+def make_residual(base_ckpt: str, hidden=(64, 32, 16), **kwargs) -> ResidualModel:
     torch.manual_seed(1)
-    return ResidualModel(make_obs(), GROUPS, "actor", A, BASE_CFG, base_ckpt, hidden_dims=hidden)
+    return ResidualModel(make_obs(), GROUPS, "actor", A, BASE_CFG, base_ckpt, hidden_dims=hidden, **kwargs)
 
 
 def test_zero_init_equals_base_and_kl_zero(base_ckpt):
@@ -75,10 +75,36 @@ def test_zero_init_equals_base_and_kl_zero(base_ckpt):
         assert torch.equal(model.output_std[0], torch.linspace(0.2, 0.9, A))  # the base's learned std
         assert torch.equal(model.kl_to_base(), torch.zeros(N))
     assert parseval_penalty(model.mlp, 2.0).item() < 1e-8  # √s-orthogonal hidden layers
-    # the residual's std is its own trainable copy, the base's stays frozen
-    assert model.distribution.std_param.requires_grad
+    # default std_mode "base": the residual's std is a frozen copy of the base's (Proposition 2's shared Σ)
+    assert model.std_mode == "base" and not model.distribution.std_param.requires_grad
     assert model.distribution.std_param is not model.base.distribution.std_param
     assert not any(p.requires_grad for p in model.base.parameters())
+    for mode in ("shared", "learned"):  # one learnable std, starting at the base's
+        other = make_residual(base_ckpt, std_mode=mode)
+        assert other.distribution.std_param.requires_grad
+        assert torch.equal(other.distribution.std_param, model.distribution.std_param)
+    with pytest.raises(ValueError, match="std_mode"):
+        make_residual(base_ckpt, std_mode="bogus")
+    with pytest.raises(ValueError, match="init"):
+        make_residual(base_ckpt, init="bogus")
+
+
+def test_standard_init_is_pytorch_default_with_zero_last_layer(base_ckpt):
+    """init "standard": hidden layers exactly as PyTorch's default Linear init draws them, last layer zero."""
+    from rsl_rl.modules import MLP
+
+    model = make_residual(base_ckpt, init="standard")
+    torch.manual_seed(1)  # make_residual's seed: the residual MLP is the first thing drawn
+    ref = MLP(D_POLICY, A, [64, 32, 16], "elu")
+    linears = [m for m in model.mlp.modules() if isinstance(m, torch.nn.Linear)]
+    ref_linears = [m for m in ref.modules() if isinstance(m, torch.nn.Linear)]
+    for m, r in zip(linears[:-1], ref_linears[:-1], strict=True):
+        assert torch.equal(m.weight, r.weight) and torch.equal(m.bias, r.bias)
+    assert torch.count_nonzero(linears[-1].weight) == 0 and torch.count_nonzero(linears[-1].bias) == 0
+    assert parseval_penalty(model.mlp, 2.0).item() > 1.0  # not at the Parseval optimum
+    obs = make_obs(seed=3)
+    with torch.no_grad():
+        assert torch.equal(model(obs), model.base(obs))  # π = π_b at start whatever the init
 
 
 def test_base_stays_eval_and_normaliser_frozen(base_ckpt):
@@ -115,7 +141,7 @@ def test_gaussian_kl_closed_form():
 
 
 def test_kl_to_base_with_drifted_std_and_residual(base_ckpt):
-    model = make_residual(base_ckpt)
+    model = make_residual(base_ckpt, std_mode="learned")
     obs = make_obs(seed=8)
     with torch.no_grad():
         model.mlp[-1].bias.normal_(0.0, 0.1)
@@ -128,6 +154,34 @@ def test_kl_to_base_with_drifted_std_and_residual(base_ckpt):
         )
         assert torch.allclose(model.kl_to_base(), ref.sum(-1), rtol=1e-5)
         assert isinstance(model.distribution, GaussianDistribution)
+
+
+def test_kl_reduction_float64_by_hand(base_ckpt):
+    """kl_to_base per sample = Σ over action dims of the closed form, checked in float64 with numpy, for
+    each std_mode ("shared": π_b gets π's Σ, so the KL is ½ Σ_i μ_r,i²/σ_i²)."""
+    obs = make_obs(seed=12)
+    for mode in ("base", "shared", "learned"):
+        model = make_residual(base_ckpt, std_mode=mode)
+        with torch.no_grad():
+            model.mlp[-1].bias.normal_(0.0, 0.2)
+            if mode != "base":
+                model.distribution.std_param.mul_(1.25)
+            model(obs, stochastic_output=True)
+            kl = model.kl_to_base().double().numpy()
+        mu = model.output_mean.detach().double().numpy()
+        mu_b = model.base_mean.double().numpy()
+        sig = model.output_std.detach().double().numpy()
+        sig_b = sig if mode == "shared" else np.broadcast_to(np.linspace(0.2, 0.9, A), sig.shape)
+        ref = np.zeros(N)
+        for n in range(N):
+            for i in range(A):
+                var, var_b, d2 = sig[n, i] ** 2, sig_b[n, i] ** 2, (mu[n, i] - mu_b[n, i]) ** 2
+                ref[n] += np.log(sig_b[n, i] / sig[n, i]) + (var + d2) / (2 * var_b) - 0.5
+        np.testing.assert_allclose(kl, ref, rtol=2e-5)
+        if mode == "shared":
+            np.testing.assert_allclose(kl, 0.5 * ((mu - mu_b) ** 2 / sig**2).sum(-1), rtol=2e-5)
+        if mode == "learned":  # the std drift adds to the KL
+            assert (kl > 0.5 * ((mu - mu_b) ** 2 / sig_b**2).sum(-1)).all()
 
 
 def test_proposition2_on_model(base_ckpt):
