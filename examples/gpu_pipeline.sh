@@ -12,7 +12,7 @@
 #   MOTIONS=~/motions examples/gpu_pipeline.sh evalreal  # that base on the train split and three OOD sets
 #   examples/gpu_pipeline.sh all     # the four in a row (a machine without a per-call limit)
 #
-# Results go to $OUT (default ./gpu_results): small files, at most 8 per stage (7 for adapt, 9 with
+# Results go to $OUT (default ./gpu_results): small files, at most 8 per stage (8 for adapt, 10 with
 # ADAPT_VIDEO), so one stage's come back from the GPU machine. Runs live in $RUNS (default
 # ~/fast_warp_runs) between stages.
 set -euo pipefail
@@ -69,16 +69,16 @@ adapt() {
     --resume "$resume" --out "$dir" ${ADAPT_ARGS:-} 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/adapt.log"
   cp "$dir/comparison.md" "$OUT/adapt.md"
   cp "$dir/results.json" "$OUT/adapt.json"
-  cp "$dir/radar.png" "$dir/curves_success.png" "$OUT/" 2>/dev/null || true
+  cp "$dir/radar.png" "$dir/curves_success.png" "$dir/pareto.png" "$OUT/" 2>/dev/null || true
   # every variant's training curves (tfevents), in one file: to resume from, or to plot elsewhere
   out_abs=$(cd "$OUT" && pwd)
   events=$(cd "$dir" && ls -d */events.out.tfevents.* 2>/dev/null || true)
   if [ -n "$events" ]; then (cd "$dir" && tar cf "$out_abs/events.tar" $events); fi
-  if [ -f "$dir/fast/adapted.pt" ]; then  # the FAST policy, fp16, for evaluation/export elsewhere
-    "$PYTHON" -m fast_warp.training.checkpoint slim "$dir/fast/adapted.pt" "$OUT/fast_adapted.pt"
+  if [ -f "$dir/fast_s0/adapted.pt" ]; then  # the FAST policy, fp16, for evaluation/export elsewhere
+    "$PYTHON" -m fast_warp.training.checkpoint slim "$dir/fast_s0/adapted.pt" "$OUT/fast_adapted.pt"
   fi
-  if [ -n "${ADAPT_VIDEO:-}" ] && [ -f "$dir/fast/adapted.pt" ]; then
-    "$PYTHON" -m fast_warp.eval --policy "$dir/fast/adapted.pt" --name fast --motions bundled:lowq \
+  if [ -n "${ADAPT_VIDEO:-}" ] && [ -f "$dir/fast_s0/adapted.pt" ]; then
+    "$PYTHON" -m fast_warp.eval --policy "$dir/fast_s0/adapted.pt" --name fast --motions bundled:lowq \
       --protocol train --out "$RUNS/eval_fast" --video "$OUT/fast_lowq.gif" > "$OUT/eval.log" 2>&1 \
       || echo "eval/video failed" >> "$OUT/eval.log"
   fi

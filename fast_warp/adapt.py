@@ -4,6 +4,8 @@
     python -m fast_warp.adapt --variant all          # all seven variants, same budget and seed, + table
     python -m fast_warp.adapt --base CKPT --motions TARGET [--source SOURCE] [--variant V] [--budget N]
     python -m fast_warp.adapt --variant all --resume true --out DIR   # finish an interrupted comparison
+    python -m fast_warp.adapt --variant all --seeds 0,1,2              # mean ± std over seeds
+    python -m fast_warp.adapt --variant kl --sweep kl_coef=1e-4,1e-3,1e-2,1e-1,1,10 --out DIR  # + pareto.png
 
 Every variant trains on the target motions for the same number of PPO iterations from the same seed.
 Target performance and retention on the source motions are measured before (the base) and after with
@@ -33,13 +35,20 @@ from fast_warp.env.tracking import TrackingEnv
 from fast_warp.eval.metrics import MotionSetResult, summarize
 from fast_warp.eval.policies import TorchPolicy
 from fast_warp.eval.protocols import PROTOCOLS
-from fast_warp.eval.report import markdown_table, plot_curves, plot_radar, write_per_motion_csv
+from fast_warp.eval.report import markdown_table, plot_radar, write_per_motion_csv
 from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
 from fast_warp.motions.format import ARRAY_FIELDS, Motion
 from fast_warp.motions.sets import load_motions, motion_set_label
 from fast_warp.training.checkpoint import load_checkpoint
-from fast_warp.training.fast_ppo import VARIANTS, AdaptConfig
+from fast_warp.training.fast_ppo import (
+    ALL_VARIANTS,
+    PAPER_COEFS,
+    RESIDUAL_VARIANTS,
+    VARIANTS,
+    AdaptConfig,
+)
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
+from fast_warp.training.residual import STD_MODES
 from fast_warp.training.safe_classes import resolve_allowed
 
 BUNDLED_BASE = Path(__file__).resolve().parent / "data" / "checkpoints" / "base.pt"
@@ -49,13 +58,35 @@ PRESETS = {  # per preset: training worlds, evaluation worlds (at most one per c
     "cpu": {"num_worlds": 64, "eval_worlds": 16, "budget": 10},
     "gpu": {"num_worlds": 4096, "eval_worlds": 1024, "budget": 500},
 }
+# --coefficients: (λ_p, λ_k) when --parseval_coef / --kl_coef are not given. "paper": the paper's table.
+COEF_PRESETS = {"paper": dict(PAPER_COEFS)}
+# --sweep FIELD=...: the AdaptConfig fields a sweep may vary, their aliases, and the variants they act on.
+SWEEP_FIELDS = {
+    "kl_coef": ("kl", "fast"),
+    "parseval_coef": ("parseval", "fast"),
+    "std_mode": RESIDUAL_VARIANTS,
+}
+SWEEP_ALIASES = {"kl": "kl_coef", "parseval": "parseval_coef"}
+BASE_ROW = "base (before)"
 
 
 @dataclass
 class AdaptRun(AdaptConfig):
     """Command line of ``python -m fast_warp.adapt`` (the method settings come from AdaptConfig)."""
 
-    variant: str = "fast"  # one of frozen, scratch, finetune, residual, parseval, kl, fast; a comma list; all
+    # frozen, scratch, finetune, residual, parseval, kl, fast, residual_orth; a comma list; all (the first 7)
+    variant: str = "fast"
+    parseval_coef: float | None = None  # λ_p; none: the --coefficients preset's
+    kl_coef: float | None = None  # λ_k; none: the --coefficients preset's
+    std_mode: Literal["base", "shared", "learned"] = "base"  # residual std: frozen base's, shared, learned
+    # residual hidden-layer init: auto (standard for residual, kl; orthogonal for parseval, fast), orthogonal,
+    # standard; the last layer is always zero
+    residual_init: Literal["auto", "orthogonal", "standard"] = "auto"
+    coefficients: str = "paper"  # preset of (λ_p, λ_k) for the coefficients not given (COEF_PRESETS)
+    seeds: tuple[int, ...] | None = None  # run every variant with each seed (comma list); none: --seed
+    # FIELD=V1,V2,...: one run of --variant per value (and seed); FIELD kl_coef (alias kl), parseval_coef
+    # (alias parseval) or std_mode; writes pareto.png
+    sweep: str | None = None
     budget: int | None = None  # PPO iterations per variant; none: the preset's
     base: str | None = None  # pretraining checkpoint; none: the bundled base.pt
     motions: str = "bundled:lowq"  # target motions: file, folder or bundled:NAME
@@ -68,7 +99,7 @@ class AdaptRun(AdaptConfig):
     learning_rate: float | None = None  # initial PPO LR; none: the base run's final (adaptive) LR
     device: str | None = None  # none: CUDA when available, else CPU
     out: str = "logs/adapt"  # output folder
-    resume: bool = False  # keep the variants already in OUT/results.json (same settings), run the rest
+    resume: bool = False  # keep the runs already in OUT/results.json (same settings), run the rest
 
 
 # --------------------------------------------------------------------------------- evaluation
@@ -176,35 +207,223 @@ def adapt_variant(
 
 
 # --------------------------------------------------------------------------------- CLI
-def comparison_table(rows: list[dict]) -> str:
-    """Markdown table in the paper's layout: per variant, target and source Succ (%), E_mpjpe, E_mpkpe,
-    E_vel, Slip, E_mpd (mean ± std over motions) and frames tracked, before (base) and after."""
+def run_key(row: dict) -> tuple:
+    """What identifies a row of results.json: (variant, swept value or None, seed or None)."""
+    return row["variant"], row.get("setting"), row.get("seed")
+
+
+def group_label(variant: str, field: str | None, value) -> str:
+    return variant if field is None else f"{variant} {field}={value}"
+
+
+def run_name(variant: str, field: str | None, value, seed: int) -> str:
+    """The run's folder under --out (TensorBoard logs, adapted.pt)."""
+    return f"{variant}{'' if field is None else f'_{field}={value}'}_s{seed}"
+
+
+def _sort_key(row: dict) -> tuple:
+    if row["variant"] == BASE_ROW:
+        return (-1, 0, "", -1)
+    value = row.get("setting")
+    num = isinstance(value, (int, float))
+    order = STD_MODES.index(value) if value in STD_MODES else 0
+    return (
+        ALL_VARIANTS.index(row["variant"]),
+        value if num else order,
+        "" if num else str(value),
+        row["seed"],
+    )
+
+
+def seed_groups(rows: list[dict], field: str | None) -> dict[str, list[dict]]:
+    """Rows grouped over seeds: {label: [rows]} in row order (base first)."""
+    groups: dict[str, list[dict]] = {}
+    for r in rows:
+        label = BASE_ROW if r["variant"] == BASE_ROW else group_label(r["variant"], field, r.get("setting"))
+        groups.setdefault(label, []).append(r)
+    return groups
+
+
+def mean_over_seeds(label: str, rows: list[dict], split: str) -> MotionSetResult:
+    """One MotionSetResult whose Succ and metric means are the means over seeds of the per-seed values,
+    and whose std is the std over seeds (ddof 0), for the radar and the Pareto plot."""
+    res = [r[split] for r in rows]
+    metrics = res[0].mean.keys()
+    return dataclasses.replace(
+        res[0],
+        method=label,
+        succ=float(np.mean([x.succ for x in res])),
+        mean={k: float(np.mean([x.mean[k] for x in res])) for k in metrics},
+        std={k: float(np.std([x.mean[k] for x in res])) for k in metrics},
+        frames_tracked=int(round(np.mean([x.frames_tracked for x in res]))),
+        per_motion=[],
+    )
+
+
+def seed_table(groups: dict[str, list[dict]]) -> str:
+    """Markdown table: per variant (and swept setting), mean ± std *over seeds* of the paper's metrics
+    (each seed's value being its mean over motions) on target and source; n = number of seeds."""
+    first = next(iter(groups.values()))[0]
+    sets = [first[split].motion_set for split in ("target", "source")]
+    cols = ["Succ (%)", *(f"{k}" for k in EVAL_METRICS)]
+    head = "| method | n | " + " | ".join(f"{s}: {c}" for s in sets for c in cols) + " |"
+    lines = [head, "|" + "---|" * (2 + 2 * len(cols))]
+    for label, rows in groups.items():
+        cells = []
+        for split in ("target", "source"):
+            succ = [r[split].succ for r in rows]
+            cells.append(f"{np.mean(succ):.1f} ± {np.std(succ):.1f}")
+            for k in EVAL_METRICS:
+                v = [r[split].mean[k] for r in rows]
+                cells.append(f"{np.mean(v):.4f} ± {np.std(v):.4f}")
+        lines.append(f"| {label} | {len(rows)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def comparison_table(rows: list[dict], field: str | None = None) -> str:
+    """The seed-aggregated table (mean ± std over seeds), then the paper's layout per run: target and
+    source Succ (%), E_mpjpe, E_mpkpe, E_vel, Slip, E_mpd (mean ± std over motions), frames tracked."""
     results = [r[split] for r in rows for split in ("target", "source")]
-    return markdown_table([r if isinstance(r, MotionSetResult) else MotionSetResult(**r) for r in results],
-                          EVAL_METRICS)  # fmt: skip
+    per_run = markdown_table([r if isinstance(r, MotionSetResult) else MotionSetResult(**r) for r in results],
+                             EVAL_METRICS)  # fmt: skip
+    return (
+        "Mean ± std over seeds (each seed: its mean over motions)\n\n"
+        + seed_table(seed_groups(rows, field))
+        + "\n\nPer run (mean ± std over motions)\n\n"
+        + per_run
+    )
+
+
+def plot_pareto(groups: dict[str, list[dict]], path: Path, title: str, marked: set[str]) -> Path:
+    """Target success against source retention success, one labelled point per setting (mean over seeds,
+    ±std bars); ``marked`` labels (the paper's preset) drawn as stars, the base as a grey cross."""
+    from fast_warp.eval.report import _pyplot
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(7.5, 6))
+    for i, (label, rows) in enumerate(groups.items()):
+        src = np.array([r["source"].succ for r in rows])
+        tgt = np.array([r["target"].succ for r in rows])
+        if label == BASE_ROW:
+            style = {"marker": "X", "color": "0.4", "markersize": 10}
+        elif label in marked:
+            style = {"marker": "*", "color": "C3", "markersize": 16}
+        else:
+            style = {"marker": "o", "color": f"C{i % 10}", "markersize": 8}
+        ax.errorbar(src.mean(), tgt.mean(), xerr=src.std(), yerr=tgt.std(), linestyle="none", capsize=3,
+                    label=f"{label}{' (paper)' if label in marked else ''}, n={len(rows)}",
+                    **style)  # fmt: skip
+        ax.annotate(label.split(" ", 1)[-1] if " " in label and label != BASE_ROW else label,
+                    (src.mean(), tgt.mean()), textcoords="offset points", xytext=(6, 6 + 9 * (i % 2)),
+                    fontsize=8)  # fmt: skip
+    ax.set_xlabel("source retention: success (%)")
+    ax.set_ylabel("target: success (%)")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.margins(0.15)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return Path(path)
+
+
+def plot_seed_curves(runs: dict[str, list[Path]], tag: str, path: Path, ylabel: str) -> Path | None:
+    """``tag`` against the iteration, per group: the mean over its seeds' runs, ±std shaded."""
+    from fast_warp.eval.report import _pyplot, read_scalars
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(8, 4.5))
+    drawn = False
+    for label, dirs in runs.items():
+        curves = [read_scalars(d, [tag]).get(tag) for d in dirs]
+        curves = [c for c in curves if c is not None and len(c[0])]
+        if not curves:
+            continue
+        n = min(len(c[0]) for c in curves)
+        steps, vals = curves[0][0][:n], np.stack([c[1][:n] for c in curves])
+        (line,) = ax.plot(steps, vals.mean(0), label=f"{label} (n={len(curves)})")
+        if len(curves) > 1:
+            ax.fill_between(steps, vals.mean(0) - vals.std(0), vals.mean(0) + vals.std(0),
+                            color=line.get_color(), alpha=0.15)  # fmt: skip
+        drawn = True
+    if not drawn:
+        plt.close(fig)
+        return None
+    ax.set_xlabel("iteration")
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120, bbox_inches="tight")
+    plt.close(fig)
+    return Path(path)
 
 
 def parse_variants(spec: str) -> tuple[str, ...]:
-    """``all`` or a comma list of VARIANTS, in the given order, each once."""
-    if spec == "all":
-        return VARIANTS
-    names = tuple(dict.fromkeys(v.strip() for v in spec.split(",") if v.strip()))
-    unknown = [v for v in names if v not in VARIANTS]
+    """``all`` (the paper's seven) or a comma list of VARIANTS and EXTRA_VARIANTS (``all`` may be one of
+    its items), in the given order, each once."""
+    items = [v.strip() for v in spec.split(",") if v.strip()]
+    names = tuple(dict.fromkeys(n for v in items for n in (VARIANTS if v == "all" else (v,))))
+    unknown = [v for v in names if v not in ALL_VARIANTS]
     if unknown or not names:
-        raise SystemExit(f"--variant {spec!r}: expected all or a comma list of {', '.join(VARIANTS)}")
+        raise SystemExit(f"--variant {spec!r}: expected all or a comma list of {', '.join(ALL_VARIANTS)}")
     return names
 
 
+def parse_sweep(spec: str | None, variants: tuple[str, ...], args: AdaptRun) -> tuple[str | None, list]:
+    """``FIELD=V1,V2,...`` -> (field, values); (None, [None]) without a sweep. Refuses a field that no
+    requested variant uses, a flag the sweep would override, and malformed values."""
+    if spec is None:
+        return None, [None]
+    name, sep, values = spec.partition("=")
+    field = SWEEP_ALIASES.get(name.strip(), name.strip())
+    if not sep or field not in SWEEP_FIELDS:
+        raise SystemExit(f"--sweep {spec!r}: expected FIELD=V1,V2,... with FIELD one of "
+                         f"{', '.join([*SWEEP_FIELDS, *SWEEP_ALIASES])}")  # fmt: skip
+    unused = [v for v in variants if v not in SWEEP_FIELDS[field]]
+    if unused:
+        raise SystemExit(f"--sweep {field}: variant(s) {', '.join(unused)} do not use {field} "
+                         f"(it acts on {', '.join(SWEEP_FIELDS[field])})")  # fmt: skip
+    if field != "std_mode" and getattr(args, field) is not None:
+        raise SystemExit(f"--sweep {field} and --{field} together: the sweep sets {field}")
+    if field == "std_mode" and args.std_mode != AdaptConfig.std_mode:
+        raise SystemExit("--sweep std_mode and --std_mode together: the sweep sets std_mode")
+    items = [v.strip() for v in values.split(",") if v.strip()]
+    try:
+        parsed = [v if field == "std_mode" else float(v) for v in items]
+    except ValueError as e:
+        raise SystemExit(f"--sweep {spec!r}: {e}") from e
+    bad = [v for v in parsed if (v not in STD_MODES if field == "std_mode" else not v >= 0.0)]
+    if bad or not parsed or len(set(parsed)) < len(parsed):
+        raise SystemExit(f"--sweep {spec!r}: values must be distinct, "
+                         + (f"one of {STD_MODES}" if field == "std_mode" else "numbers >= 0"))  # fmt: skip
+    return field, parsed
+
+
+def resolved_coefs(args: AdaptRun) -> dict[str, float]:
+    """λ_p and λ_k: the flags if given, else the --coefficients preset's."""
+    if args.coefficients not in COEF_PRESETS:
+        raise SystemExit(f"--coefficients {args.coefficients!r}: choose one of {', '.join(COEF_PRESETS)}")
+    preset = COEF_PRESETS[args.coefficients]
+    return {k: preset[k] if getattr(args, k) is None else getattr(args, k) for k in preset}
+
+
 # Flags that decide what a row measured (besides the resolved sizes, base file and device in run_settings).
-RESUME_KEYS = ("motions", "source", "preset", "eval_steps", "eval_protocol", "learning_rate", "seed",
-               "parseval_coef", "parseval_scale", "kl_coef", "residual_hidden_dims")  # fmt: skip
+# The seed is not one: each row carries its own, so seeds can be split over calls.
+RESUME_KEYS = ("motions", "source", "preset", "eval_steps", "eval_protocol", "learning_rate", "parseval_coef",
+               "parseval_scale", "kl_coef", "residual_hidden_dims", "std_mode", "residual_init")  # fmt: skip
 
 
-def run_settings(args: AdaptRun, budget: int, base_path: str, device: torch.device) -> dict:
-    """Everything a row of results.json depends on, resolved: ``--resume`` reuses rows only if equal."""
-    preset, now = PRESETS[args.preset], to_dict(args)
+def run_settings(
+    args: AdaptRun, budget: int, base_path: str, device: torch.device, sweep_field: str | None = None
+) -> dict:
+    """Everything a row of results.json depends on, resolved: ``--resume`` reuses rows only if equal.
+    A sweep's field is per row (``setting``), so it is left out and the swept field recorded instead."""
+    preset, now = PRESETS[args.preset], {**to_dict(args), **resolved_coefs(args)}
     return {
-        **{k: now[k] for k in RESUME_KEYS},
+        **{k: now[k] for k in RESUME_KEYS if k != sweep_field},
+        "sweep": sweep_field,
         "budget": budget,
         "num_worlds": args.num_worlds or preset["num_worlds"],
         "eval_worlds": args.eval_worlds or preset["eval_worlds"],
@@ -221,9 +440,10 @@ def resumed_rows(args: AdaptRun, settings: dict, path: Path) -> list[dict]:
         saved = json.loads(path.read_text())
         old, rows = saved["settings"], list(saved["rows"])
         names = [r["variant"] for r in rows]
-        known = names[:1] == ["base (before)"] and set(names[1:]) <= set(VARIANTS)
-        if not known or len(set(names)) < len(names):
-            raise ValueError(f"unexpected rows {names}")
+        known = names[:1] == [BASE_ROW] and set(names[1:]) <= set(ALL_VARIANTS)
+        keys = [run_key(r) for r in rows]
+        if not known or len(set(keys)) < len(keys) or any(r["seed"] is None for r in rows[1:]):
+            raise ValueError(f"unexpected rows {keys}")
         for r in rows:
             for split in ("target", "source"):
                 r[split] = MotionSetResult(**r[split])
@@ -235,9 +455,29 @@ def resumed_rows(args: AdaptRun, settings: dict, path: Path) -> list[dict]:
     return rows
 
 
+def check_method_flags(args: AdaptRun, variants: tuple[str, ...]) -> None:
+    """Every method flag must act on some requested variant (else it is refused), and be consistent."""
+    residual = [v for v in variants if v in RESIDUAL_VARIANTS]
+    for flag, default in (("std_mode", AdaptConfig.std_mode), ("residual_init", AdaptConfig.residual_init)):
+        if getattr(args, flag) != default and not residual:
+            raise SystemExit(f"--{flag} acts on the residual variants ({', '.join(RESIDUAL_VARIANTS)}): "
+                             f"none of them in --variant {args.variant!r}")  # fmt: skip
+    try:
+        for v in residual:
+            AdaptConfig(variant=v, std_mode=args.std_mode, residual_init=args.residual_init).init()
+    except ValueError as e:
+        raise SystemExit(f"python -m fast_warp.adapt: error: {e}") from e
+    if args.seeds is not None and (not args.seeds or len(set(args.seeds)) < len(args.seeds)):
+        raise SystemExit(f"--seeds {args.seeds!r}: expected distinct integers")
+
+
 def run(args: AdaptRun) -> list[dict]:
     preset = PRESETS[args.preset]
     variants = parse_variants(args.variant)
+    check_method_flags(args, variants)
+    sweep_field, sweep_values = parse_sweep(args.sweep, variants, args)
+    coefs = resolved_coefs(args)
+    seeds = tuple(args.seeds) if args.seeds is not None else (args.seed,)
     base_path = str(args.base or BUNDLED_BASE)
     if args.budget is not None and args.budget < 1:  # before loading anything: an unadapted row is no result
         raise SystemExit(f"python -m fast_warp.adapt: error: --budget {args.budget}: must be >= 1")
@@ -259,7 +499,7 @@ def run(args: AdaptRun) -> list[dict]:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     # fast_warp.eval's evaluation of the target (adaptation) and source (retention) sets, with the base
-    # run's env settings (CoM terms, gains) and the evaluation physics.
+    # run's env settings (CoM terms, gains) and the evaluation physics (deterministic: no seed).
     evaluators = {
         split: MotionSetEvaluator(
             env_cfg,
@@ -274,58 +514,111 @@ def run(args: AdaptRun) -> list[dict]:
     def measure(policy: torch.nn.Module, method: str) -> dict[str, MotionSetResult]:
         return {split: evaluate(policy, method) for split, evaluate in evaluators.items()}
 
-    def report(name: str, res: dict[str, MotionSetResult]) -> None:
+    def report(name: str, res: dict) -> None:
         print(f"{name:14s}target {result_line(res['target'])}\n{'':14s}source {result_line(res['source'])}")
 
     budget = args.budget if args.budget is not None else preset["budget"]
-    settings = run_settings(args, budget, base_path, evaluators["target"].env.device)
+    settings = run_settings(args, budget, base_path, evaluators["target"].env.device, sweep_field)
     rows = resumed_rows(args, settings, out / "results.json")
-    done = {r["variant"] for r in rows}
+    done = {run_key(r) for r in rows}
     if done:
-        print(f"resuming {out / 'results.json'}: keeping {', '.join(sorted(done))}")
+        print(f"resuming {out / 'results.json'}: keeping {len(done)} rows")
     env = TrackingEnv(train_cfg)
-    if "base (before)" not in done:
-        before = measure(base_policy(env, train, data), "base (before)")
-        rows = [{"variant": "base (before)", **before}, *rows]
+    if (BASE_ROW, None, None) not in done:
+        before = measure(base_policy(env, train, data), BASE_ROW)
+        rows = [{"variant": BASE_ROW, "seed": None, **before}, *rows]
         write_results(args, settings, rows, out / "results.json")  # after every new row: resumable
-    before = {split: rows[0][split] for split in ("target", "source")}
-    report("base (before)", before)
+    base_row = next(r for r in rows if r["variant"] == BASE_ROW)
+    before = {split: base_row[split] for split in ("target", "source")}
+    report(BASE_ROW, before)
+    method = {f.name: getattr(args, f.name) for f in dataclasses.fields(AdaptConfig)} | coefs
     for variant in variants:
-        if variant in done:
-            report(variant, next(r for r in rows if r["variant"] == variant))
-            continue
-        method = {f.name: getattr(args, f.name) for f in dataclasses.fields(AdaptConfig)}
-        adapt = AdaptConfig(**{**method, "variant": variant, "budget": budget})
-        start = time.time()
-        if variant == "frozen":
-            after, ckpt = {k: dataclasses.replace(v, method=variant) for k, v in before.items()}, base_path
-        else:
-            env = TrackingEnv(train_cfg)  # fresh: the adaptive sampler must not carry another variant's stats
-            shutil.rmtree(out / variant, ignore_errors=True)  # an interrupted attempt's logs and checkpoints
-            runner = adapt_variant(env, train, adapt, base_path, out / variant)
-            ckpt = str(out / variant / "adapted.pt")
-            runner.save(ckpt)
-            after = measure(runner.alg.get_policy().eval(), variant)
-        rows.append({"variant": variant, **after, "checkpoint": ckpt, "wall_s": time.time() - start})
-        report(variant, after)
-        write_results(args, settings, rows, out / "results.json")
-    table = comparison_table(rows)
-    (out / "comparison.md").write_text(table + "\n")
-    write_per_motion_csv([r[split] for r in rows for split in ("target", "source")], out / "per_motion.csv")
-    if len(rows) > 2:  # several variants: the paper's adaptation-vs-retention radar and the curves
-        plot_radar({r["variant"]: r["target"] for r in rows}, {r["variant"]: r["source"] for r in rows},
-                   out / "radar.png")  # fmt: skip
-        runs = {r["variant"]: out / r["variant"] for r in rows[1:] if (out / r["variant"]).is_dir()}
-        if runs:
-            plot_curves(runs, "Episode/success_rate", out / "curves_success.png", "success rate (smoothed)")
-    print(table)
+        for value in sweep_values:
+            for seed in seeds:
+                key = (variant, value, seed)
+                name = run_name(variant, sweep_field, value, seed)
+                if key in done:
+                    report(name, next(r for r in rows if run_key(r) == key))
+                    continue
+                setting = {} if sweep_field is None else {sweep_field: value}
+                adapt = AdaptConfig(
+                    **{**method, "variant": variant, "budget": budget, "seed": seed, **setting}
+                )
+                start = time.time()
+                row = {"variant": variant, "seed": seed}
+                if sweep_field is not None:
+                    row["setting"] = value
+                if variant == "frozen":
+                    after = {k: dataclasses.replace(v, method=name) for k, v in before.items()}
+                    row.update(after, checkpoint=base_path)
+                else:
+                    # fresh env: the adaptive sampler must not carry another run's statistics
+                    env = TrackingEnv(dataclasses.replace(train_cfg, seed=seed))
+                    shutil.rmtree(
+                        out / name, ignore_errors=True
+                    )  # an interrupted attempt's logs, checkpoints
+                    runner = adapt_variant(env, train, adapt, base_path, out / name)
+                    ckpt = str(out / name / "adapted.pt")
+                    runner.save(ckpt)
+                    after = measure(runner.alg.get_policy().eval(), name)
+                    row.update(after, checkpoint=ckpt, run=name, **regulariser_stats(out / name))
+                row["wall_s"] = time.time() - start
+                rows.append(row)
+                report(name, after)
+                write_results(args, settings, rows, out / "results.json")
+    write_outputs(rows, out, sweep_field, coefs)
     return rows
 
 
+def regulariser_stats(run_dir: Path) -> dict:
+    """Per-run means over iterations of the logged per-term gradient norms and loss terms (TensorBoard)."""
+    from fast_warp.eval.report import read_scalars
+
+    tags = ["Loss/grad_norm_ppo", "Loss/grad_norm_kl", "Loss/grad_norm_parseval", "Loss/kl_to_base",
+            "Loss/parseval_loss", "Loss/surrogate", "Loss/entropy"]  # fmt: skip
+    try:
+        scalars = read_scalars(run_dir, tags)
+    except Exception:  # noqa: BLE001 - a run without event files simply has no statistics
+        return {}
+    return {
+        "logged_means": {t.split("/", 1)[1]: float(np.mean(v)) for t, (_, v) in scalars.items() if len(v)}
+    }
+
+
+def write_outputs(rows: list[dict], out: Path, sweep_field: str | None, coefs: dict[str, float]) -> None:
+    """comparison.md, per_motion.csv, and (several groups) radar.png, pareto.png, curves_success.png."""
+    table = comparison_table(rows, sweep_field)
+    (out / "comparison.md").write_text(table + "\n")
+    write_per_motion_csv([r[split] for r in rows for split in ("target", "source")], out / "per_motion.csv")
+    groups = seed_groups(rows, sweep_field)
+    if len(groups) > 2:  # several variants/settings: the paper's adaptation-vs-retention radar and the curves
+        means = {
+            label: {s: mean_over_seeds(label, g, s) for s in ("target", "source")}
+            for label, g in groups.items()
+        }
+        plot_radar({k: v["target"] for k, v in means.items()}, {k: v["source"] for k, v in means.items()},
+                   out / "radar.png")  # fmt: skip
+    if len(groups) > 1:
+        marked = set()
+        if sweep_field in PAPER_COEFS:
+            marked = {lab for lab, g in groups.items() if g[0].get("setting") == PAPER_COEFS[sweep_field]}
+        title = (f"sweep of {sweep_field}" if sweep_field else "variants") + " (mean ± std over seeds)"
+        plot_pareto(groups, out / "pareto.png", title, marked)
+        runs = {
+            label: [out / r["run"] for r in g if r.get("run") and (out / r["run"]).is_dir()]
+            for label, g in groups.items()
+            if label != BASE_ROW
+        }
+        plot_seed_curves({k: v for k, v in runs.items() if v}, "Episode/success_rate",
+                         out / "curves_success.png", "success rate (smoothed)")  # fmt: skip
+    print(table)
+
+
 def write_results(args: AdaptRun, settings: dict, rows: list[dict], path: Path) -> None:
-    """results.json (atomically): base first, then VARIANTS' order; ``args`` are the latest call's (the
-    rows may come from several ``--resume`` calls), ``settings`` what every row was measured with."""
-    rows.sort(key=lambda r: -1 if r["variant"] == "base (before)" else VARIANTS.index(r["variant"]))
+    """results.json (atomically): base first, then ALL_VARIANTS' order, settings, seeds; ``args`` are the
+    latest call's (the rows may come from several ``--resume`` calls), ``settings`` what every row was
+    measured with."""
+    rows.sort(key=_sort_key)
     serial = [{k: v.to_dict() if isinstance(v, MotionSetResult) else v for k, v in r.items()} for r in rows]
     saved = {"args": to_dict(args), "settings": settings, "rows": serial}
     tmp = path.with_suffix(".json.tmp")

@@ -22,6 +22,7 @@ parameters, separately for the PPO actor loss (surrogate − entropy bonus), λ_
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 import torch.nn as nn
@@ -52,10 +53,10 @@ class AdaptConfig:
     residual_hidden_dims: tuple[int, ...] = (512, 256, 128)
     # residual policy std: base (the frozen base's, Proposition 2), shared (one learnable std, also π_b's
     # covariance in the KL) or learned (its own learnable std, KL to the base's std)
-    std_mode: str = "base"
+    std_mode: Literal["base", "shared", "learned"] = "base"
     # residual hidden-layer init: auto (standard for residual and kl, orthogonal for parseval, fast and
     # residual_orth), orthogonal (√s-orthogonal) or standard (PyTorch default); last layer always zero
-    residual_init: str = "auto"
+    residual_init: Literal["auto", "orthogonal", "standard"] = "auto"
 
     def __post_init__(self) -> None:
         if self.std_mode not in STD_MODES:

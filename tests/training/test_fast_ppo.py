@@ -302,6 +302,53 @@ def test_variant_train_cfgs():
             assert cfg["actor"]["class_name"] == "fast_warp.training.moe:MoEModel"
 
 
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--variant", "residual", "--sweep", "kl_coef=1e-3"], "do not use kl_coef"),
+        (["--variant", "fast", "--sweep", "kl=1e-3", "--kl_coef", "0.1"], "the sweep sets kl_coef"),
+        (["--variant", "fast", "--sweep", "lr=1e-3"], "FIELD one of"),
+        (["--variant", "fast", "--sweep", "kl=1e-3,x"], "could not convert"),
+        (["--variant", "fast", "--sweep", "kl=1e-3,1e-3"], "distinct"),
+        (["--variant", "fast", "--sweep", "std_mode=base,bogus"], "one of"),
+        (["--variant", "finetune", "--std_mode", "learned"], "--std_mode acts on the residual variants"),
+        (["--variant", "scratch", "--residual_init", "standard"], "--residual_init acts on"),
+        (["--variant", "residual_orth", "--residual_init", "standard"], "contradicts"),
+        (["--variant", "fast", "--seeds", "1,1"], "distinct"),
+        (["--variant", "fast", "--coefficients", "bogus"], "--coefficients 'bogus'"),
+    ],
+)
+def test_cli_refuses_flags_that_would_not_take_effect(tmp_path, argv, message):
+    """Checked before any env or checkpoint work (fast); every new flag acts or is refused."""
+    from fast_warp import adapt
+
+    with pytest.raises(SystemExit, match=message):
+        adapt.main([*argv, "--out", str(tmp_path / "x"), "--base", str(tmp_path / "missing.pt")])
+
+
+def test_sweep_helpers():
+    from fast_warp import adapt
+
+    args = adapt.AdaptRun()
+    assert adapt.parse_sweep("kl=1e-4,1e-3,10", ("kl", "fast"), args) == ("kl_coef", [1e-4, 1e-3, 10.0])
+    assert adapt.parse_sweep("parseval_coef=1e-7", ("fast",), args) == ("parseval_coef", [1e-7])
+    assert adapt.parse_sweep(None, ("fast",), args) == (None, [None])
+    assert adapt.parse_variants("all,residual_orth") == (*VARIANTS, "residual_orth")
+    assert adapt.resolved_coefs(args) == {"parseval_coef": 1e-7, "kl_coef": 1e-4}  # the paper preset
+    assert adapt.resolved_coefs(adapt.AdaptRun(kl_coef=0.5)) == {"parseval_coef": 1e-7, "kl_coef": 0.5}
+    assert adapt.run_name("kl", "kl_coef", 0.01, 2) == "kl_kl_coef=0.01_s2"
+    order = [
+        ("base (before)", None, None),
+        ("kl", 0.001, 0),
+        ("kl", 0.1, 0),
+        ("kl", 0.1, 1),
+        ("fast", 1.0, 0),
+    ]
+    shuffled = [order[i] for i in (4, 3, 2, 1, 0)]
+    rows = sorted(({"variant": v, "setting": x, "seed": s} for v, x, s in shuffled), key=adapt._sort_key)
+    assert [(r["variant"], r["setting"], r["seed"]) for r in rows] == order
+
+
 def test_end_to_end_adaptation_16_worlds(tmp_path):
     """Pretrained-format base -> `python -m fast_warp.adapt` (FAST, 16 worlds, 2 iterations) -> checks."""
     import json
@@ -325,6 +372,7 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
 
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [r["variant"] for r in rows] == ["base (before)", "fast"]
+    assert [r["seed"] for r in rows] == [None, 0] and rows[1]["run"] == "fast_s0"
     for r in rows:  # fast_warp.eval's batched evaluator: one world per clip, its first 30 steps
         for split, label in (("target", "target lowq"), ("source", "source stable")):
             res = r[split]
@@ -344,9 +392,11 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     for col in ("target lowq: Succ", "source stable: E_mpjpe (rad)", "E_mpkpe", "E_vel", "Slip", "E_mpd"):
         assert col in table
     assert len((out / "per_motion.csv").read_text().splitlines()) == 1 + 2 * 2 * 13
-    log = (out / "fast" / "train_log.txt").read_text()
-    for key in ("parseval_loss", "kl_to_base", "residual_norm"):
+    log = (out / "fast_s0" / "train_log.txt").read_text()
+    for key in ("parseval_loss", "kl_to_base", "residual_norm", "grad_norm_kl", "grad_norm_parseval"):
         assert key in log
+    logged = rows[1]["logged_means"]  # per-run means of the per-term gradient norms, in results.json
+    assert logged["grad_norm_ppo"] > 0 and logged["grad_norm_kl"] >= 0 and "grad_norm_parseval" in logged
     base, adapted = (
         torch.load(base_path, weights_only=False),
         torch.load(rows[1]["checkpoint"], weights_only=False),
@@ -368,12 +418,24 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     assert [r["variant"] for r in resumed] == ["base (before)", "frozen", "fast"]  # VARIANTS' order, once
     assert resumed[0] == rows[0] and resumed[2] == rows[1]  # kept exactly as measured
     frozen = resumed[1]["target"]
-    assert frozen["method"] == "frozen" and frozen["per_motion"] == rows[0]["target"]["per_motion"]
+    assert frozen["method"] == "frozen_s0" and frozen["per_motion"] == rows[0]["target"]["per_motion"]
     assert saved["settings"]["num_worlds"] == 16 and len(saved["settings"]["base_sha256"]) == 64
     for flag, value, message in (("--budget", "3", "budget: 2 there, 3 now"),
-                                 ("--kl_coef", "0.01", "kl_coef: 0.0001 there, 0.01 now")):  # fmt: skip
+                                 ("--kl_coef", "0.01", "kl_coef: 0.0001 there, 0.01 now"),
+                                 ("--std_mode", "shared", "'base' there, 'shared' now")):  # fmt: skip
         with pytest.raises(SystemExit, match=message):
             adapt.main(common + [flag, value, "--resume", "true"])
+    # seeds split over calls: a second seed adds rows, keeps the first seed's, and the table aggregates
+    adapt.main(common + ["--variant", "frozen", "--seeds", "1", "--resume", "true"])
+    saved = json.loads((out / "results.json").read_text())
+    keys = [(r["variant"], r["seed"]) for r in saved["rows"]]
+    assert keys == [("base (before)", None), ("frozen", 0), ("frozen", 1), ("fast", 0)]
+    assert saved["rows"][3] == resumed[2]
+    table = (out / "comparison.md").read_text()
+    assert "| frozen | 2 |" in table and "| fast | 1 |" in table and (out / "pareto.png").stat().st_size > 0
+    # a sweep of one coefficient is its own results file: a comparison's is refused
+    with pytest.raises(SystemExit, match="sweep: None there, 'kl_coef' now"):
+        adapt.main(common + ["--variant", "kl", "--sweep", "kl=1e-3,1e-2", "--resume", "true"])
     torch.save(torch.load(base_path, weights_only=False) | {"iter": 99}, base_path)  # another base file
     with pytest.raises(SystemExit, match="base_sha256"):
         adapt.main(common + ["--resume", "true"])
