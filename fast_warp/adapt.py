@@ -294,34 +294,51 @@ def comparison_table(rows: list[dict], field: str | None = None) -> str:
     )
 
 
+PARETO_PANELS = (("succ", "success (%)"), ("mpjpe", "E_mpjpe (rad)"))
+
+
 def plot_pareto(groups: dict[str, list[dict]], path: Path, title: str, marked: set[str]) -> Path:
-    """Target success against source retention success, one labelled point per setting (mean over seeds,
-    ±std bars); ``marked`` labels (the paper's preset) drawn as stars, the base as a grey cross."""
+    """Target against source retention, one labelled point per setting (mean over seeds, ±std bars): left
+    success (higher is better), right E_mpjpe (lower is better). ``marked`` labels (the paper's preset)
+    are drawn as gold stars, the base as a grey cross; points that coincide share one annotation."""
     from fast_warp.eval.report import _pyplot
 
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(7.5, 6))
-    for i, (label, rows) in enumerate(groups.items()):
-        src = np.array([r["source"].succ for r in rows])
-        tgt = np.array([r["target"].succ for r in rows])
-        if label == BASE_ROW:
-            style = {"marker": "X", "color": "0.4", "markersize": 10}
-        elif label in marked:
-            style = {"marker": "*", "color": "C3", "markersize": 16}
-        else:
-            style = {"marker": "o", "color": f"C{i % 10}", "markersize": 8}
-        ax.errorbar(src.mean(), tgt.mean(), xerr=src.std(), yerr=tgt.std(), linestyle="none", capsize=3,
-                    label=f"{label}{' (paper)' if label in marked else ''}, n={len(rows)}",
-                    **style)  # fmt: skip
-        ax.annotate(label.split(" ", 1)[-1] if " " in label and label != BASE_ROW else label,
-                    (src.mean(), tgt.mean()), textcoords="offset points", xytext=(6, 6 + 9 * (i % 2)),
-                    fontsize=8)  # fmt: skip
-    ax.set_xlabel("source retention: success (%)")
-    ax.set_ylabel("target: success (%)")
-    ax.set_title(title, fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.margins(0.15)
-    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
+    fig, axes = plt.subplots(1, len(PARETO_PANELS), figsize=(13, 5.5))
+    colors = [f"C{i}" for i in range(10) if i != 7]  # C7 is grey: the base's
+    for ax, (metric, unit) in zip(axes, PARETO_PANELS, strict=True):
+        at: dict[tuple[float, float], list[str]] = {}
+        for i, (label, rows) in enumerate(groups.items()):
+            src, tgt = (np.array([r[s].succ if metric == "succ" else r[s].mean[metric] for r in rows])
+                        for s in ("source", "target"))  # fmt: skip
+            if label == BASE_ROW:
+                style = {"marker": "X", "color": "0.45", "markersize": 11}
+            elif label in marked:
+                style = {"marker": "*", "color": "gold", "markeredgecolor": "k", "markersize": 18}
+            else:
+                style = {"marker": "o", "color": colors[i % len(colors)], "markersize": 8}
+            ax.errorbar(src.mean(), tgt.mean(), xerr=src.std(), yerr=tgt.std(), linestyle="none", capsize=3,
+                        label=f"{label}{' (paper)' if label in marked else ''}, n={len(rows)}",
+                        zorder=3 if label in marked else 2, **style)  # fmt: skip
+            short = label if label == BASE_ROW else label.split(" ", 1)[-1]
+            at.setdefault((round(float(src.mean()), 6), round(float(tgt.mean()), 6)), []).append(short)
+        for (x, y), names in at.items():
+            text = (
+                "\n".join(names) if len(names) <= 4 else f"{names[0]}\n... {names[-1]}\n({len(names)} equal)"
+            )
+            ax.annotate(text, (x, y), textcoords="offset points", xytext=(8, 6), fontsize=7, va="bottom")
+        ax.set_xlabel(f"source retention: {unit}")
+        ax.set_ylabel(f"target: {unit}")
+        ax.set_title(("higher is better" if metric == "succ" else "lower is better"), fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.margins(0.25)
+        if metric == "succ":  # a percentage: keep the axes inside [0, 100] (+ room for the labels)
+            (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+            ax.set_xlim(max(x0, -2.0), min(x1, 102.0))
+            ax.set_ylim(max(y0, -2.0), min(y1, 102.0))
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, fontsize=8, loc="upper left", bbox_to_anchor=(0.99, 0.93))
+    fig.suptitle(title, fontsize=11)
     fig.tight_layout()
     fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
@@ -515,7 +532,8 @@ def run(args: AdaptRun) -> list[dict]:
         return {split: evaluate(policy, method) for split, evaluate in evaluators.items()}
 
     def report(name: str, res: dict) -> None:
-        print(f"{name:14s}target {result_line(res['target'])}\n{'':14s}source {result_line(res['source'])}")
+        w = max(14, len(name) + 1)
+        print(f"{name:{w}s}target {result_line(res['target'])}\n{'':{w}s}source {result_line(res['source'])}")
 
     budget = args.budget if args.budget is not None else preset["budget"]
     settings = run_settings(args, budget, base_path, evaluators["target"].env.device, sweep_field)
