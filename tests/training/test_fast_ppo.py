@@ -452,3 +452,29 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     obs = env.get_observations()
     actor = checkpoint_actor(rows[1]["checkpoint"], obs, env.num_actions, torch.device("cpu"))
     assert torch.isfinite(actor(obs)).all()
+
+
+def test_seed_table_and_pareto_plot(tmp_path):
+    """Mean ± std over seeds (ddof 0) per group, and a Pareto PNG with the paper's point marked."""
+    from fast_warp import adapt
+    from fast_warp.eval.metrics import MotionSetResult
+
+    def res(succ: float, mpjpe: float, split: str) -> MotionSetResult:
+        mean = {k: mpjpe for k in adapt.EVAL_METRICS}
+        return MotionSetResult("m", f"{split} set", "train", 4, succ, mean, dict(mean), 10, 20)
+
+    rows = [{"variant": "base (before)", "seed": None, "target": res(25, 0.2, "target"),
+             "source": res(100, 0.1, "source")}]  # fmt: skip
+    for value, succ in ((1e-4, (50.0, 75.0)), (1e-2, (25.0, 25.0))):
+        for seed, s in enumerate(succ):
+            split = {"target": res(s, 0.1 + seed, "target"), "source": res(100 - s, 0.1, "source")}
+            rows.append({"variant": "kl", "seed": seed, "setting": value, **split})
+    groups = adapt.seed_groups(rows, "kl_coef")
+    assert list(groups) == ["base (before)", "kl kl_coef=0.0001", "kl kl_coef=0.01"]
+    table = adapt.comparison_table(rows, "kl_coef")
+    assert "| kl kl_coef=0.0001 | 2 | 62.5 ± 12.5 | 0.6000 ± 0.5000 |" in table
+    assert "| kl kl_coef=0.01 | 2 | 25.0 ± 0.0 |" in table and "| base (before) | 1 |" in table
+    mean = adapt.mean_over_seeds("x", groups["kl kl_coef=0.0001"], "target")
+    assert mean.succ == 62.5 and mean.mean["mpjpe"] == pytest.approx(0.6) and mean.std["mpjpe"] == 0.5
+    path = adapt.plot_pareto(groups, tmp_path / "pareto.png", "sweep", {"kl kl_coef=0.0001"})
+    assert path.stat().st_size > 10_000
