@@ -12,7 +12,7 @@ from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
 from fast_warp.training.checkpoint import save_checkpoint
-from fast_warp.training.fast_ppo import VARIANTS, AdaptConfig, AdaptPPO
+from fast_warp.training.fast_ppo import EXTRA_VARIANTS, VARIANTS, AdaptConfig, AdaptPPO
 from fast_warp.training.moe import MoEModel
 from fast_warp.training.parseval import hidden_linears, parseval_penalty
 from fast_warp.training.ppo import FastPPO
@@ -48,10 +48,12 @@ def base_ckpt(tmp_path_factory) -> str:
     return str(path)
 
 
-def make_alg(base_ckpt: str, cls=AdaptPPO, seed: int = 1, **coefs) -> AdaptPPO:
+def make_alg(base_ckpt: str, cls=AdaptPPO, seed: int = 1, actor_kw: dict | None = None, **coefs) -> AdaptPPO:
     torch.manual_seed(seed)
     obs = obs_batch(torch.Generator().manual_seed(0))
-    actor = ResidualModel(obs, GROUPS, "actor", A, BASE_CFG, base_ckpt, hidden_dims=(64, 32, 16))
+    actor = ResidualModel(
+        obs, GROUPS, "actor", A, BASE_CFG, base_ckpt, hidden_dims=(64, 32, 16), **(actor_kw or {})
+    )
     critic = MLPModel(obs, GROUPS, "critic", 1, hidden_dims=(32, 32), obs_normalization=True)
     storage = RolloutStorage("rl", N, T, obs, [A], "cpu")
     return cls(actor, critic, storage, num_learning_epochs=2, num_mini_batches=2, device="cpu", **coefs)
@@ -95,6 +97,26 @@ def test_adaptation_config_variants():
     ]
     with pytest.raises(ValueError):
         AdaptConfig(variant="bogus").coefs()
+    # the extra variant: the unregularised residual, √s-orthogonal init; not one of the paper's seven
+    assert EXTRA_VARIANTS == ("residual_orth",) and "residual_orth" not in VARIANTS
+    assert AdaptConfig(variant="residual_orth").coefs() == (0.0, 0.0)
+    assert AdaptConfig(variant="residual_orth").is_residual
+
+
+def test_init_and_std_mode_options():
+    """Fair ablations: standard init without Parseval, √s-orthogonal with it; an explicit init overrides."""
+    auto = {v: AdaptConfig(variant=v).init() for v in ("residual", "kl", "parseval", "fast", "residual_orth")}
+    assert auto == {"residual": "standard", "kl": "standard", "parseval": "orthogonal",
+                    "fast": "orthogonal", "residual_orth": "orthogonal"}  # fmt: skip
+    for init in ("orthogonal", "standard"):
+        assert {AdaptConfig(variant=v, residual_init=init).init() for v in ("residual", "fast")} == {init}
+    with pytest.raises(ValueError, match="contradicts"):
+        AdaptConfig(variant="residual_orth", residual_init="standard").init()
+    assert AdaptConfig().std_mode == "base"
+    with pytest.raises(ValueError, match="std_mode"):
+        AdaptConfig(std_mode="bogus")
+    with pytest.raises(ValueError, match="residual_init"):
+        AdaptConfig(residual_init="bogus")
 
 
 def test_terms_need_a_residual_actor():
@@ -174,6 +196,72 @@ def test_adaptation_loop_learns_logs_and_keeps_base(base_ckpt):
     assert "kl" in alg.last_stats  # FastPPO's post-update statistics still flow to the runner's logger
 
 
+def test_kl_reduction_is_sample_mean_of_dim_sum(base_ckpt):
+    """λ_k multiplies the mean over minibatch samples of the per-sample KL summed over action dims (float64
+    numpy by hand, independent of gaussian_kl)."""
+    alg = make_alg(base_ckpt, kl_coef=0.5, actor_kw={"std_mode": "learned"})
+    actor = alg._raw_actor
+    with torch.no_grad():
+        actor.mlp[-1].bias.normal_(0.0, 0.3)
+        actor.distribution.std_param.mul_(0.8)
+    actor(obs_batch(torch.Generator().manual_seed(9)), stochastic_output=True)
+    extra, terms = alg.adaptation_loss()
+    mu, mu_b = actor.output_mean.detach().double().numpy(), actor.base_mean.double().numpy()
+    sig, sig_b = actor.output_std.detach().double().numpy(), actor.base_std().double().numpy()
+    per_dim = np.log(sig_b / sig) + (sig**2 + (mu - mu_b) ** 2) / (2 * sig_b**2) - 0.5
+    assert per_dim.shape == (N, A)
+    assert terms["kl_to_base"].item() == pytest.approx(per_dim.sum(axis=1).mean(), rel=1e-5)
+    assert extra.item() == pytest.approx(0.5 * per_dim.sum(axis=1).mean(), rel=1e-5)
+
+
+@pytest.mark.parametrize("std_mode", ["base", "shared", "learned"])
+def test_std_mode_in_updates(base_ckpt, std_mode):
+    """ "base": the std never gets a gradient or changes, the entropy stays constant; otherwise it trains."""
+    alg = make_alg(base_ckpt, parseval_coef=1e-3, kl_coef=1.0, actor_kw={"std_mode": std_mode})
+    alg.learning_rate = 1e-2
+    for group in alg.optimizer.param_groups:
+        group["lr"] = 1e-2
+    std = alg._raw_actor.distribution.std_param
+    before = std.detach().clone()
+    g = torch.Generator().manual_seed(8)
+    entropies = []
+    for _ in range(3):
+        collect(alg, g)
+        entropies.append(alg.update()["entropy"])
+    if std_mode == "base":
+        assert std.grad is None and torch.equal(std.detach(), before)
+        assert torch.equal(std.detach(), alg._raw_actor.base_std().detach())
+        assert entropies[0] == entropies[1] == entropies[2]
+    else:
+        assert not torch.equal(std.detach(), before)
+        assert entropies[0] != entropies[2]
+
+
+def test_gradient_norms_logged(base_ckpt):
+    """Per-term gradient norms on the first minibatch: zero for a switched-off term, λ-proportional."""
+    out = {}
+    for name, coefs in {"off": {}, "kl": {"kl_coef": 1.0}, "kl10": {"kl_coef": 10.0}}.items():
+        alg = make_alg(base_ckpt, log_grad_norms=True, actor_kw={"std_mode": "learned"}, **coefs)
+        with torch.no_grad():
+            alg._raw_actor.mlp[-1].bias.normal_(0.0, 0.3)  # π ≠ π_b so the KL has a gradient
+        collect(alg, torch.Generator().manual_seed(10))
+        torch.manual_seed(3)
+        out[name] = alg.update()
+    for stats in out.values():
+        assert stats["grad_norm_ppo"] > 0 and np.isfinite(stats["grad_norm_ppo"])
+    assert out["off"]["grad_norm_kl"] == 0.0 and out["off"]["grad_norm_parseval"] == 0.0
+    assert out["kl"]["grad_norm_kl"] > 0
+    assert out["kl10"]["grad_norm_kl"] == pytest.approx(10 * out["kl"]["grad_norm_kl"], rel=1e-4)
+    assert out["kl"]["grad_norm_ppo"] == out["kl10"]["grad_norm_ppo"]  # same first minibatch
+    # measuring does not change the update
+    ref = make_alg(base_ckpt, actor_kw={"std_mode": "learned"}, kl_coef=1.0)
+    with torch.no_grad():
+        ref._raw_actor.mlp[-1].bias.normal_(0.0, 0.3)
+    collect(ref, torch.Generator().manual_seed(10))
+    torch.manual_seed(3)
+    assert ref.update()["surrogate"] == out["kl"]["surrogate"]
+
+
 def test_kl_anchor_limits_drift_and_parseval_restores_orthogonality(base_ckpt):
     runs = {}
     for name, coefs in {"free": {}, "anchored": {"kl_coef": 5.0, "parseval_coef": 1e-2}}.items():
@@ -197,7 +285,7 @@ def test_variant_train_cfgs():
     from fast_warp.training.ppo import train_preset
 
     train = train_preset("cpu")
-    for variant in VARIANTS[1:]:
+    for variant in VARIANTS[1:] + EXTRA_VARIANTS:
         adapt = AdaptConfig(variant=variant, budget=3)
         cfg = variant_train_cfg(train, adapt, "base.pt")
         alg = cfg["algorithm"]
@@ -208,8 +296,57 @@ def test_variant_train_cfgs():
             assert cfg["actor"]["base_checkpoint"] == "base.pt"
             assert cfg["actor"]["base_cfg"]["class_name"] == "fast_warp.training.moe:MoEModel"
             assert cfg["actor"]["hidden_dims"] == [512, 256, 128]
+            assert cfg["actor"]["std_mode"] == "base" and cfg["actor"]["init"] == adapt.init()
+            assert alg["log_grad_norms"] is True
         else:
             assert cfg["actor"]["class_name"] == "fast_warp.training.moe:MoEModel"
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--variant", "residual", "--sweep", "kl_coef=1e-3"], "do not use kl_coef"),
+        (["--variant", "fast", "--sweep", "kl=1e-3", "--kl_coef", "0.1"], "the sweep sets kl_coef"),
+        (["--variant", "fast", "--sweep", "lr=1e-3"], "FIELD one of"),
+        (["--variant", "fast", "--sweep", "kl=1e-3,x"], "could not convert"),
+        (["--variant", "fast", "--sweep", "kl=1e-3,1e-3"], "distinct"),
+        (["--variant", "fast", "--sweep", "std_mode=base,bogus"], "one of"),
+        (["--variant", "finetune", "--std_mode", "learned"], "--std_mode acts on the residual variants"),
+        (["--variant", "scratch", "--residual_init", "standard"], "--residual_init acts on"),
+        (["--variant", "residual_orth", "--residual_init", "standard"], "contradicts"),
+        (["--variant", "fast", "--seeds", "1,1"], "distinct"),
+        (["--variant", "fast", "--coefficients", "bogus"], "--coefficients 'bogus'"),
+    ],
+)
+def test_cli_refuses_flags_that_would_not_take_effect(tmp_path, argv, message):
+    """Checked before any env or checkpoint work (fast); every new flag acts or is refused."""
+    from fast_warp import adapt
+
+    with pytest.raises(SystemExit, match=message):
+        adapt.main([*argv, "--out", str(tmp_path / "x"), "--base", str(tmp_path / "missing.pt")])
+
+
+def test_sweep_helpers():
+    from fast_warp import adapt
+
+    args = adapt.AdaptRun()
+    assert adapt.parse_sweep("kl=1e-4,1e-3,10", ("kl", "fast"), args) == ("kl_coef", [1e-4, 1e-3, 10.0])
+    assert adapt.parse_sweep("parseval_coef=1e-7", ("fast",), args) == ("parseval_coef", [1e-7])
+    assert adapt.parse_sweep(None, ("fast",), args) == (None, [None])
+    assert adapt.parse_variants("all,residual_orth") == (*VARIANTS, "residual_orth")
+    assert adapt.resolved_coefs(args) == {"parseval_coef": 1e-7, "kl_coef": 1e-4}  # the paper preset
+    assert adapt.resolved_coefs(adapt.AdaptRun(kl_coef=0.5)) == {"parseval_coef": 1e-7, "kl_coef": 0.5}
+    assert adapt.run_name("kl", "kl_coef", 0.01, 2) == "kl_kl_coef=0.01_s2"
+    order = [
+        ("base (before)", None, None),
+        ("kl", 0.001, 0),
+        ("kl", 0.1, 0),
+        ("kl", 0.1, 1),
+        ("fast", 1.0, 0),
+    ]
+    shuffled = [order[i] for i in (4, 3, 2, 1, 0)]
+    rows = sorted(({"variant": v, "setting": x, "seed": s} for v, x, s in shuffled), key=adapt._sort_key)
+    assert [(r["variant"], r["setting"], r["seed"]) for r in rows] == order
 
 
 def test_end_to_end_adaptation_16_worlds(tmp_path):
@@ -235,6 +372,7 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
 
     rows = json.loads((out / "results.json").read_text())["rows"]
     assert [r["variant"] for r in rows] == ["base (before)", "fast"]
+    assert [r["seed"] for r in rows] == [None, 0] and rows[1]["run"] == "fast_s0"
     for r in rows:  # fast_warp.eval's batched evaluator: one world per clip, its first 30 steps
         for split, label in (("target", "target lowq"), ("source", "source stable")):
             res = r[split]
@@ -254,9 +392,11 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     for col in ("target lowq: Succ", "source stable: E_mpjpe (rad)", "E_mpkpe", "E_vel", "Slip", "E_mpd"):
         assert col in table
     assert len((out / "per_motion.csv").read_text().splitlines()) == 1 + 2 * 2 * 13
-    log = (out / "fast" / "train_log.txt").read_text()
-    for key in ("parseval_loss", "kl_to_base", "residual_norm"):
+    log = (out / "fast_s0" / "train_log.txt").read_text()
+    for key in ("parseval_loss", "kl_to_base", "residual_norm", "grad_norm_kl", "grad_norm_parseval"):
         assert key in log
+    logged = rows[1]["logged_means"]  # per-run means of the per-term gradient norms, in results.json
+    assert logged["grad_norm_ppo"] > 0 and logged["grad_norm_kl"] >= 0 and "grad_norm_parseval" in logged
     base, adapted = (
         torch.load(base_path, weights_only=False),
         torch.load(rows[1]["checkpoint"], weights_only=False),
@@ -278,12 +418,24 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     assert [r["variant"] for r in resumed] == ["base (before)", "frozen", "fast"]  # VARIANTS' order, once
     assert resumed[0] == rows[0] and resumed[2] == rows[1]  # kept exactly as measured
     frozen = resumed[1]["target"]
-    assert frozen["method"] == "frozen" and frozen["per_motion"] == rows[0]["target"]["per_motion"]
+    assert frozen["method"] == "frozen_s0" and frozen["per_motion"] == rows[0]["target"]["per_motion"]
     assert saved["settings"]["num_worlds"] == 16 and len(saved["settings"]["base_sha256"]) == 64
     for flag, value, message in (("--budget", "3", "budget: 2 there, 3 now"),
-                                 ("--kl_coef", "0.01", "kl_coef: 0.0001 there, 0.01 now")):  # fmt: skip
+                                 ("--kl_coef", "0.01", "kl_coef: 0.0001 there, 0.01 now"),
+                                 ("--std_mode", "shared", "'base' there, 'shared' now")):  # fmt: skip
         with pytest.raises(SystemExit, match=message):
             adapt.main(common + [flag, value, "--resume", "true"])
+    # seeds split over calls: a second seed adds rows, keeps the first seed's, and the table aggregates
+    adapt.main(common + ["--variant", "frozen", "--seeds", "1", "--resume", "true"])
+    saved = json.loads((out / "results.json").read_text())
+    keys = [(r["variant"], r["seed"]) for r in saved["rows"]]
+    assert keys == [("base (before)", None), ("frozen", 0), ("frozen", 1), ("fast", 0)]
+    assert saved["rows"][3] == resumed[2]
+    table = (out / "comparison.md").read_text()
+    assert "| frozen | 2 |" in table and "| fast | 1 |" in table and (out / "pareto.png").stat().st_size > 0
+    # a sweep of one coefficient is its own results file: a comparison's is refused
+    with pytest.raises(SystemExit, match="sweep: None there, 'kl_coef' now"):
+        adapt.main(common + ["--variant", "kl", "--sweep", "kl=1e-3,1e-2", "--resume", "true"])
     torch.save(torch.load(base_path, weights_only=False) | {"iter": 99}, base_path)  # another base file
     with pytest.raises(SystemExit, match="base_sha256"):
         adapt.main(common + ["--resume", "true"])
@@ -300,3 +452,29 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     obs = env.get_observations()
     actor = checkpoint_actor(rows[1]["checkpoint"], obs, env.num_actions, torch.device("cpu"))
     assert torch.isfinite(actor(obs)).all()
+
+
+def test_seed_table_and_pareto_plot(tmp_path):
+    """Mean ± std over seeds (ddof 0) per group, and a Pareto PNG with the paper's point marked."""
+    from fast_warp import adapt
+    from fast_warp.eval.metrics import MotionSetResult
+
+    def res(succ: float, mpjpe: float, split: str) -> MotionSetResult:
+        mean = {k: mpjpe for k in adapt.EVAL_METRICS}
+        return MotionSetResult("m", f"{split} set", "train", 4, succ, mean, dict(mean), 10, 20)
+
+    rows = [{"variant": "base (before)", "seed": None, "target": res(25, 0.2, "target"),
+             "source": res(100, 0.1, "source")}]  # fmt: skip
+    for value, succ in ((1e-4, (50.0, 75.0)), (1e-2, (25.0, 25.0))):
+        for seed, s in enumerate(succ):
+            split = {"target": res(s, 0.1 + seed, "target"), "source": res(100 - s, 0.1, "source")}
+            rows.append({"variant": "kl", "seed": seed, "setting": value, **split})
+    groups = adapt.seed_groups(rows, "kl_coef")
+    assert list(groups) == ["base (before)", "kl kl_coef=0.0001", "kl kl_coef=0.01"]
+    table = adapt.comparison_table(rows, "kl_coef")
+    assert "| kl kl_coef=0.0001 | 2 | 62.5 ± 12.5 | 0.6000 ± 0.5000 |" in table
+    assert "| kl kl_coef=0.01 | 2 | 25.0 ± 0.0 |" in table and "| base (before) | 1 |" in table
+    mean = adapt.mean_over_seeds("x", groups["kl kl_coef=0.0001"], "target")
+    assert mean.succ == 62.5 and mean.mean["mpjpe"] == pytest.approx(0.6) and mean.std["mpjpe"] == 0.5
+    path = adapt.plot_pareto(groups, tmp_path / "pareto.png", "sweep", {"kl kl_coef=0.0001"})
+    assert path.stat().st_size > 10_000
