@@ -100,6 +100,7 @@ class AdaptRun(AdaptConfig):
     device: str | None = None  # none: CUDA when available, else CPU
     out: str = "logs/adapt"  # output folder
     resume: bool = False  # keep the runs already in OUT/results.json (same settings), run the rest
+    verbose: bool = False  # also print rsl-rl's actor/critic module trees as each variant's are built
 
 
 # --------------------------------------------------------------------------------- evaluation
@@ -132,7 +133,8 @@ class MotionSetEvaluator:
         self.env, self.label, self.protocol = TrackingEnv(cfg, motions), label, protocol
 
     def __call__(self, policy: torch.nn.Module, method: str) -> MotionSetResult:
-        res = evaluate_in_env(TorchPolicy(policy, method), self.env)
+        bar = f"eval {method} on {self.label}"
+        res = evaluate_in_env(TorchPolicy(policy, method), self.env, progress=bar)
         return summarize(res.per_motion, res.names, res.frames_total, method, self.label, self.protocol)
 
 
@@ -189,15 +191,21 @@ def variant_train_cfg(train: TrainConfig, adapt: AdaptConfig, base_path: str) ->
 
 
 def adapt_variant(
-    env: TrackingEnv, train: TrainConfig, adapt: AdaptConfig, base_path: str, log_dir: Path | None
+    env: TrackingEnv,
+    train: TrainConfig,
+    adapt: AdaptConfig,
+    base_path: str,
+    log_dir: Path | None,
+    verbose: bool = False,
 ) -> FastRunner:
     """Train one (non-frozen) variant on ``env``; returns the runner (policy: runner.alg.get_policy())."""
     torch.manual_seed(adapt.seed)  # same network init for every variant
     cfg = variant_train_cfg(train, adapt, base_path)
     run_config = {"adapt": to_dict(adapt), "train": to_dict(train), "env": to_dict(env.cfg), "train_cfg": cfg}
     runner = FastRunner(
-        env, cfg, str(log_dir) if log_dir else None, str(env.device), run_config, env.obs_layouts
-    )
+        env, cfg, str(log_dir) if log_dir else None, str(env.device), run_config, env.obs_layouts,
+        verbose=verbose,
+    )  # fmt: skip
     if adapt.variant != "scratch":  # critic from the pretrained one (+ the whole actor for finetune)
         runner.load(base_path, load_cfg={"critic": True, "actor": adapt.variant == "finetune"})
     torch.manual_seed(adapt.seed)  # load() restores the checkpoint's RNG: re-seed the rollouts
@@ -575,7 +583,7 @@ def run(args: AdaptRun) -> list[dict]:
                     shutil.rmtree(
                         out / name, ignore_errors=True
                     )  # an interrupted attempt's logs, checkpoints
-                    runner = adapt_variant(env, train, adapt, base_path, out / name)
+                    runner = adapt_variant(env, train, adapt, base_path, out / name, args.verbose)
                     ckpt = str(out / name / "adapted.pt")
                     runner.save(ckpt)
                     after = measure(runner.alg.get_policy().eval(), name)

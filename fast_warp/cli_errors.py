@@ -8,11 +8,18 @@ import sys
 import zipfile
 from collections.abc import Iterator
 
-from fast_warp.training.checkpoint import CheckpointError
+# What bad paths, files and values raise (with CheckpointError); anything else is a bug and keeps its
+# traceback. CheckpointError is looked up when an error is caught: importing it here would load torch
+# for every CLI's --help.
+USER_ERRORS = (FileNotFoundError, NotADirectoryError, IsADirectoryError, zipfile.BadZipFile, EOFError,
+               ValueError)  # fmt: skip
 
-# What bad paths, files and values raise; anything else is a bug and keeps its traceback.
-USER_ERRORS = (CheckpointError, FileNotFoundError, NotADirectoryError, IsADirectoryError, zipfile.BadZipFile,
-               EOFError, ValueError)  # fmt: skip
+
+def _is_user_error(e: BaseException) -> bool:
+    if isinstance(e, USER_ERRORS):
+        return True
+    ckpt = sys.modules.get("fast_warp.training.checkpoint")  # not loaded: nothing can have raised one
+    return ckpt is not None and isinstance(e, ckpt.CheckpointError)
 
 
 def fail(prog: str, message: str) -> None:
@@ -25,7 +32,9 @@ def user_errors(prog: str) -> Iterator[None]:
     """Turn ``USER_ERRORS`` raised inside (input checks, loading) into ``fail``."""
     try:
         yield
-    except USER_ERRORS as e:
+    except Exception as e:
+        if not _is_user_error(e):
+            raise
         fail(prog, str(e) or type(e).__name__)
 
 

@@ -14,18 +14,17 @@ import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Literal
-
-import torch
+from typing import TYPE_CHECKING, Literal
 
 from fast_warp import config_cli as cc
-from fast_warp import distributed
 from fast_warp.cli_errors import fail, user_errors
-from fast_warp.env import EnvConfig, TrackingEnv
-from fast_warp.motions.corpus import is_corpus_spec
-from fast_warp.training.checkpoint import load_checkpoint
-from fast_warp.training.onnx_export import export_policy_onnx
-from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
+from fast_warp.env.config import EnvConfig
+from fast_warp.training.config import TrainConfig, train_preset
+
+# torch, rsl-rl, mujoco-warp and the env load in the functions that use them, after the arguments parse:
+# ``--help`` and a refused flag answer in about a second instead of after several seconds of imports.
+if TYPE_CHECKING:
+    from fast_warp.env.tracking import TrackingEnv
 
 PROG = "python -m fast_warp.train"
 PRESETS = ("cpu", "gpu")
@@ -46,6 +45,7 @@ class RunConfig:
     max_minutes: float | None = None  # wall-clock budget: stop + checkpoint after the iteration crossing it
     torch_threads: int = 0  # torch CPU threads (0: torch's default; 1 is fastest for tiny models)
     export_onnx: bool = True  # write policy.onnx (deployable actor) at the end
+    verbose: bool = False  # also print rsl-rl's actor/critic module trees when the models are built
     env: EnvConfig = field(default_factory=EnvConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
 
@@ -68,12 +68,18 @@ def parse(argv: list[str] | None = None) -> RunConfig:
 
 def make_env(cfg: EnvConfig) -> TrackingEnv:
     """The only env-dependent line: TrackingEnv builds and resets itself (the runner never resets)."""
+    from fast_warp.env.tracking import TrackingEnv
+    from fast_warp.first_run import announce_compile
+
+    announce_compile(cfg.device)
     with user_errors(PROG):  # missing/empty motion folder, truncated file, num_worlds 0: one line
         return TrackingEnv(cfg)
 
 
 def check_args(cfg: RunConfig) -> None:
     """Refuse values that would fail late (after the env is built) or train nothing."""
+    from fast_warp.motions.corpus import is_corpus_spec
+
     iters = cfg.train.max_iterations if cfg.max_iterations is None else cfg.max_iterations
     bad = [f"--max_iterations {iters}: must be >= 1"] if iters < 1 else []
     preset_iters = default_config(cfg.preset).train.max_iterations
@@ -90,6 +96,8 @@ def check_args(cfg: RunConfig) -> None:
     if bad:
         fail(PROG, "; ".join(bad))
     if cfg.resume:
+        from fast_warp.training.checkpoint import load_checkpoint
+
         with user_errors(PROG):
             load_checkpoint(cfg.resume)  # readable, a fast_warp checkpoint, safe classes
 
@@ -109,6 +117,12 @@ def new_run_dir(out: str, name: str) -> Path:
 
 def train(cfg: RunConfig) -> Path:
     """Run training; returns the run folder (config.json, TensorBoard logs, model_*.pt, policy.onnx)."""
+    import torch
+
+    from fast_warp import distributed
+    from fast_warp.training.onnx_export import export_policy_onnx
+    from fast_warp.training.ppo import FastRunner, build_train_cfg
+
     tc = cfg.train if cfg.max_iterations is None else replace(cfg.train, max_iterations=cfg.max_iterations)
     if cfg.torch_threads > 0:
         torch.set_num_threads(cfg.torch_threads)
@@ -130,7 +144,7 @@ def train(cfg: RunConfig) -> Path:
     device = rank_tc.device or str(env.device)
     runner = (FastRunner if dctx is None else distributed.DistributedRunner)(
         env, build_train_cfg(tc), log_dir=str(run_dir), device=device,
-        run_config=cc.to_dict(replace(cfg, train=tc)), obs_layouts=env.obs_layouts,
+        run_config=cc.to_dict(replace(cfg, train=tc)), obs_layouts=env.obs_layouts, verbose=cfg.verbose,
     )  # fmt: skip
     runner.logger.git_status_repos = [__file__]  # our repo's diff (rsl-rl is a pip install, not a repo)
     n_params = sum(p.numel() for p in runner.alg.get_policy().parameters())

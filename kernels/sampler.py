@@ -27,12 +27,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 import warp as wp
 
 from fast_warp.kernels.randomization import advance_counter, make_counter
+
+if TYPE_CHECKING:  # torch only where tensors are made: SamplerConfig (a CLI's --help) stays light
+    import torch
 
 SAMPLER_SALT = 7919  # offsets the sampler's random stream from the observation-noise stream
 
@@ -381,6 +384,8 @@ class AdaptiveSampler:
     # ------------------------------------------------------------------------------- logging
     def stats(self, top_k: int = 5) -> dict[str, float | torch.Tensor]:
         """Small summary for logging (host sync: call at log time only)."""
+        import torch
+
         pm = self.mot_prob.numpy().astype(np.float64)
         ps = self.seg_prob.numpy().astype(np.float64)
         rate = self.mot_rate.numpy()

@@ -16,7 +16,7 @@ from fast_warp.kernels.observations import ObsNoiseConfig
 from fast_warp.kernels.randomization import RandomizationConfig
 from fast_warp.kernels.rewards import RewardConfig
 from fast_warp.kernels.sampler import SamplerConfig
-from fast_warp.sim.batched import SimConfig
+from fast_warp.sim.config import SimConfig
 
 
 @dataclass

@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 import warp as wp
+from tqdm import tqdm
 
 from fast_warp.env.config import EnvConfig
 from fast_warp.env.tracking import TrackingEnv
@@ -134,10 +135,12 @@ def evaluate_in_env(
     segment_s: float | None = None,
     record: bool = False,
     make_policy=None,
+    progress: str | None = None,
 ) -> EnvEvalResult:
     """Run every job of the plan in batches of ``env.num_envs`` worlds; per-motion metrics.
 
     ``make_policy(env)`` builds the policy once the env exists (checkpoints need its observations).
+    ``progress``: label of a tqdm bar over the policy steps (evaluations take minutes on a CPU).
     """
     policy = policy or make_policy(env)
     lib, n, dev = env.motions, env.num_envs, env.device
@@ -146,7 +149,9 @@ def evaluate_in_env(
     per_world = {}
     traj: dict[str, list] = {}
     nonfinite = torch.zeros((), dtype=torch.long, device=dev)
-    for b0 in range(0, jobs, n):
+    batch_steps = [int(plan.steps[b0 : b0 + n].max()) for b0 in range(0, jobs, n)]
+    bar = tqdm(total=sum(batch_steps), desc=progress, unit="step", leave=False, disable=progress is None)
+    for b0, todo in zip(range(0, jobs, n), batch_steps, strict=True):
         idx = np.arange(b0, min(b0 + n, jobs))
         pad = np.concatenate([idx, np.full(n - len(idx), idx[-1])])
         clip = torch.as_tensor(plan.clip[pad], dtype=torch.int32, device=dev)
@@ -158,7 +163,8 @@ def evaluate_in_env(
         acc = MetricAccumulator(n, dev)
         acc.end_step(torch.zeros_like(live), ~live)  # padding worlds never count
         obs, frames = env.get_observations(), []
-        for k in range(int(plan.steps[idx].max())):
+        for k in range(todo):
+            bar.update()
             actions = policy.act(obs)
             nonfinite += (~torch.isfinite(actions).all(dim=1) & live).sum()
             obs, _, dones, extras = env.step(actions)
@@ -172,6 +178,7 @@ def evaluate_in_env(
             # Stop once every world has failed or finished (one host sync every CHECK_EVERY steps);
             # the recorded frames are padded by repeating the last one.
             if (k + 1) % CHECK_EVERY == 0 and not bool(acc.active.any()):
+                bar.update(todo - k - 1)
                 break
         res = acc.result()
         for key, v in res.items():
@@ -181,6 +188,7 @@ def evaluate_in_env(
                 traj.setdefault(key, []).append(
                     torch.stack([f[key] for f in frames], 1)[: len(idx)].cpu().numpy()
                 )
+    bar.close()
     per_world = {k: np.concatenate(v) for k, v in per_world.items()}
     per_motion = combine_segments(per_world, plan.clip, lib.num_clips)
     # Measurable frames: every step of every job, but the clip's last frame (reset by the env).

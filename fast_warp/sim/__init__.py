@@ -1,16 +1,24 @@
-"""Scene construction and the batched MuJoCo-Warp simulator."""
+"""Scene construction and the batched MuJoCo-Warp simulator.
 
-from fast_warp.sim.backend import BACKENDS, SimBackend, make_sim
-from fast_warp.sim.batched import BatchedSim, SimConfig
-from fast_warp.sim.scene import SceneConfig, build_model, build_spec
+Names resolve on first use (PEP 562): importing ``fast_warp.sim.config`` for a CLI's ``--help`` must
+not pull in mujoco-warp and torch."""
 
-__all__ = [
-    "BACKENDS",
-    "SimBackend",
-    "make_sim",
-    "BatchedSim",
-    "SceneConfig",
-    "SimConfig",
-    "build_model",
-    "build_spec",
-]
+import importlib
+
+_HOME = {
+    "BACKENDS": "backend",
+    "SimBackend": "backend",
+    "make_sim": "backend",
+    "BatchedSim": "batched",
+    "SimConfig": "config",
+    "SceneConfig": "scene",
+    "build_model": "scene",
+    "build_spec": "scene",
+}
+__all__ = list(_HOME)
+
+
+def __getattr__(name: str):
+    if name not in _HOME:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return getattr(importlib.import_module(f"{__name__}.{_HOME[name]}"), name)

@@ -8,7 +8,6 @@ single graph launch. On the CPU the same kernels run eagerly (tests, CI).
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
 
 import mujoco
 import mujoco_warp as mjw
@@ -17,7 +16,9 @@ import torch
 import warp as wp
 
 from fast_warp import robot
-from fast_warp.sim.scene import SceneConfig, build_model
+from fast_warp.first_run import init_warp
+from fast_warp.sim.config import SimConfig  # noqa: F401 (re-exported)
+from fast_warp.sim.scene import build_model
 
 # Warp prints one line per compiled module (hundreds for mujoco-warp): keep progress bars readable.
 # Set FAST_WARP_WARP_VERBOSE=1 to see them.
@@ -29,19 +30,8 @@ RANDOMISED_MODEL_FIELDS = ("geom_friction", "geom_solref", "body_ipos", "body_in
 
 
 def default_device() -> str:
+    init_warp()  # the first Warp call of most CLIs: start Warp without the no-GPU warning
     return "cuda:0" if wp.is_cuda_available() else "cpu"
-
-
-@dataclass
-class SimConfig:
-    num_worlds: int = 16
-    device: str | None = None  # None: CUDA when available, else Warp's CPU device
-    substeps: int = 4  # physics steps per policy step (0.005 s · 4 = 50 Hz)
-    nconmax: int = 48  # contacts per world; a G1 on flat ground peaks near 30 (bench physics --measure)
-    njmax: int = 256  # constraint rows per world (pyramidal cones: 4 rows per condim-3 contact)
-    use_graph: bool = True  # capture the substep loop as a CUDA graph
-    per_world_model: bool = True  # give RANDOMISED_MODEL_FIELDS a world dimension
-    scene: SceneConfig = field(default_factory=SceneConfig)
 
 
 class BatchedSim:

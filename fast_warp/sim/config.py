@@ -1,0 +1,20 @@
+"""Simulation settings (a dataclass; every field is a CLI flag). No Warp or torch import, so
+``--help`` and config parsing stay fast; ``fast_warp.sim.batched`` re-exports it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from fast_warp.sim.scene import SceneConfig
+
+
+@dataclass
+class SimConfig:
+    num_worlds: int = 16
+    device: str | None = None  # None: CUDA when available, else Warp's CPU device
+    substeps: int = 4  # physics steps per policy step (0.005 s · 4 = 50 Hz)
+    nconmax: int = 48  # contacts per world; a G1 on flat ground peaks near 30 (fast_warp.bench contacts)
+    njmax: int = 256  # constraint rows per world (pyramidal cones: 4 rows per condim-3 contact)
+    use_graph: bool = True  # capture the substep loop as a CUDA graph
+    per_world_model: bool = True  # give RANDOMISED_MODEL_FIELDS a world dimension
+    scene: SceneConfig = field(default_factory=SceneConfig)

@@ -1,0 +1,76 @@
+"""A newcomer's first run: fast --help, no no-GPU warning on a CPU machine, a compile notice when the
+Warp kernel cache is cold, and quiet model construction."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from fast_warp import first_run
+
+HEAVY = ("torch", "rsl_rl", "mujoco_warp", "tensordict")  # warp itself (0.5 s): configs live beside kernels
+
+
+def _python(code: str) -> subprocess.CompletedProcess:
+    env = {k: v for k, v in os.environ.items() if k != "FAST_WARP_WARP_VERBOSE"}
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+
+
+def test_train_help_imports_no_heavy_module():
+    # --help used to import torch, rsl-rl, tensordict and mujoco-warp first (7 s idle, 36 s loaded)
+    out = _python(
+        "import sys\nfrom fast_warp import train\n"
+        "try:\n    train.parse(['--help'])\nexcept SystemExit:\n    pass\n"
+        f"print([m for m in {HEAVY!r} if m in sys.modules])"
+    )
+    assert out.returncode == 0, out.stderr
+    assert "--env.sim.nconmax" in out.stdout and out.stdout.strip().endswith("[]"), out.stdout[-300:]
+
+
+def test_sim_config_pointer_names_an_existing_bench():
+    out = _python(
+        "from fast_warp import train\ntry:\n    train.parse(['--help'])\nexcept SystemExit:\n    pass"
+    )
+    nconmax = " ".join(out.stdout.split("--env.sim.nconmax", 1)[1].split()[:30])
+    assert "fast_warp.bench contacts" in nconmax and "--measure" not in out.stdout
+
+
+@pytest.mark.skipif(
+    sys.platform != "linux" or Path("/proc/driver/nvidia/version").exists(),
+    reason="needs a machine without GPU",
+)
+def test_no_cuda_driver_warning_on_a_cpu_machine():
+    plain = _python("import warp\nwarp.init()")
+    assert first_run.NO_DRIVER_WARNING in plain.stderr  # what Warp prints by itself here
+    ours = _python(
+        "from fast_warp.first_run import init_warp\ninit_warp()\nimport warp\nprint(warp.is_cuda_available())"
+    )
+    assert ours.returncode == 0 and ours.stdout.strip() == "False"
+    assert first_run.NO_DRIVER_WARNING not in ours.stderr + ours.stdout
+
+
+def test_kernel_cache_cold_detection(tmp_path, monkeypatch):
+    import warp as wp
+
+    monkeypatch.setattr(wp.config, "kernel_cache_dir", str(tmp_path))
+    assert first_run.kernel_cache_is_cold("cpu") and first_run.kernel_cache_is_cold("cuda:0")
+    mod = tmp_path / "wp_mujoco_warp._src.solver_3c4bce4"
+    mod.mkdir()
+    (mod / "wp_mujoco_warp._src.solver_3c4bce4.cpp").write_text("")
+    assert first_run.kernel_cache_is_cold("cpu")  # source only: not compiled yet
+    (mod / "wp_mujoco_warp._src.solver_3c4bce4.cpu115a1a1f.o").write_bytes(b"")
+    assert not first_run.kernel_cache_is_cold("cpu") and first_run.kernel_cache_is_cold("cuda:0")
+    monkeypatch.setattr(wp.config, "kernel_cache_dir", str(tmp_path / "missing"))
+    assert first_run.kernel_cache_is_cold("cpu")
+
+
+@pytest.mark.parametrize("cold", [True, False])
+def test_compile_notice_only_when_cold(cold, monkeypatch, capsys):
+    monkeypatch.setattr(first_run, "kernel_cache_is_cold", lambda device: cold)
+    first_run.announce_compile("cpu")
+    out = capsys.readouterr().out
+    assert ("compiling MuJoCo-Warp" in out and "first run only" in out) == cold
