@@ -88,10 +88,12 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         suffix = Path(args.video).suffix.lower()
         if suffix not in VIDEO_SUFFIXES:
             p.error(f"--video {args.video}: the path must end in .gif or .mp4")
-        from fast_warp.export.video import ffmpeg_executable
+        from fast_warp.export.video import ffmpeg_executable, offscreen_gl_problem
 
         if suffix == ".mp4" and ffmpeg_executable() is None:
             p.error("--video *.mp4 needs ffmpeg (pip install imageio-ffmpeg), or write a .gif")
+        if problem := offscreen_gl_problem():  # the video is rendered after the whole evaluation
+            p.error(f"--video: {problem}")
     return args
 
 
@@ -99,6 +101,7 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
     from fast_warp.env.tracking import TrackingEnv
     from fast_warp.eval.policies import load_policy
     from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
+    from fast_warp.first_run import announce_compile
 
     motions = load_motions(args.motions, args.motion_root)
     print(f"evaluating {len(motions)} clip(s) of {args.motions}: {', '.join(m.name for m in motions[:8])}"
@@ -108,6 +111,7 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
     cfg = eval_env_config(
         base, args.motions, args.protocol, max(1, min(args.num_worlds, n_jobs)), args.device
     )
+    announce_compile(cfg.device)
     env = TrackingEnv(cfg, motions)
     res = evaluate_in_env(
         None,
@@ -115,6 +119,7 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
         args.segment_s,
         record=bool(args.export_usd or args.video),
         make_policy=lambda e: load_policy(args.policy, e.get_observations(), e.num_actions, e.device),
+        progress="evaluating",
     )
     name = args.name or Path(args.policy).stem
     summary = summarize(

@@ -49,6 +49,37 @@ class ViewConfig:
         )
 
 
+GL_HINT = (
+    "install OSMesa for CPU rendering (Debian/Ubuntu: apt-get install libosmesa6; Fedora: "
+    "mesa-libOSMesa) or, with an NVIDIA driver, set MUJOCO_GL=egl"
+)
+
+
+def offscreen_gl_problem() -> str | None:
+    """None when mujoco can render offscreen in this process, else why. A 16×16 frame takes
+    milliseconds: CLIs check this before an evaluation whose video is written last."""
+    import warnings
+
+    model = mujoco.MjModel.from_xml_string(
+        '<mujoco><visual><global offwidth="16" offheight="16"/></visual></mujoco>'
+    )
+    backend = os.environ.get("MUJOCO_GL") or "default (GLFW, needs a display)"
+    renderer = None
+    try:
+        with warnings.catch_warnings():  # GLFW warns before it fails without a display
+            warnings.simplefilter("ignore")
+            renderer = mujoco.Renderer(model, height=16, width=16)
+            renderer.update_scene(mujoco.MjData(model))
+            renderer.render()
+    except Exception as e:  # noqa: BLE001 - GL set-up errors come in many types
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        return f"no offscreen OpenGL context (MUJOCO_GL={backend}: {first[:120]}); {GL_HINT}"
+    finally:
+        if renderer is not None:
+            renderer.close()
+    return None
+
+
 @functools.lru_cache(maxsize=4)
 def viewer_model(width: int, height: int) -> mujoco.MjModel:
     """The G1 MJCF with a checker floor, a light and an offscreen buffer of at least width × height."""
@@ -120,10 +151,7 @@ def render_frames(
     try:
         renderer = mujoco.Renderer(model, height=height, width=width)
     except Exception as e:  # noqa: BLE001 - GL set-up errors come in many types
-        raise RuntimeError(
-            f"no offscreen GL context ({type(e).__name__}: {e}); set MUJOCO_GL=egl (GPU) or osmesa (CPU, "
-            "apt-get install libosmesa6) before mujoco is imported"
-        ) from e
+        raise RuntimeError(f"no offscreen GL context ({type(e).__name__}: {e}); {GL_HINT}") from e
     opt, pert = mujoco.MjvOption(), mujoco.MjvPerturb()
     cam = mujoco.MjvCamera()
     cam.type = mujoco.mjtCamera.mjCAMERA_FREE

@@ -98,3 +98,21 @@ def test_cli_rejects_bad_export_paths_before_evaluating(flag, path, message, cap
     with pytest.raises(SystemExit):
         parse(["--policy", "missing.pt", flag, path])
     assert message in capsys.readouterr().err
+
+
+def test_cli_refuses_video_without_offscreen_gl_before_evaluating(monkeypatch, capsys):
+    # The video is rendered after the whole evaluation: a missing GL library must fail at parse time.
+    import fast_warp.export.video as video
+    from fast_warp.eval.__main__ import parse
+
+    monkeypatch.setattr(video, "offscreen_gl_problem", lambda: "no offscreen OpenGL context (test)")
+    with pytest.raises(SystemExit):
+        parse(["--policy", "missing.pt", "--video", "out/clip.gif"])
+    assert "--video: no offscreen OpenGL context (test)" in capsys.readouterr().err
+
+
+def test_offscreen_gl_problem_names_what_to_install():
+    from fast_warp.export.video import offscreen_gl_problem
+
+    problem = offscreen_gl_problem()
+    assert problem is None or "apt-get install libosmesa6" in problem
