@@ -306,7 +306,7 @@ class Tracker:
             f"{(now - self._t0) / 1e9:7.1f}s {self.state.value:<10} rx {s.received} gap {s.gaps} dup "
             f"{s.duplicates} ooo {s.out_of_order} bad {bad} | rx→act p50 {p(s.rx_to_action_ms, 50):.2f} "
             f"p99 {p(s.rx_to_action_ms, 99):.2f} ms | onnx {p(s.inference_ms, 50):.2f} ms | err q "
-            f"{p(s.joint_err, 50):.3f} rad kp {p(s.keypoint_err, 50):.3f} m"
+            f"{p(s.joint_err, 50):.3f} rad kp {p(s.keypoint_err, 50):.3f} m | falls {s.sim_resets}"
         )
 
     def run(self, stop: threading.Event | None = None) -> TrackerStats:

@@ -62,3 +62,16 @@ def test_transition_history_is_bounded():
     events = [(20 * i, i % 2 == 0, i == 0) for i in range(3 * TRANSITIONS_KEPT)]  # TRACKING ↔ HOLDING
     _run(m, events)
     assert len(m.transitions) == TRANSITIONS_KEPT and m.transition_count > 2 * TRANSITIONS_KEPT
+
+
+def test_status_line_shows_falls():
+    # Falls (the robot reset in place) were only in the JSON summary; the live line must show them too.
+    import types
+
+    from fast_warp.teleop.tracker import Tracker, TrackerConfig, TrackerStats
+
+    fake = types.SimpleNamespace(
+        stats=TrackerStats(sim_resets=3), cfg=TrackerConfig(), _t0=0, state=State.WAITING
+    )
+    line = Tracker.status_line(fake, now=2_000_000_000)
+    assert line.endswith("| falls 3") and line.lstrip().startswith("2.0s")
