@@ -1,30 +1,31 @@
 #!/usr/bin/env bash
-# The whole FAST story on one GPU, in stages that each fit one 10-minute call of the GPU machine:
+# The whole FAST story on one GPU, in stages of about 10 minutes each on an H100 (run them one at a time,
+# or all in a row):
 #
 #   examples/gpu_pipeline.sh bench   # physics / env / task-kernel / Newton throughput tables
 #   examples/gpu_pipeline.sh train   # pretrain the gpu preset on the bundled stable motions
 #   examples/gpu_pipeline.sh adapt   # all seven adaptation variants on the low-quality set (+ video)
-#   ADAPT_VARIANTS=fast,residual,parseval examples/gpu_pipeline.sh adapt           # first call
+#   ADAPT_VARIANTS=fast,residual,parseval examples/gpu_pipeline.sh adapt           # first part
 #   ADAPT_VARIANTS=kl,finetune,scratch ADAPT_FROM=prev_out examples/gpu_pipeline.sh adapt  # resumes
-#   (ADAPT_RESUME=1 instead of ADAPT_FROM resumes $RUNS/adapt_all in place on a still-warm machine)
+#   (ADAPT_RESUME=1 instead of ADAPT_FROM resumes $RUNS/adapt_all in place, where the first part ran)
 #   examples/gpu_pipeline.sh export  # FAST's rollouts (both sets) to USD; needs usd-core
 #   MOTIONS=~/motions examples/gpu_pipeline.sh pretrain  # the general base on the real corpus (resumable)
 #   MOTIONS=~/motions examples/gpu_pipeline.sh evalreal  # that base on the train split and three OOD sets
-#   examples/gpu_pipeline.sh all     # the four in a row (a machine without a per-call limit)
+#   examples/gpu_pipeline.sh all     # the four in a row
 #
-# Results go to $OUT (default ./gpu_results): small files, at most 8 per stage (8 for adapt, 10 with
-# ADAPT_VIDEO), so one stage's come back from the GPU machine. Runs live in $RUNS (default
-# ~/fast_warp_runs) between stages.
+# Results go to $RESULTS (default ./gpu_results): small files (logs, tables, slim checkpoints, plots),
+# at most 8 per stage (10 for adapt with ADAPT_VIDEO), easy to copy off the GPU host. Full runs live in
+# $RUNS (default ~/fast_warp_runs) between stages.
 set -euo pipefail
-OUT=${OUT:-gpu_results}
+RESULTS=${RESULTS:-gpu_results}
 RUNS=${RUNS:-$HOME/fast_warp_runs}
 TRAIN_MIN=${TRAIN_MIN:-6}          # pretraining wall-clock budget (minutes)
 ADAPT_ITERS=${ADAPT_ITERS:-50}     # PPO iterations per adaptation variant (the same for all)
-ADAPT_VARIANTS=${ADAPT_VARIANTS:-all}  # all, or a comma list (split the seven over several calls)
-# the interpreter: python3 first (what the GPU machine's protocol uses; do not make a `python` symlink
-# to it in another folder: Python finds its virtual environment beside the path it was started as)
+ADAPT_VARIANTS=${ADAPT_VARIANTS:-all}  # all, or a comma list (split the seven over several runs)
+# the interpreter: python3 first (do not make a `python` symlink to it in another folder: Python finds
+# its virtual environment beside the path it was started as)
 PYTHON=${PYTHON:-$(command -v python3 || command -v python)}
-mkdir -p "$OUT" "$RUNS"
+mkdir -p "$RESULTS" "$RUNS"
 export PYTHONUNBUFFERED=1 GIT_PYTHON_REFRESH=quiet
 
 bench() {
@@ -37,16 +38,16 @@ bench() {
     # smoke test of the training stack on this device (2 iterations), before the long run
     run "$PYTHON" -m fast_warp.train --preset gpu --env.num_worlds 512 --max_iterations 2 --out "$RUNS/smoke" \
       --export_onnx false
-  } 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/bench.log"
+  } 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$RESULTS/bench.log"
 }
 
 train() {
   "$PYTHON" -m fast_warp.train --preset gpu --max_minutes "$TRAIN_MIN" --out "$RUNS" --name gpu_base \
-    2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/train.log"
+    2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$RESULTS/train.log"
   run=$(ls -d "$RUNS"/*_gpu_base | tail -1)
   ckpt=$(ls -t "$run"/model_*.pt | head -1)
-  "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$OUT/base_gpu.pt"
-  cp "$run"/events.out.tfevents.* "$OUT/train.tfevents"
+  "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$RESULTS/base_gpu.pt"
+  cp "$run"/events.out.tfevents.* "$RESULTS/train.tfevents"
   echo "$ckpt" > "$RUNS/base_checkpoint"
 }
 
@@ -55,32 +56,32 @@ adapt() {
   base=$(cat "$RUNS/base_checkpoint" 2>/dev/null || echo fast_warp/data/checkpoints/base.pt)
   dir="$RUNS/adapt_all"
   resume=false
-  if [ -n "${ADAPT_FROM:-}" ]; then  # an earlier call's $OUT: resume its variants (results + curves)
+  if [ -n "${ADAPT_FROM:-}" ]; then  # an earlier adapt's $RESULTS: resume its variants (results + curves)
     rm -rf "$dir"; mkdir -p "$dir"
     cp "$ADAPT_FROM/adapt.json" "$dir/results.json"
     if [ -f "$ADAPT_FROM/events.tar" ]; then tar xf "$ADAPT_FROM/events.tar" -C "$dir"; fi
     resume=true
-  elif [ -n "${ADAPT_RESUME:-}" ]; then  # this machine's earlier call (still warm): resume in place
+  elif [ -n "${ADAPT_RESUME:-}" ]; then  # an earlier adapt on this machine: resume it in place
     resume=true
   else
     rm -rf "$dir"  # a fresh comparison: no stale rows from another base or another commit
   fi
   "$PYTHON" -m fast_warp.adapt --preset gpu --base "$base" --variant "$ADAPT_VARIANTS" --budget "$ADAPT_ITERS" \
-    --resume "$resume" --out "$dir" ${ADAPT_ARGS:-} 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$OUT/adapt.log"
-  cp "$dir/comparison.md" "$OUT/adapt.md"
-  cp "$dir/results.json" "$OUT/adapt.json"
-  cp "$dir/radar.png" "$dir/curves_success.png" "$dir/pareto.png" "$OUT/" 2>/dev/null || true
+    --resume "$resume" --out "$dir" ${ADAPT_ARGS:-} 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$RESULTS/adapt.log"
+  cp "$dir/comparison.md" "$RESULTS/adapt.md"
+  cp "$dir/results.json" "$RESULTS/adapt.json"
+  cp "$dir/radar.png" "$dir/curves_success.png" "$dir/pareto.png" "$RESULTS/" 2>/dev/null || true
   # every variant's training curves (tfevents), in one file: to resume from, or to plot elsewhere
-  out_abs=$(cd "$OUT" && pwd)
+  out_abs=$(cd "$RESULTS" && pwd)
   events=$(cd "$dir" && ls -d */events.out.tfevents.* 2>/dev/null || true)
   if [ -n "$events" ]; then (cd "$dir" && tar cf "$out_abs/events.tar" $events); fi
   if [ -f "$dir/fast_s0/adapted.pt" ]; then  # the FAST policy, fp16, for evaluation/export elsewhere
-    "$PYTHON" -m fast_warp.training.checkpoint slim "$dir/fast_s0/adapted.pt" "$OUT/fast_adapted.pt"
+    "$PYTHON" -m fast_warp.training.checkpoint slim "$dir/fast_s0/adapted.pt" "$RESULTS/fast_adapted.pt"
   fi
   if [ -n "${ADAPT_VIDEO:-}" ] && [ -f "$dir/fast_s0/adapted.pt" ]; then
     "$PYTHON" -m fast_warp.eval --policy "$dir/fast_s0/adapted.pt" --name fast --motions bundled:lowq \
-      --protocol train --out "$RUNS/eval_fast" --video "$OUT/fast_lowq.gif" > "$OUT/eval.log" 2>&1 \
-      || echo "eval/video failed" >> "$OUT/eval.log"
+      --protocol train --out "$RUNS/eval_fast" --video "$RESULTS/fast_lowq.gif" > "$RESULTS/eval.log" 2>&1 \
+      || echo "eval/video failed" >> "$RESULTS/eval.log"
   fi
 }
 
@@ -96,17 +97,17 @@ pretrain() {
   elif [ -n "${PRETRAIN_FROM:-}" ]; then resume=(--resume "$PRETRAIN_FROM"); fi
   "$PYTHON" -m fast_warp.train --preset gpu --env.motions "$corpus" --env.motion_root "${MOTIONS:?set MOTIONS}" \
     --max_minutes "$TRAIN_MIN" --out "$RUNS" --name base_real "${resume[@]}" ${PRETRAIN_ARGS:-} 2>&1 \
-    | tr '\r' '\n' | grep -v "^train: " | tee -a "$OUT/pretrain.log"
+    | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/pretrain.log"
   run=$(ls -d "$RUNS"/*_base_real | tail -1)
   ckpt=$(ls -t "$run"/model_*.pt | head -1)
-  "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$OUT/base_real.pt"
-  out_abs=$(cd "$OUT" && pwd)
+  "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$RESULTS/base_real.pt"
+  out_abs=$(cd "$RESULTS" && pwd)
   (cd "$RUNS" && tar cf "$out_abs/pretrain_events.tar" */events.out.tfevents.* */train_log.txt 2>/dev/null) || true
 }
 
 evalreal() {
   # One world per clip from frame 0, whole clips (and 10-s segments for the long ones), paper protocol.
-  policy=${EVAL_POLICY:-$OUT/base_real.pt}
+  policy=${EVAL_POLICY:-$RESULTS/base_real.pt}
   for set in ${EVAL_SETS:-g1moves_bj g1moves_m asap_video twist2_walks}; do
     for seg in "" ${EVAL_SEGMENT_S-10}; do
       tag=$set${seg:+_seg$seg}
@@ -115,22 +116,22 @@ evalreal() {
         ${seg:+--segment-s $seg} > "$RUNS/eval_$tag.log" 2>&1 || echo "eval $tag failed" >> "$RUNS/eval_$tag.log"
     done
   done
-  out_abs=$(cd "$OUT" && pwd)
+  out_abs=$(cd "$RESULTS" && pwd)
   (cd "$RUNS" && tar cf "$out_abs/eval_real.tar" eval_*.log eval_*/results.json eval_*/per_motion.csv 2>/dev/null) || true
 }
 
 export_rollouts() {
-  # FAST on both sets under the paper's protocol, each rollout to USD (needs usd-core: the GPU machine has
-  # no package registry, so this stage also runs where the results came back: EXPORT_FROM=that folder)
-  from=${EXPORT_FROM:-$OUT}
+  # FAST on both sets under the paper's protocol, each rollout to USD (needs usd-core; where the GPU host
+  # has none, run this stage on any machine with the results copied there: EXPORT_FROM=that folder)
+  from=${EXPORT_FROM:-$RESULTS}
   if [ ! -f "$from/fast_adapted.pt" ]; then
     echo "export: no $from/fast_adapted.pt (run the adapt stage with fast among ADAPT_VARIANTS)" >&2; exit 2
   fi
   "$PYTHON" -c "import pxr" 2>/dev/null || { echo "export: needs usd-core (pip install usd-core)" >&2; exit 2; }
   for set in lowq stable; do
     "$PYTHON" -m fast_warp.eval --policy "$from/fast_adapted.pt" --name fast --motions "bundled:$set" \
-      --protocol train --out "$RUNS/eval_fast_$set" --export-usd "$OUT/fast_$set.usdc" 2>&1 \
-      | tee "$OUT/eval_fast_$set.log"
+      --protocol train --out "$RUNS/eval_fast_$set" --export-usd "$RESULTS/fast_$set.usdc" 2>&1 \
+      | tee "$RESULTS/eval_fast_$set.log"
   done
 }
 
@@ -143,6 +144,6 @@ case "${1:-all}" in
   evalreal) evalreal ;;
   all) bench; train; adapt
     if "$PYTHON" -c "import pxr" 2>/dev/null; then export_rollouts
-    else echo "export skipped: no usd-core here; run the export stage where it is (EXPORT_FROM=$OUT)"; fi ;;
+    else echo "export skipped: no usd-core here; run the export stage where it is (EXPORT_FROM=$RESULTS)"; fi ;;
   *) echo "usage: $0 bench|train|adapt|export|pretrain|evalreal|all" >&2; exit 2 ;;
 esac
