@@ -295,7 +295,7 @@ def build_parser(default: Any, description: str = "", prog: str | None = None) -
     parser = _Parser(
         prog=prog,
         usage="%(prog)s [-h] [--FIELD VALUE ...]  (every field is listed below)",
-        description=description,
+        description=description and description.replace("``", ""),  # RST markup reads as noise in a terminal
         allow_abbrev=False,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )

@@ -77,7 +77,7 @@ class RewardConfig:
 
     balance_margin: float = 0.12  # m, CoM–CoP distance tolerated without penalty
     balance_scale: float = 0.08  # m
-    balance_shape: str = "gaussian"  # one of BALANCE_SHAPES
+    balance_shape: str = "gaussian"  # "gaussian", "exp" or "paper" (BALANCE_SHAPES; see balance_penalty)
 
     com_aware: bool = True  # False: w_track = 1 and no balance penalty (ablation)
     # τ, κ: from the reference CoM–CoP distance d of the real training corpus (g1moves_train: median

@@ -74,3 +74,19 @@ def test_compile_notice_only_when_cold(cold, monkeypatch, capsys):
     first_run.announce_compile("cpu")
     out = capsys.readouterr().out
     assert ("compiling MuJoCo-Warp" in out and "first run only" in out) == cold
+
+
+@pytest.mark.parametrize(
+    "argv, wanted, unwanted",
+    [
+        (["fast_warp.eval"], "twist2, unitree_mimic", "('twist2'"),
+        (["fast_warp.motions", "synth"], "OVERWRITES the bundled clips", "usage: fast_warp.motions"),
+        (["fast_warp.train"], '"gaussian", "exp" or "paper"', "one of BALANCE_SHAPES"),
+        (["fast_warp.teleop", "bench"], "frames to publish", "``"),
+        (["fast_warp.training.checkpoint", "slim"], "slim checkpoint to write", "``"),
+    ],
+)
+def test_help_text(argv, wanted, unwanted):
+    out = subprocess.run([sys.executable, "-m", *argv, "--help"], capture_output=True, text=True, timeout=300)
+    text = " ".join(out.stdout.split())  # argparse wraps lines
+    assert out.returncode == 0 and wanted in text and unwanted not in text, text[:400]

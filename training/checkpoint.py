@@ -209,13 +209,15 @@ def main(argv: list[str] | None = None) -> None:
     ``split IN.pt [--part-mib 16]`` (parts IN.pt.part000... that load like the file itself)."""
     import argparse
 
-    ap = argparse.ArgumentParser(prog="python -m fast_warp.training.checkpoint", description=main.__doc__)
+    ap = argparse.ArgumentParser(
+        prog="python -m fast_warp.training.checkpoint", description=main.__doc__.replace("``", "")
+    )
     sub = ap.add_subparsers(dest="command", required=True)
     slim = sub.add_parser("slim", help="fp16 weights, no Adam moments (deployable, warm start)")
-    slim.add_argument("src")
-    slim.add_argument("dst")
+    slim.add_argument("src", help="checkpoint to read (.pt)")
+    slim.add_argument("dst", help="slim checkpoint to write (.pt)")
     split = sub.add_parser("split", help="cut a checkpoint into parts of at most --part-mib MiB")
-    split.add_argument("src")
+    split.add_argument("src", help="checkpoint to cut into parts (.pt)")
     split.add_argument("--part-mib", type=float, default=16.0)
     args = ap.parse_args(argv)
     size = lambda p: f"{Path(p).stat().st_size / 1e6:.1f} MB"  # noqa: E731

@@ -1,4 +1,4 @@
-"""Throughput benchmarks; each prints a table. Run on the GPU machine (see BENCHMARKS.md).
+"""Throughput benchmarks; each prints a table. Run on a GPU (results: BENCHMARKS.md).
 
     python -m fast_warp.bench physics [--num_worlds 1024,4096,8192] [--steps 200]
     python -m fast_warp.bench contacts [--num_worlds 1024] [--steps 500]
@@ -31,7 +31,7 @@ def world_counts(text: str) -> list[int]:
 
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(
-        prog=PROG, description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+        prog=PROG, description=__doc__.replace("``", ""), formatter_class=argparse.RawDescriptionHelpFormatter
     )
     ap.add_argument("what", choices=BENCHMARKS)
     ap.add_argument(

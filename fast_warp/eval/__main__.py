@@ -41,7 +41,9 @@ PROG = "python -m fast_warp.eval"
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     p.add_argument(
-        "--policy", required=True, help=f"checkpoint (.pt), ONNX export (.onnx) or one of {EXTERNAL_NAMES}"
+        "--policy",
+        required=True,
+        help=f"checkpoint (.pt), ONNX export (.onnx) or a released baseline: {', '.join(EXTERNAL_NAMES)}",
     )
     p.add_argument(
         "--motions",

@@ -15,7 +15,7 @@ def _worlds(text: str) -> list[int]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m fast_warp.export", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m fast_warp.export", description=__doc__.replace("``", ""))
     sub = ap.add_subparsers(dest="cmd", required=True)
     usd = sub.add_parser("usd", help="write an OpenUSD stage (.usd/.usdc binary, .usda text)")
     vid = sub.add_parser("video", help="render a .gif or .mp4")

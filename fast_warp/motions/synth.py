@@ -493,9 +493,19 @@ def generate_lowq_motion(kin: Kinematics, seed: int = DEFAULT_SEED) -> Motion:
 
 def main(argv: list[str] | None = None) -> None:
     """``python -m fast_warp.motions synth``: write <out>/stable/*.npz (and <out>/lowq/*.npz)."""
-    parser = argparse.ArgumentParser(prog="fast_warp.motions synth", description=main.__doc__)
-    parser.add_argument("--out", type=Path, default=bundled_motion_dir().parent, help="output folder")
-    parser.add_argument("--seed", type=int, default=DEFAULT_SEED)
+    bundled = bundled_motion_dir().parent
+    parser = argparse.ArgumentParser(
+        prog="python -m fast_warp.motions synth",
+        description=main.__doc__.replace("``", ""),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    parser.add_argument(
+        "--out", type=Path, default=bundled,
+        help="output folder; the default is the package's own data folder: it OVERWRITES the bundled clips",
+    )  # fmt: skip
+    parser.add_argument(
+        "--seed", type=int, default=DEFAULT_SEED, help="generator seed (the bundled clips' is the default)"
+    )
     parser.add_argument("--only", nargs="+", metavar="NAME", choices=list(CLIPS), help="clips to generate")
     parser.add_argument(
         "--lowq", action=argparse.BooleanOptionalAction, default=True, help="low-quality variants"

@@ -65,12 +65,16 @@ def _bench(a: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m fast_warp.teleop", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m fast_warp.teleop", description=__doc__.replace("``", ""))
     sub = p.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser("serve", help="publish a motion's frames over ZeroMQ (XPUB, bind)")
+    s = sub.add_parser(
+        "serve",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        help="publish a motion's frames over ZeroMQ (XPUB, bind)",
+    )
     s.add_argument("--motion", default="walk_in_place", help="motion .npz or bundled stable clip name")
-    s.add_argument("--endpoint", default=DEFAULT_ENDPOINT)
+    s.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="ZeroMQ address to bind")
     s.add_argument("--rate", type=float, default=50.0, help="Hz")
     s.add_argument("--loop", action="store_true", help="restart the clip at its end")
     s.add_argument("--frames", type=int, default=None, help="stop after N frames")
@@ -82,31 +86,42 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--reorder", type=float, default=0.0, help="fault: probability a frame is sent late")
     s.add_argument("--garbage", type=float, default=0.0, help="fault: probability of a malformed message")
     s.add_argument("--jitter-ms", type=float, default=0.0, help="fault: send delay U[0, J] ms")
-    s.add_argument("--seed", type=int, default=0)
-    s.add_argument("--quiet", action="store_true")
+    s.add_argument("--seed", type=int, default=0, help="seed of the fault injection")
+    s.add_argument("--quiet", action="store_true", help="no per-second status lines")
     s.set_defaults(fn=_serve)
 
-    t = sub.add_parser("track", help="track the stream with an ONNX policy on the simulated G1")
+    t = sub.add_parser(
+        "track",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        help="track the stream with an ONNX policy on the simulated G1",
+    )
     t.add_argument("--policy", default=None, help="exported actor .onnx (default: untrained, plumbing only)")
-    t.add_argument("--endpoint", default=DEFAULT_ENDPOINT)
-    t.add_argument("--rate", type=float, default=50.0)
+    t.add_argument("--endpoint", default=DEFAULT_ENDPOINT, help="ZeroMQ address to connect to")
+    t.add_argument("--rate", type=float, default=50.0, help="control loop Hz (one policy step per tick)")
     t.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     t.add_argument("--queue", type=int, default=64, help="SUB receive queue (messages)")
-    t.add_argument("--stale-timeout", type=float, default=StateConfig.stale_timeout_s)
-    t.add_argument("--safe-blend", type=float, default=StateConfig.safe_blend_s)
-    t.add_argument("--recover-blend", type=float, default=StateConfig.recover_blend_s)
+    t.add_argument("--stale-timeout", type=float, default=StateConfig.stale_timeout_s,
+                   help="s of publisher silence before STALE (blend to the safe stand)")  # fmt: skip
+    t.add_argument("--safe-blend", type=float, default=StateConfig.safe_blend_s,
+                   help="s to blend into the safe standing pose")  # fmt: skip
+    t.add_argument("--recover-blend", type=float, default=StateConfig.recover_blend_s,
+                   help="s to blend back to tracking when frames return")  # fmt: skip
     t.add_argument("--status-interval", type=float, default=1.0, help="s between status lines")
     t.add_argument("--json", default=None, help="write the final stats here")
-    t.add_argument("--quiet", action="store_true")
+    t.add_argument("--quiet", action="store_true", help="no status lines")
     t.set_defaults(fn=_track)
 
-    b = sub.add_parser("bench", help="publish → action latency and ONNX inference time (Markdown)")
-    b.add_argument("--frames", type=int, default=3000)
-    b.add_argument("--rate", type=float, default=50.0)
-    b.add_argument("--endpoint", default="tcp://127.0.0.1:5557")
+    b = sub.add_parser(
+        "bench",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        help="publish → action latency and ONNX inference time (Markdown)",
+    )
+    b.add_argument("--frames", type=int, default=3000, help="frames to publish")
+    b.add_argument("--rate", type=float, default=50.0, help="publish Hz")
+    b.add_argument("--endpoint", default="tcp://127.0.0.1:5557", help="ZeroMQ address (local loop)")
     b.add_argument("--policy", default=None, help="exported actor .onnx (default: fresh, paper-sized)")
-    b.add_argument("--motion", default="walk_in_place")
-    b.add_argument("--json", default=None)
+    b.add_argument("--motion", default="walk_in_place", help="motion .npz or bundled stable clip name")
+    b.add_argument("--json", default=None, help="also write the results here as JSON")
     b.set_defaults(fn=_bench)
     return p
 
