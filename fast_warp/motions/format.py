@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -162,10 +163,45 @@ def _read_meta(data, where: str) -> dict:
     return meta
 
 
+MAX_FRAMES = 360_000  # frames per motion file (2 h at 50 fps); checked before any array is decompressed
+
+
+def check_npz_headers(path: Path, max_frames: int = MAX_FRAMES) -> None:
+    """Read only the npy headers inside the npz and refuse a field larger than ``max_frames`` frames of
+    its schema shape, so a small hostile file cannot expand to gigabytes (the schema itself is checked
+    after loading, with the field and frame named)."""
+    where = str(path)
+    try:
+        with zipfile.ZipFile(path) as z:
+            names = set(z.namelist())
+            for name, frame_shape in ARRAY_FIELDS.items():
+                if f"{name}.npy" not in names:
+                    continue  # reported as a missing field later
+                with z.open(f"{name}.npy") as f:
+                    major, _ = np.lib.format.read_magic(f)
+                    read = (
+                        np.lib.format.read_array_header_1_0
+                        if major == 1
+                        else np.lib.format.read_array_header_2_0
+                    )
+                    shape, _, dtype = read(f)
+                elements = int(np.prod(shape, dtype=np.int64))
+                if elements * dtype.itemsize > max_frames * int(np.prod(frame_shape)) * 4:  # float32 schema
+                    raise MotionFormatError(
+                        f"{where}: field {name!r} of shape {shape} exceeds the cap of {max_frames} frames "
+                        "(format.MAX_FRAMES)"
+                    )
+    except MotionFormatError:
+        raise
+    except (zipfile.BadZipFile, OSError, ValueError) as e:
+        raise MotionFormatError(f"{where}: not a readable npz file: {e}") from None
+
+
 def load_motion(path: str | os.PathLike) -> Motion:
     """Read and validate a motion npz; raise MotionFormatError naming file, field and frame."""
     path = Path(path)
     where = str(path)
+    check_npz_headers(path)
     try:
         data = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as e:

@@ -247,3 +247,25 @@ def test_gmt_clips_are_not_trimmed():
     clips = sorted(gmt.glob("**/gmt*/**/*.pkl")) or pytest.skip("no GMT clips in ../shared/external")
     for path in clips:
         assert not any("trimmed" in s for s in convert_file(path).preprocessing), path
+
+
+def test_npz_bombs_are_refused_before_decompressing(tmp_path, walk_motion):
+    """A few-kB npz of zeros that would expand to gigabytes: refused from its headers alone."""
+    import zipfile
+
+    from fast_warp.motions.format import MAX_FRAMES, load_motion
+
+    walk_motion.save(tmp_path / "ok.npz")
+    src = zipfile.ZipFile(tmp_path / "ok.npz")
+    with zipfile.ZipFile(tmp_path / "bomb.npz", "w", zipfile.ZIP_DEFLATED) as z:
+        for info in src.infolist():
+            if info.filename == "joint_pos.npy":
+                big = np.lib.format.open_memmap(tmp_path / "big.npy", mode="w+", dtype=np.float32,
+                                                shape=(MAX_FRAMES + 1, 29))  # fmt: skip
+                del big
+                z.write(tmp_path / "big.npy", "joint_pos.npy")
+            else:
+                z.writestr(info, src.read(info.filename))
+    assert (tmp_path / "bomb.npz").stat().st_size < 2_000_000
+    with pytest.raises(MotionFormatError, match="exceed the cap"):
+        load_motion(tmp_path / "bomb.npz")
