@@ -267,5 +267,5 @@ def test_npz_bombs_are_refused_before_decompressing(tmp_path, walk_motion):
             else:
                 z.writestr(info, src.read(info.filename))
     assert (tmp_path / "bomb.npz").stat().st_size < 2_000_000
-    with pytest.raises(MotionFormatError, match="exceed the cap"):
+    with pytest.raises(MotionFormatError, match="exceeds the cap"):
         load_motion(tmp_path / "bomb.npz")
