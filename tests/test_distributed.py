@@ -102,10 +102,13 @@ def _worker(out: Path, rank: int, args: list[str]) -> None:
         return onnx(*a, **k)
 
     make_env, reduce, update = train.make_env, ppo.PPO.reduce_parameters, ppo.FastPPO.update
-    sync, save, onnx = distributed.SamplerSync.__call__, checkpoint.save_checkpoint, train.export_policy_onnx
+    from fast_warp.training import onnx_export  # train() imports the exporter when it needs it
+
+    sync, save = distributed.SamplerSync.__call__, checkpoint.save_checkpoint
+    onnx = onnx_export.export_policy_onnx
     train.make_env, ppo.PPO.reduce_parameters, ppo.FastPPO.update = spy_make_env, spy_reduce, spy_update
     distributed.SamplerSync.__call__, checkpoint.save_checkpoint = spy_sync, spy_save
-    train.export_policy_onnx = spy_onnx
+    onnx_export.export_policy_onnx = spy_onnx
 
     rec["run_dir"] = str(train.train(train.parse([*args, "--out", str(out / f"out{rank}")])))
     torch.save(rec, out / f"rank{rank}.pt")
