@@ -10,6 +10,7 @@ torchrun --standalone --nproc-per-node 2 -m fast_warp.train --preset gpu --env.n
 from __future__ import annotations
 
 import argparse
+import shutil
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -120,6 +121,7 @@ def train(cfg: RunConfig) -> Path:
     import torch
 
     from fast_warp import distributed
+    from fast_warp.training.checkpoint import CheckpointError
     from fast_warp.training.onnx_export import export_policy_onnx
     from fast_warp.training.ppo import FastRunner, build_train_cfg
 
@@ -151,7 +153,14 @@ def train(cfg: RunConfig) -> Path:
     if main_rank:
         print(f"run {run_dir}\nenv {env}\npreset {cfg.preset}, device {device}, actor params {n_params:,}")
     if cfg.resume:
-        runner.load(cfg.resume)
+        try:
+            runner.load(cfg.resume)
+        except (CheckpointError, RuntimeError, ValueError) as e:  # another architecture, preset or motion set
+            if main_rank:
+                shutil.rmtree(run_dir, ignore_errors=True)  # the run never started: leave no folder behind
+            detail = str(e).split("\n\t")[0] if "state_dict" in str(e) else str(e)
+            fail(PROG, f"--resume {cfg.resume} does not fit this run ({detail}); resume with the same "
+                       "--preset and model sizes")  # fmt: skip
         print(f"resumed from {cfg.resume} at iteration {runner.current_learning_iteration}")
     max_s = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
     runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len, max_seconds=max_s)

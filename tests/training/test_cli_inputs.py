@@ -57,3 +57,15 @@ def test_atomic_write_replaces_whole_file_and_leaves_no_temp(tmp_path, monkeypat
     with pytest.raises(OSError):
         atomic_write_text(path, json.dumps({"a": 2}))
     assert json.loads(path.read_text()) == {"a": 1} and os.listdir(tmp_path) == ["config.json"]
+
+
+@pytest.mark.slow
+def test_resume_under_another_preset_is_one_line_and_leaves_no_run(tmp_path, capsys):
+    """The shipped base.pt is the paper-size MoE; resuming it under the CPU preset's small MoE fails."""
+    from pathlib import Path
+
+    base = Path(train_cli.__file__).parent / "data" / "checkpoints" / "base.pt"
+    runs = tmp_path / "runs"
+    argv = ["--out", str(runs), "--resume", str(base), "--env.num_worlds", "2", "--max_iterations", "1"]
+    _fails(capsys, train_cli.main, argv, "does not fit this run")
+    assert not runs.exists() or not any(runs.iterdir())
