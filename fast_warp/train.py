@@ -142,7 +142,8 @@ def train(cfg: RunConfig) -> Path:
     max_s = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
     runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len, max_seconds=max_s)
     if cfg.export_onnx and main_rank:
-        meta = {"run": run_dir.name, "checkpoint": Path(runner.last_checkpoint or "").name}
+        meta = {"run": run_dir.name, "checkpoint": Path(runner.last_checkpoint or "").name,
+                "actor_obs": cfg.env.actor_obs}  # fmt: skip
         path = export_policy_onnx(
             runner.alg.get_policy(),
             run_dir / "policy.onnx",

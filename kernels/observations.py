@@ -63,6 +63,24 @@ ACTOR_LAYOUT: tuple[ObsTerm, ...] = (
     ObsTerm("ref_cop", 3, "heading(ref root)", "reference CoP minus reference root position, m"),
 )
 
+# Terms a robot without a state estimator cannot observe: the base linear velocity and the global
+# base position (anchor_pos compares the reference anchor with the robot's world position). The
+# "robot" layout drops them, as BeyondMimic's variant without state estimation; every other term is
+# the IMU (orientation, gyro), joint encoders, the previous action, forward kinematics or the reference.
+ESTIMATED_TERMS: tuple[str, ...] = ("base_lin_vel", "anchor_pos")
+ROBOT_ACTOR_LAYOUT: tuple[ObsTerm, ...] = tuple(t for t in ACTOR_LAYOUT if t.name not in ESTIMATED_TERMS)
+ACTOR_LAYOUTS: dict[str, tuple[ObsTerm, ...]] = {"full": ACTOR_LAYOUT, "robot": ROBOT_ACTOR_LAYOUT}
+
+
+def actor_layout(name: str) -> tuple[ObsTerm, ...]:
+    """The actor layout named by ``EnvConfig.actor_obs`` ("full" | "robot")."""
+    if name not in ACTOR_LAYOUTS:
+        raise ValueError(
+            f"actor_obs {name!r}: unknown actor observation layout, expected one of {list(ACTOR_LAYOUTS)}"
+        )
+    return ACTOR_LAYOUTS[name]
+
+
 CRITIC_LAYOUT: tuple[ObsTerm, ...] = ACTOR_LAYOUT + (
     ObsTerm("contact", 2, "-", "robot foot contact mask (left, right), 0/1"),
     ObsTerm("com", 3, "heading(root)", "robot CoM minus robot root position, m"),
@@ -123,9 +141,9 @@ class ObsNoiseConfig:
     keypoint_diff: float = 0.0
 
     def scale_vector(self, layout: tuple[ObsTerm, ...] = ACTOR_LAYOUT) -> np.ndarray:
-        """(D,) float32 per-column noise half-width for ``layout``."""
+        """(D,) float32 per-column noise half-width for ``layout`` (noise of terms it drops is unused)."""
         known = {f.name for f in fields(self)}
-        unknown = known - {t.name for t in layout}
+        unknown = known - {t.name for t in ACTOR_LAYOUT}
         if unknown:
             raise ValueError(f"noise for terms not in the layout: {sorted(unknown)}")
         return np.concatenate([np.full(t.size, getattr(self, t.name, 0.0), np.float32) for t in layout])
@@ -226,14 +244,18 @@ def _write_actor_terms(
     ref_cop: wp.array(dtype=wp.vec3),
     keypoints: wp.array(dtype=int),
     anchor: int,
+    robot_side: int,
     out: wp.array2d(dtype=float),
 ) -> int:
-    """Noise-free ACTOR_LAYOUT terms of world i into out[i, 0:D]; returns D."""
+    """Noise-free ACTOR_LAYOUT (robot_side: ROBOT_ACTOR_LAYOUT) terms of world i into out[i]; returns D."""
     q_root = xquat[i, 1]
-    c = _put3(out, i, 0, quat_rotate_inv(q_root, body_lin_vel[i, 1]))
+    c = int(0)  # noqa: UP018  (a Warp dynamic variable: reassigned in branches)
+    if robot_side == 0:
+        c = _put3(out, i, c, quat_rotate_inv(q_root, body_lin_vel[i, 1]))
     c = _put3(out, i, c, quat_rotate_inv(q_root, body_ang_vel[i, 1]))
     q_anchor = xquat[i, anchor + 1]
-    c = _put3(out, i, c, quat_rotate_inv(q_anchor, ref_body_pos[i, anchor] - xpos[i, anchor + 1]))
+    if robot_side == 0:
+        c = _put3(out, i, c, quat_rotate_inv(q_anchor, ref_body_pos[i, anchor] - xpos[i, anchor + 1]))
     c = _put6d(out, i, c, quat_mul(quat_conj(q_anchor), ref_body_quat[i, anchor]))
     c = _put3(out, i, c, quat_rotate_inv(q_root, wp.vec3(0.0, 0.0, -1.0)))
     nj = ref_joint_pos.shape[1]
@@ -274,18 +296,19 @@ def actor_obs_kernel(
     ref_cop: wp.array(dtype=wp.vec3),
     keypoints: wp.array(dtype=int),
     anchor: int,
+    robot_side: int,
     noise_scale: wp.array(dtype=float),
     noise_on: int,
     seed: int,
     step: wp.array(dtype=wp.int32),
     out: wp.array2d(dtype=float),
 ):
-    """One world per thread: ACTOR_LAYOUT row, plus U[−a, a] noise per column when noise_on."""
+    """One world per thread: actor row (robot_side: ROBOT_ACTOR_LAYOUT), plus U[−a, a] noise per column."""
     i = wp.tid()
     d = _write_actor_terms(
         i, qpos, qvel, xpos, xquat, body_lin_vel, body_ang_vel, last_action, default_joint_pos,
         ref_joint_pos, ref_joint_vel, ref_body_pos, ref_body_quat, ref_body_lin_vel, ref_body_ang_vel,
-        ref_com, ref_cop, keypoints, anchor, out,
+        ref_com, ref_cop, keypoints, anchor, robot_side, out,
     )  # fmt: skip
     if noise_on != 0:
         state = wp.rand_init(wp.randi(wp.rand_init(seed, step[0])), i)  # a stream per (step, world)
@@ -322,12 +345,12 @@ def critic_obs_kernel(
     tracked: wp.array(dtype=int),
     out: wp.array2d(dtype=float),
 ):
-    """One world per thread: CRITIC_LAYOUT row (noise-free)."""
+    """One world per thread: CRITIC_LAYOUT row (noise-free; always the full actor terms: privileged)."""
     i = wp.tid()
     c = _write_actor_terms(
         i, qpos, qvel, xpos, xquat, body_lin_vel, body_ang_vel, last_action, default_joint_pos,
         ref_joint_pos, ref_joint_vel, ref_body_pos, ref_body_quat, ref_body_lin_vel, ref_body_ang_vel,
-        ref_com, ref_cop, keypoints, anchor, out,
+        ref_com, ref_cop, keypoints, anchor, 0, out,
     )  # fmt: skip
     out[i, c] = contact[i, 0]
     out[i, c + 1] = contact[i, 1]
@@ -360,8 +383,12 @@ class ObservationWriter:
     ``out`` arrays alias the policy's torch buffers (``wp.from_torch(t)`` once at setup).
     """
 
-    def __init__(self, inputs: ObsInputs, noise: ObsNoiseConfig | None = None, seed: int = 0):
+    def __init__(
+        self, inputs: ObsInputs, noise: ObsNoiseConfig | None = None, seed: int = 0, actor_obs: str = "full"
+    ):
         self.inputs = inputs
+        self.actor_layout = actor_layout(actor_obs)
+        self.robot_side = int(actor_obs == "robot")
         self.noise_cfg = noise or ObsNoiseConfig()
         self.seed = int(seed)
         self.num_worlds = inputs.qpos.shape[0]
@@ -369,8 +396,8 @@ class ObservationWriter:
         self.keypoints = wp.array(robot.body_indices(robot.ACTOR_KEYPOINT_BODIES), dtype=int, device=dev)
         self.tracked = wp.array(robot.body_indices(robot.TRACKED_BODIES), dtype=int, device=dev)
         self.anchor = robot.body_index(robot.ANCHOR_BODY)
-        self.noise_scale = wp.array(self.noise_cfg.scale_vector(ACTOR_LAYOUT), dtype=float, device=dev)
-        self.actor_dim = layout_dim(ACTOR_LAYOUT)
+        self.noise_scale = wp.array(self.noise_cfg.scale_vector(self.actor_layout), dtype=float, device=dev)
+        self.actor_dim = layout_dim(self.actor_layout)
         self.critic_dim = layout_dim(CRITIC_LAYOUT)
 
     def _common(self) -> list:
@@ -398,7 +425,7 @@ class ObservationWriter:
         wp.launch(
             actor_obs_kernel,
             dim=self.num_worlds,
-            inputs=[*self._common(), self.noise_scale, int(noise), self.seed, step],
+            inputs=[*self._common(), self.robot_side, self.noise_scale, int(noise), self.seed, step],
             outputs=[out],
             device=out.device,
         )

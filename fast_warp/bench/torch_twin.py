@@ -164,6 +164,8 @@ class TorchTwin:
     """
 
     def __init__(self, env):
+        if env.cfg.actor_obs != "full":  # the twin ports ACTOR_LAYOUT only
+            raise ValueError(f"TorchTwin: actor_obs {env.cfg.actor_obs!r} is not supported (only 'full')")
         self.env, sim = env, env.sim
         self.device = dev = env.device
         self.dt = float(env.dt)

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
-from fast_warp.kernels.observations import ObsNoiseConfig
+from fast_warp.kernels.observations import ObsNoiseConfig, actor_layout
 from fast_warp.kernels.randomization import RandomizationConfig
 from fast_warp.kernels.rewards import RewardConfig
 from fast_warp.kernels.sampler import SamplerConfig
@@ -33,6 +33,10 @@ class EnvConfig:
     com_aware: bool = True  # CoM-aware tracking weight + balance reward (False: the ablation)
     randomize: bool = True  # domain randomisation and pushes (False: evaluation physics)
     obs_noise: bool = True  # actor observation noise (False: evaluation)
+    # Actor observation layout (kernels.observations.ACTOR_LAYOUTS): "full" (ACTOR_LAYOUT) or "robot"
+    # (no base linear velocity or global position: deployable without a state estimator). The
+    # critic stays privileged either way.
+    actor_obs: str = "full"
     termination_protocol: str = "train"  # "train" | "base_comparison" | "com_ablation" (kernels.terminations)
     # CUDA: capture the whole env step (physics, task kernels, resets, observations) as one CUDA graph
     # after a warm-up step (TrackingEnv._step_device). Ignored on the CPU, which always runs eagerly.
@@ -55,6 +59,7 @@ class EnvConfig:
     }
 
     def __post_init__(self) -> None:
+        actor_layout(self.actor_obs)  # refuses an unknown layout name
         # New nested objects (replace), never edits: dataclasses.replace shares them with the source config.
         self.sim = replace(self.sim, num_worlds=self.num_worlds, device=self.device)
         dt = self.sim.scene.timestep * self.sim.substeps

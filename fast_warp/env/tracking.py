@@ -38,10 +38,10 @@ from fast_warp.kernels.body_state import compute_body_velocities
 from fast_warp.kernels.com import compute_com
 from fast_warp.kernels.contacts import ContactSensor
 from fast_warp.kernels.observations import (
-    ACTOR_LAYOUT,
     CRITIC_LAYOUT,
     ObservationWriter,
     ObsInputs,
+    actor_layout,
     layout_dim,
     layout_to_json,
 )
@@ -105,7 +105,7 @@ class TrackingEnv(VecEnv):
         self.reset_mask, self.failed = zeros(n, dtype=torch.bool), zeros(n, dtype=torch.bool)
         self.dones = zeros(n, dtype=torch.bool)
         self.obs_actor, self.obs_critic = (
-            zeros(n, layout_dim(ACTOR_LAYOUT)),
+            zeros(n, layout_dim(actor_layout(cfg.actor_obs))),
             zeros(n, layout_dim(CRITIC_LAYOUT)),
         )
         self.term_sums = zeros(n, len(REWARD_TERMS))  # per-episode sums for Episode_Reward/*
@@ -195,7 +195,7 @@ class TrackingEnv(VecEnv):
             ref_body_quat=r.body_quat_w, ref_body_lin_vel=r.body_lin_vel_w, ref_body_ang_vel=r.body_ang_vel_w,
             ref_com=r.com_w, ref_cop=r.cop_w, ref_contact=r.contact,
         )  # fmt: skip
-        self.observer = ObservationWriter(inputs, cfg.noise, seed=cfg.seed)
+        self.observer = ObservationWriter(inputs, cfg.noise, seed=cfg.seed, actor_obs=cfg.actor_obs)
 
     @property
     def episode_length_buf(self) -> torch.Tensor:
@@ -210,7 +210,10 @@ class TrackingEnv(VecEnv):
     @property
     def obs_layouts(self) -> dict[str, str]:
         """Observation layouts (JSON) of the policy and critic groups, stored with every policy."""
-        return {"policy": layout_to_json(ACTOR_LAYOUT), "critic": layout_to_json(CRITIC_LAYOUT)}
+        return {
+            "policy": layout_to_json(actor_layout(self.cfg.actor_obs)),
+            "critic": layout_to_json(CRITIC_LAYOUT),
+        }
 
     # ---------------------------------------------------------------------------- VecEnv
     def get_observations(self) -> TensorDict:

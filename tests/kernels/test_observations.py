@@ -12,9 +12,11 @@ from fast_warp import robot
 from fast_warp.kernels.observations import (
     ACTOR_LAYOUT,
     CRITIC_LAYOUT,
+    ROBOT_ACTOR_LAYOUT,
     ObservationWriter,
     ObsInputs,
     ObsNoiseConfig,
+    actor_layout,
     layout_dim,
     layout_slices,
     layout_to_json,
@@ -147,12 +149,22 @@ def test_layouts_are_consistent():
     assert d["terms"][5]["start"] == 18 and d["terms"][5]["size"] == 29
 
 
-@pytest.mark.parametrize("critic", [False, True])
-def test_terms_match_numpy(critic):
+def test_robot_layout_drops_the_estimated_terms():
+    names = [t.name for t in ROBOT_ACTOR_LAYOUT]
+    assert layout_dim(ROBOT_ACTOR_LAYOUT) == 181 and "base_lin_vel" not in names and "anchor_pos" not in names
+    assert names == [t.name for t in ACTOR_LAYOUT if t.name not in ("base_lin_vel", "anchor_pos")]
+    with pytest.raises(ValueError, match="unknown actor observation layout"):
+        actor_layout("sim")
+
+
+@pytest.mark.parametrize(
+    "critic,actor_obs", [(False, "full"), (True, "full"), (False, "robot"), (True, "robot")]
+)
+def test_terms_match_numpy(critic, actor_obs):
     rng = np.random.default_rng()
     s = _random_state(rng)
-    writer = ObservationWriter(_to_warp(s), seed=3)
-    layout = CRITIC_LAYOUT if critic else ACTOR_LAYOUT
+    writer = ObservationWriter(_to_warp(s), seed=3, actor_obs=actor_obs)
+    layout = CRITIC_LAYOUT if critic else actor_layout(actor_obs)  # the critic stays privileged
     out = wp.full((N, layout_dim(layout)), np.nan, dtype=float, device=DEV)
     if critic:
         writer.write_critic(out)
@@ -165,12 +177,14 @@ def test_terms_match_numpy(critic):
         np.testing.assert_allclose(got[:, sl], exp[name].reshape(N, -1), rtol=1e-5, atol=2e-5, err_msg=name)
 
 
-def test_actor_noise_uniform_reproducible_and_per_step():
+@pytest.mark.parametrize("actor_obs", ["full", "robot"])
+def test_actor_noise_uniform_reproducible_and_per_step(actor_obs):
     rng = np.random.default_rng()
     s = _random_state(rng)
     cfg = ObsNoiseConfig()
-    writer = ObservationWriter(_to_warp(s), cfg, seed=11)
-    d = layout_dim(ACTOR_LAYOUT)
+    writer = ObservationWriter(_to_warp(s), cfg, seed=11, actor_obs=actor_obs)
+    layout = actor_layout(actor_obs)
+    d = layout_dim(layout)
     bufs = [wp.zeros((N, d), dtype=float, device=DEV) for _ in range(4)]
     step = make_counter(DEV, 5)  # the env's device step counter (graph-capturable launch)
     writer.write_actor(bufs[0], step, noise=False)
@@ -185,9 +199,9 @@ def test_actor_noise_uniform_reproducible_and_per_step():
     assert not np.allclose(a, c)  # next step (counter advanced on the device), new draw
     np.testing.assert_array_equal(c, extra.numpy())
     assert int(step.numpy()[0]) == 6
-    scale = cfg.scale_vector()
+    scale = cfg.scale_vector(layout)
     noise = a - clean
-    for t, sl in layout_slices(ACTOR_LAYOUT).items():
+    for t, sl in layout_slices(layout).items():
         amp = float(scale[sl][0])
         n = noise[:, sl]
         if amp == 0.0:
@@ -195,7 +209,7 @@ def test_actor_noise_uniform_reproducible_and_per_step():
         else:
             assert np.all(np.abs(n) <= amp * 1.0001 + 1e-5), t
     # Statistics of the joint-velocity noise (U[-0.5, 0.5]) over many worlds/columns and steps.
-    sl = layout_slices(ACTOR_LAYOUT)["joint_vel"]
+    sl = layout_slices(layout)["joint_vel"]
     draws = [noise[:, sl]]
     for k in range(20):
         writer.write_actor(bufs[3], step=100 + k)
