@@ -3,11 +3,15 @@
     python -m fast_warp.eval --policy CKPT_OR_ONNX|twist2|unitree_mimic --motions bundled:stable|DIR|FILE
         --protocol base_comparison [--num_worlds N] [--segment-s S] [--out DIR] [--export-usd PATH]
         [--device cpu|cuda:0] [--name LABEL]
+    python -m fast_warp.eval --policy POLICY.onnx --backend mujoco [--physics-hz 200|1000] [--privileged]
+        [--obs-noise X] [--action-delay-ms MS] [--gain-scale S] [--friction MU] [--seed N]
 
 Our policies (rsl-rl checkpoint or ONNX export) run batched in TrackingEnv (randomisation and
 observation noise off) built from the env config stored in the checkpoint (physics, CoM-aware
 setting, backend; defaults for an ONNX export); ``twist2`` and ``unitree_mimic`` run the released
-controllers on CPU MuJoCo with their own gains and observations. Writes results.md/json,
+controllers on CPU MuJoCo with their own gains and observations, and ``--backend mujoco`` runs an ONNX
+export of ours there from what the robot senses (sim2sim: fast_warp.eval.sim2sim, conditions in
+fast_warp.eval.conditions, docs/deploy.md). Writes results.md/json,
 per_motion.csv (and the rollout npz and USD/video with --export-usd/--video) under --out.
 """
 
@@ -35,6 +39,8 @@ if TYPE_CHECKING:
 
 
 PROG = "python -m fast_warp.eval"
+CPU_BACKEND = "mujoco"  # plain CPU MuJoCo (cpu_rollout), not a batched fast_warp.sim backend
+PHYSICS_HZ = (200, 1000)  # = fast_warp.eval.conditions.PHYSICS_HZ (not imported: it loads mujoco)
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
@@ -66,9 +72,25 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--video", default=None, help="render world 0 of the rollout to this .gif/.mp4")
     p.add_argument("--device", default=None)
     p.add_argument(
-        "--backend", default=None, choices=BACKENDS, help="physics backend (default: the checkpoint's)"
+        "--backend",
+        default=None,
+        choices=(*BACKENDS, CPU_BACKEND),
+        help="physics backend (default: the checkpoint's); mujoco: plain CPU MuJoCo sim2sim (ONNX export)",
+    )
+    g = p.add_argument_group("sim2sim conditions (CPU MuJoCo: --backend mujoco, twist2, unitree_mimic)")
+    g.add_argument("--physics-hz", type=int, default=None, help=f"one of {PHYSICS_HZ} (default 200)")
+    g.add_argument("--action-delay-ms", type=float, default=None, help="0-20, a multiple of the physics step")
+    g.add_argument("--gain-scale", type=float, default=None, help="kp and kd x S, S in 0.9-1.1")
+    g.add_argument("--friction", type=float, default=None, help="foot-floor friction, 0.4-1.2")
+    g.add_argument("--obs-noise", type=float, default=None, help="x the training observation noise (ours)")
+    g.add_argument("--seed", type=int, default=None, help="observation-noise seed (with --obs-noise)")
+    g.add_argument(
+        "--privileged",
+        action="store_true",
+        help="gap table only: read base_lin_vel/anchor_pos of a full-layout policy from the simulator",
     )
     args = p.parse_args(argv)
+    _check_cpu_args(p, args)
     if args.num_worlds < 1:
         p.error(f"--num_worlds {args.num_worlds}: must be >= 1")
     if args.motion_root is not None and not is_corpus_spec(args.motions):
@@ -92,6 +114,42 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         if suffix == ".mp4" and ffmpeg_executable() is None:
             p.error("--video *.mp4 needs ffmpeg (pip install imageio-ffmpeg), or write a .gif")
     return args
+
+
+CONDITION_FLAGS = {"physics_hz": "--physics-hz", "action_delay_ms": "--action-delay-ms",
+                   "gain_scale": "--gain-scale", "friction": "--friction", "obs_noise": "--obs-noise",
+                   "seed": "--seed"}  # fmt: skip
+
+
+def _check_cpu_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Sim2sim flags only where they act: CPU MuJoCo runs; ours there only as an ONNX export."""
+    external = args.policy in EXTERNAL_NAMES
+    cpu = external or args.backend == CPU_BACKEND
+    given = [flag for k, flag in CONDITION_FLAGS.items() if getattr(args, k) is not None]
+    given += ["--privileged"] if args.privileged else []
+    if external and args.backend not in (None, CPU_BACKEND):
+        p.error(f"--backend {args.backend}: {args.policy} runs on plain CPU MuJoCo only (--backend mujoco)")
+    if given and not cpu:
+        p.error(f"{', '.join(given)}: sim2sim conditions need --backend mujoco (plain CPU MuJoCo)")
+    if external and (args.obs_noise is not None or args.seed is not None or args.privileged):
+        p.error(f"--obs-noise/--seed/--privileged: only for our ONNX exports, not {args.policy}")
+    if args.seed is not None and args.obs_noise is None:
+        p.error("--seed: only read with --obs-noise")
+    if cpu and not external and Path(args.policy).suffix != ".onnx":
+        p.error(
+            f"--backend mujoco runs an ONNX export with its metadata: export {args.policy} first "
+            f"(python -m fast_warp.export onnx {args.policy} --out policy.onnx)"
+        )
+    if cpu and args.segment_s is not None:
+        p.error("--segment-s: CPU MuJoCo runs play whole clips")
+    if cpu:
+        from fast_warp.eval.conditions import Conditions
+
+        kw = {k: getattr(args, k) for k in CONDITION_FLAGS if getattr(args, k) is not None}
+        try:
+            args.conditions = Conditions(**kw)
+        except ValueError as e:
+            p.error(str(e))
 
 
 def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
@@ -153,22 +211,36 @@ def _job_clips(env, segment_s):
     return make_plan(env.motions.host["clip_length"], env.motions.fps, segment_s).clip
 
 
-def run_external_policy(args) -> tuple[MotionSetResult, object]:
-    from fast_warp.eval.cpu_rollout import evaluate_external
+def cpu_policy(args):
+    """The CPU-MuJoCo controller: a released one or our ONNX export (``DeployPolicy``)."""
     from fast_warp.eval.external import external_available, make_external
 
-    reason = external_available(args.policy)
-    if reason:
-        raise SystemExit(reason)
+    if args.policy in EXTERNAL_NAMES:
+        reason = external_available(args.policy)
+        if reason:
+            raise SystemExit(reason)
+        return make_external(args.policy)
+    from fast_warp.eval.sim2sim import DeployPolicy
+
+    c = args.conditions
+    with user_errors(PROG):
+        return DeployPolicy(args.policy, privileged=args.privileged, obs_noise=c.obs_noise, seed=c.seed)
+
+
+def run_external_policy(args) -> tuple[MotionSetResult, object]:
+    from fast_warp.eval.cpu_rollout import evaluate_external
+
+    policy = cpu_policy(args)
     motions = load_motions(args.motions, args.motion_root)
-    per_motion, episodes = evaluate_external(make_external(args.policy), motions, args.protocol)
+    print(f"plain CPU MuJoCo: {args.conditions.label()}")
+    per_motion, episodes = evaluate_external(policy, motions, args.protocol, args.conditions)
     frames_total = np.array([m.num_frames - 2 for m in motions])
     names = [m.name for m in motions]
     summary = summarize(
         per_motion,
         names,
         frames_total,
-        args.name or args.policy,
+        args.name or f"{policy.name} · MuJoCo {args.conditions.label()}",
         motion_set_label(args.motions),
         args.protocol,
     )
@@ -199,7 +271,8 @@ def main(argv: list[str] | None = None) -> MotionSetResult:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(describe(args.protocol))
-    summary, rollout = run_external_policy(args) if args.policy in EXTERNAL_NAMES else run_ours(args, out)
+    cpu = args.policy in EXTERNAL_NAMES or args.backend == CPU_BACKEND
+    summary, rollout = run_external_policy(args) if cpu else run_ours(args, out)
     print(write_report([summary], out, metrics=("mpjpe", "mpkpe", "vel", "slip", "mpd")))
     if rollout is not None:
         rollout.save(out / "rollout.npz")

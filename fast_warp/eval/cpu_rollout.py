@@ -29,6 +29,7 @@ import numpy as np
 import torch
 
 from fast_warp import robot
+from fast_warp.eval.conditions import Conditions
 from fast_warp.eval.external import PDGains, RefFrames, WorldState, apply_gains
 from fast_warp.eval.metrics import FrameSample, MetricAccumulator
 from fast_warp.eval.protocols import failure_bits, protocol_config
@@ -60,12 +61,23 @@ class CpuEpisode:
 class CpuWorld:
     """A CPU MuJoCo G1 with a policy's PD gains."""
 
-    def __init__(self, gains: PDGains | None = None, model: mujoco.MjModel | None = None, substeps: int = 4):
+    def __init__(
+        self,
+        gains: PDGains | None = None,
+        model: mujoco.MjModel | None = None,
+        substeps: int = 4,
+        delay_substeps: int = 0,
+    ):
         self.model = model if model is not None else build_model()
         if gains is not None:
             apply_gains(self.model, gains)
         self.data = mujoco.MjData(self.model)
         self.substeps = substeps
+        # Action delay: the previous PD target stays on for the first delay_substeps physics steps
+        if not 0 <= delay_substeps <= substeps:
+            raise ValueError(f"delay_substeps {delay_substeps}: must lie in [0, substeps = {substeps}]")
+        self.delay_substeps = delay_substeps
+        self._prev_target = np.zeros(self.model.nu)
         self.floor = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, FLOOR_NAME)
         self._force = np.zeros(6)
 
@@ -79,12 +91,14 @@ class CpuWorld:
         d.qvel[3:6] = quat_to_matrix_T(d.qpos[3:7]) @ motion.body_ang_vel_w[frame, 0]
         d.qvel[6:] = motion.joint_vel[frame]
         d.ctrl[:] = motion.joint_pos[frame]
+        self._prev_target = d.ctrl.copy()
         mujoco.mj_forward(self.model, d)
 
     def step(self, target: np.ndarray) -> None:
-        self.data.ctrl[:] = target
-        for _ in range(self.substeps):
+        for i in range(self.substeps):
+            self.data.ctrl[:] = self._prev_target if i < self.delay_substeps else target
             mujoco.mj_step(self.model, self.data)
+        self._prev_target = np.array(target, dtype=np.float64)
 
     def state(self) -> WorldState:
         d = self.data
@@ -131,8 +145,9 @@ def ref_frames(motion: Motion, k: int) -> RefFrames:
     f = lambda a: a[idx].astype(np.float64)  # noqa: E731
     dt = max(idx[2] - idx[0], 1) / motion.fps
     return RefFrames(
-        f(motion.joint_pos), f(motion.joint_vel), f(motion.body_pos_w), f(motion.body_quat_w), dt
-    )
+        f(motion.joint_pos), f(motion.joint_vel), f(motion.body_pos_w), f(motion.body_quat_w), dt,
+        f(motion.body_lin_vel_w), f(motion.body_ang_vel_w), f(motion.com_w), f(motion.cop_w),
+    )  # fmt: skip
 
 
 def _sample(world: CpuWorld, motion: Motion, k: int) -> tuple[FrameSample, np.ndarray, np.ndarray, bool]:
@@ -164,9 +179,12 @@ def run_external(
     num_steps: int | None = None,
     model: mujoco.MjModel | None = None,
     stop_on_failure: bool = True,
+    conditions: Conditions | None = None,
 ) -> CpuEpisode:
-    """Play ``motion`` from frame ``start`` for ``num_steps`` policy steps (default: to the clip's end)."""
-    world = CpuWorld(policy.gains, model)
+    """Play ``motion`` from frame ``start`` for ``num_steps`` policy steps (default: to the clip's end).
+
+    ``conditions`` (sim2sim gap): physics rate, action delay, PD-gain scale and friction of the world."""
+    world = CpuWorld(policy.gains, model) if conditions is None else conditions.world(policy.gains, model)
     cfg = protocol_config(protocol) if isinstance(protocol, str) else protocol
     n = motion.num_frames - 1 - start if num_steps is None else min(num_steps, motion.num_frames - 1 - start)
     w0 = float(np.linalg.norm(motion.body_ang_vel_w[start, 0]))
@@ -215,9 +233,9 @@ def run_external(
 
 
 def evaluate_external(
-    policy, motions: list[Motion], protocol: str
+    policy, motions: list[Motion], protocol: str, conditions: Conditions | None = None
 ) -> tuple[dict[str, np.ndarray], list[CpuEpisode]]:
     """Every clip, one after another, from its first frame; per-motion metric arrays and episodes."""
-    episodes = [run_external(policy, m, protocol) for m in motions]
+    episodes = [run_external(policy, m, protocol, conditions=conditions) for m in motions]
     per_motion = {k: np.concatenate([e.metrics[k] for e in episodes]) for k in episodes[0].metrics}
     return per_motion, episodes

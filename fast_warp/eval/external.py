@@ -76,6 +76,11 @@ class RefFrames:
     body_pos: np.ndarray  # (3, 30, 3)
     body_quat: np.ndarray  # (3, 30, 4)
     dt: float  # time between frames 0 and 2 (2/fps, or 1/fps at a clip end)
+    # The motion's own velocities and CoM/CoP (read by our policies; None where a caller has none)
+    body_lin_vel: np.ndarray | None = None  # (3, 30, 3) world
+    body_ang_vel: np.ndarray | None = None  # (3, 30, 3) world
+    com: np.ndarray | None = None  # (3, 3) world
+    cop: np.ndarray | None = None  # (3, 3) world
 
 
 def _session(path: Path):

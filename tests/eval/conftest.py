@@ -37,3 +37,33 @@ def hand_ref() -> RefFrames:
     joint_pos = np.stack([np.full(29, 0.1 * i) for i in range(3)])
     joint_vel = np.stack([np.full(29, 1.0 + i) for i in range(3)])
     return RefFrames(joint_pos, joint_vel, body_pos, body_quat, 2 * dt)
+
+
+def export_fresh(path, actor_obs: str, seed: int = 0):
+    """An untrained small MoE actor of the ``actor_obs`` layout, exported with the real metadata."""
+    import torch
+    from tensordict import TensorDict
+
+    from fast_warp import robot
+    from fast_warp.kernels.observations import actor_layout, layout_dim, layout_to_json
+    from fast_warp.training.moe import MoEModel
+    from fast_warp.training.onnx_export import export_policy_onnx
+
+    torch.manual_seed(seed)
+    layout = actor_layout(actor_obs)
+    obs = TensorDict({"policy": torch.zeros(2, layout_dim(layout))}, [2])
+    gauss = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": 1.0}
+    actor = MoEModel(obs, {"actor": ["policy"]}, "actor", robot.NUM_JOINTS, hidden_dims=(32, 16),
+                     num_experts=2, distribution_cfg=gauss)  # fmt: skip
+    meta = {"actor_obs": actor_obs}
+    return export_policy_onnx(actor, path, obs_layout=layout_to_json(layout), extra_metadata=meta)
+
+
+@pytest.fixture(scope="session")
+def robot_onnx(tmp_path_factory):
+    return export_fresh(tmp_path_factory.mktemp("sim2sim") / "robot.onnx", "robot")
+
+
+@pytest.fixture(scope="session")
+def full_onnx(tmp_path_factory):
+    return export_fresh(tmp_path_factory.mktemp("sim2sim") / "full.onnx", "full")
