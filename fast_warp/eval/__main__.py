@@ -85,6 +85,11 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     g.add_argument("--obs-noise", type=float, default=None, help="x the training observation noise (ours)")
     g.add_argument("--seed", type=int, default=None, help="observation-noise seed (with --obs-noise)")
     g.add_argument(
+        "--deploy-yaml",
+        default=None,
+        help="gains, default pose and action map from this deploy.yaml (python -m fast_warp.export deploy)",
+    )
+    g.add_argument(
         "--privileged",
         action="store_true",
         help="gap table only: read base_lin_vel/anchor_pos of a full-layout policy from the simulator",
@@ -127,12 +132,17 @@ def _check_cpu_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> Non
     cpu = external or args.backend == CPU_BACKEND
     given = [flag for k, flag in CONDITION_FLAGS.items() if getattr(args, k) is not None]
     given += ["--privileged"] if args.privileged else []
+    given += ["--deploy-yaml"] if args.deploy_yaml else []
     if external and args.backend not in (None, CPU_BACKEND):
         p.error(f"--backend {args.backend}: {args.policy} runs on plain CPU MuJoCo only (--backend mujoco)")
     if given and not cpu:
         p.error(f"{', '.join(given)}: sim2sim conditions need --backend mujoco (plain CPU MuJoCo)")
-    if external and (args.obs_noise is not None or args.seed is not None or args.privileged):
-        p.error(f"--obs-noise/--seed/--privileged: only for our ONNX exports, not {args.policy}")
+    if external and (
+        args.obs_noise is not None or args.seed is not None or args.privileged or args.deploy_yaml
+    ):
+        p.error(
+            f"--obs-noise/--seed/--privileged/--deploy-yaml: only for our ONNX exports, not {args.policy}"
+        )
     if args.seed is not None and args.obs_noise is None:
         p.error("--seed: only read with --obs-noise")
     if cpu and not external and Path(args.policy).suffix != ".onnx":
@@ -224,7 +234,7 @@ def cpu_policy(args):
 
     c = args.conditions
     with user_errors(PROG):
-        return DeployPolicy(args.policy, privileged=args.privileged, obs_noise=c.obs_noise, seed=c.seed)
+        return DeployPolicy(args.policy, args.privileged, c.obs_noise, c.seed, deploy_yaml=args.deploy_yaml)
 
 
 def run_external_policy(args) -> tuple[MotionSetResult, object]:

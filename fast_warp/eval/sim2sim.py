@@ -74,7 +74,16 @@ class DeployPolicy:
 
     ref_offset = 0  # observation at step k pairs the robot state with reference frame k (as the env)
 
-    def __init__(self, path: str | Path, privileged: bool = False, obs_noise: float = 0.0, seed: int = 0):
+    def __init__(
+        self,
+        path: str | Path,
+        privileged: bool = False,
+        obs_noise: float = 0.0,
+        seed: int = 0,
+        deploy_yaml: str | Path | None = None,
+    ):
+        """``deploy_yaml``: gains, default pose and action map from a deploy.yaml (as the robot reads
+        them, ``load_deploy_yaml``) instead of the ONNX metadata; its observation list must match."""
         self.path = path = Path(path)
         if not path.is_file():
             raise FileNotFoundError(f"{path}: no such ONNX file")
@@ -102,9 +111,12 @@ class DeployPolicy:
             )
         self.privileged = privileged
         self.name = path.stem + (" (privileged)" if self.estimated else "")
-        self.default = _floats(meta, "default_joint_pos", path)
-        self.scale = _floats(meta, "action_scale", path)
-        kp, kd = _floats(meta, "stiffness", path), _floats(meta, "damping", path)
+        if deploy_yaml is None:
+            self.default = self.offset = _floats(meta, "default_joint_pos", path)
+            self.scale = _floats(meta, "action_scale", path)
+            kp, kd = _floats(meta, "stiffness", path), _floats(meta, "damping", path)
+        else:
+            kp, kd = self._read_deploy_yaml(Path(deploy_yaml))
         self.gains = PDGains(kp, kd, robot.EFFORT_LIMIT.copy(), self.default)
         self.noise = obs_noise * ObsNoiseConfig().scale_vector(self.layout).astype(np.float64)
         self.rng = np.random.default_rng(seed)
@@ -164,4 +176,18 @@ class DeployPolicy:
         obs = self.observation(s, ref)
         (a,) = self.session.run(None, {self.input_name: obs[None].astype(np.float32)})
         self.last_action = a[0].astype(np.float64)
-        return self.default + self.scale * self.last_action
+        return self.offset + self.scale * self.last_action
+
+    def _read_deploy_yaml(self, path: Path) -> tuple[np.ndarray, np.ndarray]:
+        from fast_warp.eval.external import load_deploy_yaml
+        from fast_warp.export.deploy import deploy_terms, observation_terms
+
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: no such deploy.yaml")
+        want = [(n, size) for n, size, _ in deploy_terms([(t.name, t.size) for t in self.layout])]
+        got = observation_terms(path)
+        if got != want:
+            raise ValueError(f"{path}: observations {got} do not match {self.path.name}'s layout {want}")
+        cfg = load_deploy_yaml(path)
+        self.default, self.scale, self.offset = cfg["default_joint_pos"], cfg["scale"], cfg["offset"]
+        return cfg["stiffness"], cfg["damping"]

@@ -1,4 +1,6 @@
-"""``python -m fast_warp.export {usd,video} ROLLOUT_OR_MOTION.npz --out PATH``."""
+"""``python -m fast_warp.export {usd,video} ROLLOUT_OR_MOTION.npz --out PATH``,
+``python -m fast_warp.export onnx CKPT.pt --out policy.onnx``,
+``python -m fast_warp.export deploy POLICY.onnx --out deploy.yaml``."""
 
 from __future__ import annotations
 
@@ -18,6 +20,12 @@ def main(argv: list[str] | None = None) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     usd = sub.add_parser("usd", help="write an OpenUSD stage (.usd/.usdc binary, .usda text)")
     vid = sub.add_parser("video", help="render a .gif or .mp4")
+    onx = sub.add_parser("onnx", help="a checkpoint's actor to ONNX, with its deployment metadata")
+    onx.add_argument("input", help="rsl-rl checkpoint (.pt) of fast_warp.train")
+    onx.add_argument("--out", required=True, help="the .onnx file to write")
+    dep = sub.add_parser("deploy", help="an ONNX export's deploy.yaml (Unitree/mjlab deploy format)")
+    dep.add_argument("input", help="ONNX export of ours (python -m fast_warp.export onnx)")
+    dep.add_argument("--out", required=True, help="the .yaml file to write")
     for p in (usd, vid):
         p.add_argument("input", help="rollout npz (fast_warp.export) or motion npz (fast_warp.motions)")
         p.add_argument("--out", required=True)
@@ -34,6 +42,8 @@ def main(argv: list[str] | None = None) -> int:
     vid.add_argument("--start", type=float, default=0.0, help="s")
     vid.add_argument("--duration", type=float, default=None, help="s (default: to the end)")
     args = ap.parse_args(argv)
+    if args.cmd in ("onnx", "deploy"):
+        return _policy_files(ap, args)
 
     rollout = load_rollout_or_motion(args.input)
     t0 = time.perf_counter()
@@ -54,6 +64,25 @@ def main(argv: list[str] | None = None) -> int:
     dt = time.perf_counter() - t0
     shape = f"{rollout.num_worlds} world(s) × {rollout.num_frames} frames at {rollout.fps:g} fps"
     print(f"{out}: {shape} in {dt:.2f} s")
+    return 0
+
+
+def _policy_files(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    suffix = {"onnx": (".onnx",), "deploy": (".yaml", ".yml")}[args.cmd]
+    if not args.out.endswith(suffix):
+        ap.error(f"--out {args.out}: the path must end in {' or '.join(suffix)}")
+    try:
+        if args.cmd == "onnx":
+            from fast_warp.export.policy import export_checkpoint_onnx
+
+            out = export_checkpoint_onnx(args.input, args.out)
+        else:
+            from fast_warp.export.deploy import write_deploy_yaml
+
+            out = write_deploy_yaml(args.input, args.out)
+    except (FileNotFoundError, ValueError) as e:
+        ap.exit(2, f"{ap.prog} {args.cmd}: error: {e}\n")
+    print(f"{out} written")
     return 0
 
 
