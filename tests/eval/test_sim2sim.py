@@ -143,3 +143,17 @@ def test_cli(robot_onnx, full_onnx, tmp_path, capsys):
     res = main(["--policy", str(robot_onnx), "--backend", "mujoco", "--physics-hz", "1000",
                 "--obs-noise", "1", "--out", str(tmp_path)])  # fmt: skip
     assert "MuJoCo 1000 Hz, noise ×1" in res.method and (tmp_path / "results.json").is_file()
+
+
+def test_gap_table_rows(robot_onnx, tmp_path):
+    from fast_warp.eval.gap import CONDITIONS, main, rows
+
+    assert len(rows(quick=False)) == 2 * len(CONDITIONS) and rows(quick=True)[1][:2] == [
+        "--physics-hz",
+        "1000",
+    ]
+    table = main(["--policy", str(robot_onnx), "--no-warp", "--quick", "--out", str(tmp_path)])
+    assert "MuJoCo 200 Hz" in table and "MuJoCo 1000 Hz" in table
+    assert len((tmp_path / "timings.csv").read_text().splitlines()) == 3
+    with pytest.raises(SystemExit):
+        main(["--policy", "base.pt"])
