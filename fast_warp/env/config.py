@@ -10,7 +10,7 @@ randomiser seeds, ``RewardConfig.dt`` = physics timestep × substeps) are set fr
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import ClassVar
+from typing import ClassVar, Literal
 
 from fast_warp.kernels.observations import ObsNoiseConfig, actor_layout
 from fast_warp.kernels.randomization import RandomizationConfig
@@ -36,7 +36,7 @@ class EnvConfig:
     # Actor observation layout (kernels.observations.ACTOR_LAYOUTS): "full" (ACTOR_LAYOUT) or "robot"
     # (no base linear velocity or global position: deployable without a state estimator). The
     # critic stays privileged either way.
-    actor_obs: str = "full"
+    actor_obs: Literal["full", "robot"] = "full"
     termination_protocol: str = "train"  # "train" | "base_comparison" | "com_ablation" (kernels.terminations)
     # CUDA: capture the whole env step (physics, task kernels, resets, observations) as one CUDA graph
     # after a warm-up step (TrackingEnv._step_device). Ignored on the CPU, which always runs eagerly.

@@ -211,8 +211,23 @@ def env_config_of(args) -> EnvConfig:
     if args.no_com_aware and (stored is None or stored.com_aware):
         said = "stores no env config" if stored is None else "was trained with com_aware=True"
         fail(PROG, f"--no-com-aware: {args.policy} {said}; the env setting comes from the checkpoint")
-    base = stored or EnvConfig()
+    base = stored or EnvConfig(actor_obs=_onnx_actor_obs(args.policy))
     return dataclasses.replace(base, backend=args.backend or base.backend)
+
+
+def _onnx_actor_obs(path: str) -> str:
+    """The actor layout (ACTOR_LAYOUTS name) of an ONNX export's ``observation_layout`` ("full" if none)."""
+    if Path(path).suffix != ".onnx":
+        return "full"
+    from fast_warp.export.policy import layout_name
+    from fast_warp.training.onnx_export import read_metadata
+
+    with user_errors(PROG):
+        layout = read_metadata(path).get("observation_layout")
+    name = "full" if layout is None else layout_name(layout)
+    if name is None:
+        fail(PROG, f"{path}: its observation_layout matches no actor layout of this version")
+    return name
 
 
 def _job_clips(env, segment_s):

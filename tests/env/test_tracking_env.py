@@ -213,3 +213,21 @@ def test_nonfinite_reward_resets_the_world(motion_dir, monkeypatch):
     _, rew, dones, ex = env.step(torch.zeros(NUM_WORLDS, 29))
     assert bool(dones[0]) and torch.isfinite(rew).all() and float(rew[0]) < 0.0
     assert int(ex["log"]["Episode/nan_resets"]) == 1
+
+
+def test_robot_side_actor_layout(env, motion_dir):
+    """--env.actor_obs robot: the same state gives the full row without base_lin_vel/anchor_pos; the
+    critic is unchanged (privileged) and the exported layout says 181 columns."""
+    import json
+
+    from fast_warp.kernels.observations import ROBOT_ACTOR_LAYOUT
+
+    full = make_env(motion_dir, obs_noise=False)
+    rob = make_env(motion_dir, obs_noise=False, actor_obs="robot")
+    a, b = full.get_observations(), rob.get_observations()
+    sl = layout_slices(ACTOR_LAYOUT)
+    keep = torch.cat([torch.arange(sl[t.name].start, sl[t.name].stop) for t in ROBOT_ACTOR_LAYOUT])
+    assert b["policy"].shape == (NUM_WORLDS, 181)
+    torch.testing.assert_close(b["policy"], a["policy"][:, keep], rtol=0, atol=0)
+    torch.testing.assert_close(b["critic"], a["critic"], rtol=0, atol=0)
+    assert json.loads(rob.obs_layouts["policy"])["dim"] == 181

@@ -157,3 +157,10 @@ def test_gap_table_rows(robot_onnx, tmp_path):
     assert len((tmp_path / "timings.csv").read_text().splitlines()) == 3
     with pytest.raises(SystemExit):
         main(["--policy", "base.pt"])
+
+
+def test_mujoco_warp_eval_builds_the_onnx_layout(robot_onnx, full_onnx):
+    """The batched eval of an ONNX export builds its env with the layout the file records."""
+    from fast_warp.eval.__main__ import _onnx_actor_obs
+
+    assert _onnx_actor_obs(str(robot_onnx)) == "robot" and _onnx_actor_obs(str(full_onnx)) == "full"

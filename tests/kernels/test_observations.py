@@ -11,6 +11,7 @@ import warp as wp
 from fast_warp import robot
 from fast_warp.kernels.observations import (
     ACTOR_LAYOUT,
+    ACTOR_LAYOUTS,
     CRITIC_LAYOUT,
     ROBOT_ACTOR_LAYOUT,
     ObservationWriter,
@@ -155,6 +156,11 @@ def test_robot_layout_drops_the_estimated_terms():
     assert names == [t.name for t in ACTOR_LAYOUT if t.name not in ("base_lin_vel", "anchor_pos")]
     with pytest.raises(ValueError, match="unknown actor observation layout"):
         actor_layout("sim")
+    from typing import get_args, get_type_hints
+
+    from fast_warp.env.config import EnvConfig
+
+    assert set(get_args(get_type_hints(EnvConfig)["actor_obs"])) == set(ACTOR_LAYOUTS)  # CLI choices
 
 
 @pytest.mark.parametrize(
