@@ -146,7 +146,7 @@ def test_cli(robot_onnx, full_onnx, tmp_path, capsys):
 
 
 def test_gap_table_rows(robot_onnx, tmp_path):
-    from fast_warp.eval.gap import CONDITIONS, main, rows
+    from fast_warp.eval.gap.__main__ import CONDITIONS, main, rows
 
     assert len(rows(quick=False)) == 2 * len(CONDITIONS) and rows(quick=True)[1][:2] == [
         "--physics-hz",

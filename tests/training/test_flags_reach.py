@@ -17,6 +17,7 @@ import pytest
 from fast_warp import config_cli as cc
 from fast_warp import train
 from fast_warp.assets import G1_XML
+from fast_warp.kernels.observations import ACTOR_LAYOUTS, layout_dim
 from fast_warp.training.ppo import build_train_cfg
 
 DEFAULT = train.default_config("cpu")
@@ -150,6 +151,12 @@ ENV_TARGETS = {
     "env.obs_noise": lambda env: env.cfg.obs_noise,  # read at every observation (TrackingEnv._observe)
     "env.termination_protocol": lambda env: env.terminations.cfg,
     "env.capture_graph": lambda env: env.cfg.capture_graph,  # CUDA only (the CPU runs eagerly)
+    # the layout the observation kernel writes and the width of the buffer it writes into
+    "env.actor_obs": lambda env: next(
+        k
+        for k, v in ACTOR_LAYOUTS.items()
+        if v == env.observer.actor_layout and env.obs_actor.shape[1] == layout_dim(v)
+    ),
 }
 COMPONENT_OF = {"sim": "sim", "rewards": "rewards", "randomization": "randomizer", "noise": "observer",
                 "sampler": "sampler"}  # fmt: skip

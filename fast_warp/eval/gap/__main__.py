@@ -84,5 +84,10 @@ def main(argv: list[str] | None = None) -> str:
     return table
 
 
-if __name__ == "__main__":
+def script() -> None:
+    """Console entry point (``main`` returns the table, which a script would turn into exit status 1)."""
     main()
+
+
+if __name__ == "__main__":
+    script()
