@@ -57,7 +57,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         "--motion-root", default=None, help="where a corpus's relative paths start ($FAST_WARP_MOTIONS)"
     )
     p.add_argument("--protocol", default="base_comparison", choices=PROTOCOLS)
-    p.add_argument("--num_worlds", type=int, default=64, help="worlds per batch (ours)")
+    p.add_argument("--num_worlds", type=int, default=None, help="worlds per batch (ours; default 64)")
     p.add_argument("--num-worlds", type=int, dest="num_worlds", help=argparse.SUPPRESS,
                    action=deprecated_alias("--num_worlds"))  # fmt: skip
     p.add_argument("--segment-s", type=float, default=None, help="cut long clips into segments of S seconds")
@@ -96,7 +96,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     )
     args = p.parse_args(argv)
     _check_cpu_args(p, args)
-    if args.num_worlds < 1:
+    if args.num_worlds is not None and args.num_worlds < 1:
         p.error(f"--num_worlds {args.num_worlds}: must be >= 1")
     if args.motion_root is not None and not is_corpus_spec(args.motions):
         p.error(
@@ -150,8 +150,12 @@ def _check_cpu_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> Non
             f"--backend mujoco runs an ONNX export with its metadata: export {args.policy} first "
             f"(python -m fast_warp.export onnx {args.policy} --out policy.onnx)"
         )
-    if cpu and args.segment_s is not None:
-        p.error("--segment-s: CPU MuJoCo runs play whole clips")
+    batched_only = {"--segment-s": args.segment_s is not None, "--num_worlds": args.num_worlds is not None,
+                    "--device": args.device is not None, "--no-com-aware": args.no_com_aware}  # fmt: skip
+    if cpu and any(batched_only.values()):
+        named = ", ".join(k for k, v in batched_only.items() if v)
+        p.error(f"{named}: only for the batched env; CPU MuJoCo runs play whole clips on one world")
+    args.num_worlds = 64 if args.num_worlds is None else args.num_worlds
     if cpu:
         from fast_warp.eval.conditions import Conditions
 

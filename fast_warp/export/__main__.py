@@ -67,6 +67,20 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _note_estimated_terms(onnx: str) -> None:
+    """A deploy.yaml of a full-layout policy is valid, but the robot needs a state estimator for it."""
+    import json
+
+    from fast_warp.kernels.observations import ESTIMATED_TERMS
+    from fast_warp.training.onnx_export import read_metadata
+
+    terms = [t["name"] for t in json.loads(read_metadata(onnx)["observation_layout"])["terms"]]
+    unsensed = [t for t in terms if t in ESTIMATED_TERMS]
+    if unsensed:
+        why = "the robot needs a state estimator for them (--env.actor_obs robot trains a policy without)"
+        print(f"note: the policy observes {', '.join(unsensed)}: {why}", file=sys.stderr)
+
+
 def _policy_files(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
     suffix = {"onnx": (".onnx",), "deploy": (".yaml", ".yml")}[args.cmd]
     if not args.out.endswith(suffix):
@@ -80,6 +94,7 @@ def _policy_files(ap: argparse.ArgumentParser, args: argparse.Namespace) -> int:
             from fast_warp.export.deploy import write_deploy_yaml
 
             out = write_deploy_yaml(args.input, args.out)
+            _note_estimated_terms(args.input)
     except (FileNotFoundError, ValueError) as e:
         ap.exit(2, f"{ap.prog} {args.cmd}: error: {e}\n")
     print(f"{out} written")

@@ -138,6 +138,9 @@ def test_cli(robot_onnx, full_onnx, tmp_path, capsys):
         parse(["--policy", str(robot_onnx), "--backend", "mujoco", "--physics-hz", "500"])
     assert "physics_hz 500" in capsys.readouterr().err
     with pytest.raises(SystemExit):
+        parse(["--policy", str(robot_onnx), "--backend", "mujoco", "--num_worlds", "8"])
+    assert "--num_worlds: only for the batched env" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
         main(["--policy", str(full_onnx), "--backend", "mujoco", "--out", str(tmp_path)])
     assert "--privileged" in capsys.readouterr().err
     res = main(["--policy", str(robot_onnx), "--backend", "mujoco", "--physics-hz", "1000",
