@@ -93,6 +93,9 @@ def test_onnx_cli_exports_the_shipped_base(tmp_path, capsys):
     assert main(["onnx", str(BASE), "--out", str(out)]) == 0
     meta = read_metadata(out)
     assert meta["actor_obs"] == "full" and meta["obs_dim"] == "187" and meta["checkpoint"] == "base.pt"
+    capsys.readouterr()
+    assert main(["deploy", str(out), "--out", str(tmp_path / "base.yaml")]) == 0
+    assert "note: the policy observes base_lin_vel, anchor_pos" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["onnx", str(BASE), "--out", str(tmp_path / "base.pt")])
     assert "must end in .onnx" in capsys.readouterr().err
