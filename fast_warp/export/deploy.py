@@ -19,10 +19,12 @@ from fast_warp import robot
 from fast_warp.atomic import atomic_write_text
 
 STEP_DT = 0.02
-# Our term -> mjlab's name for the same quantity. The reference joint positions and velocities are
+# Our term -> mjlab's name for the same quantity (or a name of ours where mjlab has a near-namesake
+# that differs). The reference joint positions and velocities are
 # consecutive in our layout and form mjlab's motion_command (reference q, then q̇).
 DEPLOY_NAMES = {
-    "base_lin_vel": "base_lin_vel",
+    # not mjlab's base_lin_vel, which is the velocity of the IMU site, 9.5 cm from the pelvis origin
+    "base_lin_vel": "pelvis_lin_vel_b",
     "base_ang_vel": "base_ang_vel",
     "anchor_pos": "motion_anchor_pos_b",
     "anchor_ori": "motion_anchor_ori_b",

@@ -81,6 +81,10 @@ def test_same_keys_as_the_unitree_example(exported):
         assert len(ours["observations"][k]["scale"]) == len(theirs["observations"][k]["scale"]), k
 
 
+def test_base_velocity_is_not_named_as_mjlabs_imu_velocity():
+    assert deploy_terms([("base_lin_vel", 3)]) == [("pelvis_lin_vel_b", 3, ("base_lin_vel",))]
+
+
 def test_motion_command_merges_consecutive_reference_joints():
     layout = [("joint_pos", 29), ("ref_joint_pos", 29), ("ref_joint_vel", 29), ("ref_joint_pos", 29)]
     assert [(n, s) for n, s, _ in deploy_terms(layout)] == [
