@@ -109,6 +109,8 @@ class DeployPolicy:
                 "state estimator); train the robot-side preset (--env.actor_obs robot) or, for the "
                 "sim2sim gap table only, run it with --privileged"
             )
+        if privileged and not self.estimated:
+            raise ValueError(f"{path}: --privileged has no effect: the policy observes only sensed terms")
         self.privileged = privileged
         self.name = path.stem + (" (privileged)" if self.estimated else "")
         if deploy_yaml is None:

@@ -167,3 +167,8 @@ def test_mujoco_warp_eval_builds_the_onnx_layout(robot_onnx, full_onnx):
     from fast_warp.eval.__main__ import _onnx_actor_obs
 
     assert _onnx_actor_obs(str(robot_onnx)) == "robot" and _onnx_actor_obs(str(full_onnx)) == "full"
+
+
+def test_privileged_refused_for_a_robot_side_policy(robot_onnx):
+    with pytest.raises(ValueError, match="--privileged has no effect"):
+        DeployPolicy(robot_onnx, privileged=True)
