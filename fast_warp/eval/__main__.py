@@ -194,6 +194,14 @@ def _job_clips(env, segment_s):
     return make_plan(env.motions.host["clip_length"], env.motions.fps, segment_s).clip
 
 
+def _condition_suffix(args) -> str:
+    """ " · MuJoCo <conditions>" for our exports and for released controllers off their defaults."""
+    from fast_warp.eval.conditions import Conditions
+
+    plain = args.policy in EXTERNAL_NAMES and args.conditions == Conditions()
+    return "" if plain else f" · MuJoCo {args.conditions.label()}"
+
+
 def run_external_policy(args) -> tuple[MotionSetResult, object]:
     from fast_warp.eval.cpu_rollout import evaluate_external
 
@@ -207,7 +215,7 @@ def run_external_policy(args) -> tuple[MotionSetResult, object]:
         per_motion,
         names,
         frames_total,
-        args.name or f"{policy.name} · MuJoCo {args.conditions.label()}",
+        args.name or policy.name + _condition_suffix(args),
         motion_set_label(args.motions),
         args.protocol,
     )

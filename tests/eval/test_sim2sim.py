@@ -138,6 +138,10 @@ def test_cli(robot_onnx, full_onnx, tmp_path, capsys):
         parse(["--policy", str(robot_onnx), "--backend", "mujoco", "--physics-hz", "500"])
     assert "physics_hz 500" in capsys.readouterr().err
     with pytest.raises(SystemExit):
+        parse(["--policy", "twist2", "--obs-noise", "1"])
+    assert "only for our ONNX exports, not twist2" in capsys.readouterr().err
+    assert parse(["--policy", "twist2", "--physics-hz", "1000"]).conditions.substeps == 20
+    with pytest.raises(SystemExit):
         parse(["--policy", str(robot_onnx), "--backend", "mujoco", "--num_worlds", "8"])
     assert "--num_worlds: only for the batched env" in capsys.readouterr().err
     with pytest.raises(SystemExit):
