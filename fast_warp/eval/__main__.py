@@ -3,11 +3,15 @@
     python -m fast_warp.eval --policy CKPT_OR_ONNX|twist2|unitree_mimic --motions bundled:stable|DIR|FILE
         --protocol base_comparison [--num_worlds N] [--segment-s S] [--out DIR] [--export-usd PATH]
         [--device cpu|cuda:0] [--name LABEL]
+    python -m fast_warp.eval --policy POLICY.onnx --backend mujoco [--physics-hz 200|1000] [--privileged]
+        [--obs-noise X] [--action-delay-ms MS] [--gain-scale S] [--friction MU] [--seed N]
 
 Our policies (rsl-rl checkpoint or ONNX export) run batched in TrackingEnv (randomisation and
 observation noise off) built from the env config stored in the checkpoint (physics, CoM-aware
 setting, backend; defaults for an ONNX export); ``twist2`` and ``unitree_mimic`` run the released
-controllers on CPU MuJoCo with their own gains and observations. Writes results.md/json,
+controllers on CPU MuJoCo with their own gains and observations, and ``--backend mujoco`` runs an ONNX
+export of ours there from what the robot senses (sim2sim: fast_warp.eval.sim2sim, conditions in
+fast_warp.eval.conditions, docs/deploy.md). Writes results.md/json,
 per_motion.csv (and the rollout npz and USD/video with --export-usd/--video) under --out.
 """
 
@@ -23,6 +27,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from fast_warp.cli_errors import deprecated_alias, fail, user_errors
+from fast_warp.eval.cpu_args import CPU_BACKEND, PHYSICS_HZ, check_cpu_args, cpu_policy
 from fast_warp.eval.metrics import MotionSetResult, summarize
 from fast_warp.eval.policies import EXTERNAL_NAMES
 from fast_warp.eval.protocols import PROTOCOLS, describe
@@ -54,7 +59,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         "--motion-root", default=None, help="where a corpus's relative paths start ($FAST_WARP_MOTIONS)"
     )
     p.add_argument("--protocol", default="base_comparison", choices=PROTOCOLS)
-    p.add_argument("--num_worlds", type=int, default=64, help="worlds per batch (ours)")
+    p.add_argument("--num_worlds", type=int, default=None, help="worlds per batch (ours; default 64)")
     p.add_argument("--num-worlds", type=int, dest="num_worlds", help=argparse.SUPPRESS,
                    action=deprecated_alias("--num_worlds"))  # fmt: skip
     p.add_argument("--segment-s", type=float, default=None, help="cut long clips into segments of S seconds")
@@ -69,10 +74,31 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--video", default=None, help="render world 0 of the rollout to this .gif/.mp4")
     p.add_argument("--device", default=None)
     p.add_argument(
-        "--backend", default=None, choices=BACKENDS, help="physics backend (default: the checkpoint's)"
+        "--backend",
+        default=None,
+        choices=(*BACKENDS, CPU_BACKEND),
+        help="physics backend (default: the checkpoint's); mujoco: plain CPU MuJoCo sim2sim (ONNX export)",
+    )
+    g = p.add_argument_group("sim2sim conditions (CPU MuJoCo: --backend mujoco, twist2, unitree_mimic)")
+    g.add_argument("--physics-hz", type=int, default=None, help=f"one of {PHYSICS_HZ} (default 200)")
+    g.add_argument("--action-delay-ms", type=float, default=None, help="0-20, a multiple of the physics step")
+    g.add_argument("--gain-scale", type=float, default=None, help="kp and kd x S, S in 0.9-1.1")
+    g.add_argument("--friction", type=float, default=None, help="foot-floor friction, 0.4-1.2")
+    g.add_argument("--obs-noise", type=float, default=None, help="x the training observation noise (ours)")
+    g.add_argument("--seed", type=int, default=None, help="observation-noise seed (with --obs-noise)")
+    g.add_argument(
+        "--deploy-yaml",
+        default=None,
+        help="gains, default pose and action map from this deploy.yaml (python -m fast_warp.export deploy)",
+    )
+    g.add_argument(
+        "--privileged",
+        action="store_true",
+        help="gap table only: read base_lin_vel/anchor_pos of a full-layout policy from the simulator",
     )
     args = p.parse_args(argv)
-    if args.num_worlds < 1:
+    check_cpu_args(p, args)
+    if args.num_worlds is not None and args.num_worlds < 1:
         p.error(f"--num_worlds {args.num_worlds}: must be >= 1")
     if args.motion_root is not None and not is_corpus_spec(args.motions):
         p.error(
@@ -155,8 +181,23 @@ def env_config_of(args) -> EnvConfig:
     if args.no_com_aware and (stored is None or stored.com_aware):
         said = "stores no env config" if stored is None else "was trained with com_aware=True"
         fail(PROG, f"--no-com-aware: {args.policy} {said}; the env setting comes from the checkpoint")
-    base = stored or EnvConfig()
+    base = stored or EnvConfig(actor_obs=_onnx_actor_obs(args.policy))
     return dataclasses.replace(base, backend=args.backend or base.backend)
+
+
+def _onnx_actor_obs(path: str) -> str:
+    """The actor layout (ACTOR_LAYOUTS name) of an ONNX export's ``observation_layout`` ("full" if none)."""
+    if Path(path).suffix != ".onnx":
+        return "full"
+    from fast_warp.export.policy import layout_name
+    from fast_warp.training.onnx_export import read_metadata
+
+    with user_errors(PROG):
+        layout = read_metadata(path).get("observation_layout")
+    name = "full" if layout is None else layout_name(layout)
+    if name is None:
+        fail(PROG, f"{path}: its observation_layout matches no actor layout of this version")
+    return name
 
 
 def _job_clips(env, segment_s):
@@ -165,22 +206,28 @@ def _job_clips(env, segment_s):
     return make_plan(env.motions.host["clip_length"], env.motions.fps, segment_s).clip
 
 
+def _condition_suffix(args) -> str:
+    """ " · MuJoCo <conditions>" for our exports and for released controllers off their defaults."""
+    from fast_warp.eval.conditions import Conditions
+
+    plain = args.policy in EXTERNAL_NAMES and args.conditions == Conditions()
+    return "" if plain else f" · MuJoCo {args.conditions.label()}"
+
+
 def run_external_policy(args) -> tuple[MotionSetResult, object]:
     from fast_warp.eval.cpu_rollout import evaluate_external
-    from fast_warp.eval.external import external_available, make_external
 
-    reason = external_available(args.policy)
-    if reason:
-        raise SystemExit(reason)
+    policy = cpu_policy(args, PROG)
     motions = load_motions(args.motions, args.motion_root)
-    per_motion, episodes = evaluate_external(make_external(args.policy), motions, args.protocol)
+    print(f"plain CPU MuJoCo: {args.conditions.label()}")
+    per_motion, episodes = evaluate_external(policy, motions, args.protocol, args.conditions)
     frames_total = np.array([m.num_frames - 2 for m in motions])
     names = [m.name for m in motions]
     summary = summarize(
         per_motion,
         names,
         frames_total,
-        args.name or args.policy,
+        args.name or policy.name + _condition_suffix(args),
         motion_set_label(args.motions),
         args.protocol,
     )
@@ -211,8 +258,9 @@ def main(argv: list[str] | None = None) -> MotionSetResult:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(describe(args.protocol))
+    cpu = args.policy in EXTERNAL_NAMES or args.backend == CPU_BACKEND
     with user_errors(PROG):  # bad motions, checkpoints, values: one line, exit code 2
-        summary, rollout = run_external_policy(args) if args.policy in EXTERNAL_NAMES else run_ours(args, out)
+        summary, rollout = run_external_policy(args) if cpu else run_ours(args, out)
     print(write_report([summary], out, metrics=("mpjpe", "mpkpe", "vel", "slip", "mpd")))
     if rollout is not None:
         rollout.save(out / "rollout.npz")
