@@ -1,6 +1,9 @@
 """The FAST reward (paper appendix, reward table) with the CoM-aware adaptive tracking weight.
 
-One kernel per world evaluates every term through a named ``@wp.func`` (``reward_<term>``) and writes
+Every term is declared once, as a row of ``REWARD_TABLE`` (name, default weight, σ, whether w_track
+multiplies it, its docs line); ``REWARD_TERMS``, ``RewardConfig``'s ``w_*``/``sigma_*`` fields, the
+kernel's ``T_*`` slots and the table of docs/rewards.md follow from it. One kernel per world evaluates
+every term through a named ``@wp.func`` (``reward_<term>``) and writes
 ``terms[w, k] = weight_k · dt · value_k`` (``REWARD_TERMS`` order) and ``reward[w] = Σ_k terms[w, k]``.
 Weights are scaled by the policy step ``dt`` (0.02 s) like rsl-rl/mjlab's reward manager
 (``RewardConfig.scale_by_dt``), so the per-step sum is a rate-independent "reward per second · dt".
@@ -13,14 +16,14 @@ angle ‖log(R_des Rᵀ)‖ (rad). The CoM-aware weight
 
     w_track = clip(exp(−max(0, d_ref − τ)/κ), w_min, 1),   d_ref = ‖CoM_ref,xy − CoP_ref,xy‖
 
-multiplies the joint position, body position and anchor position terms. The robot-balance penalty
-acts on d = ‖CoM_xy − CoP_xy‖ of the robot (CoP from ``kernels.contacts``; in flight the CoP is the
-CoM projection so d = 0). See docs/rewards.md for every formula and reading.
+multiplies the rows with ``w_track=True`` (joint position, body position and anchor position). The
+robot-balance penalty acts on d = ‖CoM_xy − CoP_xy‖ of the robot (CoP from ``kernels.contacts``; in
+flight the CoP is the CoM projection so d = 0). See docs/rewards.md for every formula and reading.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
@@ -29,51 +32,93 @@ import warp as wp
 from fast_warp import robot
 from fast_warp.kernels.quat import quat_conj, quat_log, quat_mul
 
-REWARD_TERMS: tuple[str, ...] = (
-    "joint_pos",
-    "body_pos",
-    "body_ori",
-    "body_lin_vel",
-    "body_ang_vel",
-    "anchor_pos",
-    "anchor_ori",
-    "contact_mask",
-    "action_rate",
-    "undesired_contacts",
-    "balance",
-    "termination",
-    "joint_limits",
-)
+
+@dataclass(frozen=True)
+class RewardTerm:
+    """One row of the reward table: the single declaration of a term (kernel slot, config, docs)."""
+
+    name: str
+    weight: float  # default weight before ×dt (RewardConfig.w_<name>)
+    value: str  # formula of the value, docs/rewards.md (w_track prefix added from ``w_track``)
+    notes: str  # frame / notes column of docs/rewards.md
+    sigma: float | None = None  # Gaussian width (RewardConfig.sigma_<name>); None: not a Gaussian term
+    sigma_unit: str = ""
+    w_track: bool = False  # multiplied by the CoM-aware tracking weight
+
+
+# Row order is the ``terms`` column order (logs, checkpoints' Episode_Reward/* and the torch twin).
+REWARD_TABLE: tuple[RewardTerm, ...] = (
+    RewardTerm("joint_pos", 1.0, "exp(−mean_j (q̂_j − q_j)² / σ²)", "joint space", 0.4, "rad", True),
+    RewardTerm("body_pos", 1.0, "exp(−mean_b ‖p̂ʳᵉˡ_b − p_b‖² / σ²)", "anchor-relative targets (below)",
+               0.3, "m", True),
+    RewardTerm("body_ori", 1.0, "exp(−mean_b ‖log(R̂ʳᵉˡ_b R_bᵀ)‖² / σ²)", "rotation angle, anchor-relative",
+               0.4, "rad"),
+    RewardTerm("body_lin_vel", 1.0, "exp(−mean_b ‖v̂_b − v_b‖² / σ²)", "global", 1.0, "m/s"),
+    RewardTerm("body_ang_vel", 1.0, "exp(−mean_b ‖ω̂_b − ω_b‖² / σ²)", "global", 3.14, "rad/s"),
+    RewardTerm("anchor_pos", 0.5, "exp(−‖p̂_a − p_a‖² / σ²)", "global (reference + env origin)",
+               0.3, "m", True),
+    RewardTerm("anchor_ori", 0.5, "exp(−‖log(R̂_a R_aᵀ)‖² / σ²)", "global", 0.4, "rad"),
+    RewardTerm("contact_mask", 1.0, "1 − ‖c_robot − c_ref‖₁ / 2",
+               "2 feet; c_robot = foot–floor normal force > 5 N"),
+    RewardTerm("action_rate", -0.1, "‖a_t − a_{t−1}‖²", "raw policy actions"),
+    RewardTerm("undesired_contacts", -0.1, "#{b ∉ ℬ_ee : contact normal force on b > 1 N}",
+               "floor and robot–robot contacts"),
+    RewardTerm("balance", -2.0, "see below, on d = ‖CoM_xy − CoP_xy‖ (robot)", "margin 0.12 m, scale 0.08 m"),
+    RewardTerm("termination", -1.0, "1[terminated] (failures only, not time-outs)",
+               "from `TerminationChecker`"),
+    RewardTerm("joint_limits", -10.0, "Σ_j max(l_j − θ_j, 0) + max(θ_j − u_j, 0)",
+               "soft limits: 0.9 of each range about its middle"),
+)  # fmt: skip
+REWARD_TERMS: tuple[str, ...] = tuple(t.name for t in REWARD_TABLE)
 NUM_TERMS = len(REWARD_TERMS)
+
+# Kernel slots: Warp needs compile-time ints; checked against REWARD_TABLE just below.
+T_JOINT_POS = wp.constant(0)
+T_BODY_POS = wp.constant(1)
+T_BODY_ORI = wp.constant(2)
+T_BODY_LIN_VEL = wp.constant(3)
+T_BODY_ANG_VEL = wp.constant(4)
+T_ANCHOR_POS = wp.constant(5)
+T_ANCHOR_ORI = wp.constant(6)
+T_CONTACT_MASK = wp.constant(7)
+T_ACTION_RATE = wp.constant(8)
+T_UNDESIRED_CONTACTS = wp.constant(9)
+T_BALANCE = wp.constant(10)
+T_TERMINATION = wp.constant(11)
+T_JOINT_LIMITS = wp.constant(12)
+_slots = {k: v for k, v in globals().items() if k.startswith("T_")}
+if _slots != {f"T_{n.upper()}": i for i, n in enumerate(REWARD_TERMS)}:
+    raise AssertionError(f"T_* slot constants out of step with REWARD_TABLE: {_slots}")
+del _slots
+
 BALANCE_SHAPES: tuple[str, ...] = ("gaussian", "exp", "paper")  # see balance_penalty
 vec_terms = wp.types.vector(length=NUM_TERMS, dtype=wp.float32)
 
 
+def _term_fields(cls: type) -> type:
+    """Add ``w_<term>`` (every row) and ``sigma_<term>`` (Gaussian rows) fields, defaults from the table,
+    ahead of the class's own fields (field order = flag order in --help)."""
+    ann: dict[str, str] = {}
+    for t in REWARD_TABLE:
+        ann[f"w_{t.name}"] = "float"
+        setattr(cls, f"w_{t.name}", field(default=t.weight, metadata={"help": f"weight of {t.name} (×dt)"}))
+    for t in REWARD_TABLE:
+        if t.sigma is not None:
+            ann[f"sigma_{t.name}"] = "float"
+            help_ = f"Gaussian width σ of {t.name}, {t.sigma_unit}"
+            setattr(cls, f"sigma_{t.name}", field(default=t.sigma, metadata={"help": help_}))
+    cls.__annotations__ = {**ann, **cls.__annotations__}
+    return cls
+
+
 @dataclass
+@_term_fields
 class RewardConfig:
-    """Weights (before ×dt), Gaussian widths σ and CoM-aware parameters. Units: m, rad, m/s, rad/s."""
+    """Weights (before ×dt), Gaussian widths σ and CoM-aware parameters. Units: m, rad, m/s, rad/s.
 
-    w_joint_pos: float = 1.0
-    w_body_pos: float = 1.0
-    w_body_ori: float = 1.0
-    w_body_lin_vel: float = 1.0
-    w_body_ang_vel: float = 1.0
-    w_anchor_pos: float = 0.5
-    w_anchor_ori: float = 0.5
-    w_contact_mask: float = 1.0
-    w_action_rate: float = -0.1
-    w_undesired_contacts: float = -0.1
-    w_balance: float = -2.0
-    w_termination: float = -1.0
-    w_joint_limits: float = -10.0
-
-    sigma_joint_pos: float = 0.4
-    sigma_body_pos: float = 0.3
-    sigma_body_ori: float = 0.4
-    sigma_body_lin_vel: float = 1.0
-    sigma_body_ang_vel: float = 3.14
-    sigma_anchor_pos: float = 0.3
-    sigma_anchor_ori: float = 0.4
+    ``w_<term>`` for every ``REWARD_TABLE`` row and ``sigma_<term>`` for its Gaussian rows are fields
+    too (``w_joint_pos``, ``sigma_joint_pos``, ...), with the table's values as defaults.
+    """
 
     balance_margin: float = 0.12  # m, CoM–CoP distance tolerated without penalty
     balance_scale: float = 0.08  # m
@@ -95,20 +140,15 @@ class RewardConfig:
         """(NUM_TERMS,) effective weights in REWARD_TERMS order (×dt, balance 0 when not com_aware)."""
         w = np.array([getattr(self, f"w_{t}") for t in REWARD_TERMS], dtype=np.float64)
         if not self.com_aware:
-            w[REWARD_TERMS.index("balance")] = 0.0
+            w[T_BALANCE] = 0.0
         return w * (self.dt if self.scale_by_dt else 1.0)
 
 
 @wp.struct
 class RewardParams:
     weights: vec_terms
-    sigma_joint_pos: float
-    sigma_body_pos: float
-    sigma_body_ori: float
-    sigma_body_lin_vel: float
-    sigma_body_ang_vel: float
-    sigma_anchor_pos: float
-    sigma_anchor_ori: float
+    sigmas: vec_terms  # Gaussian widths in term slots (0 for the other terms)
+    w_track_mask: vec_terms  # 1 where w_track multiplies the term
     balance_margin: float
     balance_scale: float
     balance_shape: int
@@ -124,14 +164,30 @@ def reward_params(cfg: RewardConfig) -> RewardParams:
         raise ValueError(f"balance_shape must be one of {BALANCE_SHAPES}, got {cfg.balance_shape!r}")
     p = RewardParams()
     p.weights = vec_terms(*cfg.weights().tolist())
-    for name in REWARD_TERMS[:7]:  # the Gaussian tracking terms
-        setattr(p, f"sigma_{name}", float(getattr(cfg, f"sigma_{name}")))
+    p.sigmas = vec_terms(
+        *[0.0 if t.sigma is None else float(getattr(cfg, f"sigma_{t.name}")) for t in REWARD_TABLE]
+    )
+    p.w_track_mask = vec_terms(*[float(t.w_track) for t in REWARD_TABLE])
     p.balance_margin, p.balance_scale = float(cfg.balance_margin), float(cfg.balance_scale)
     p.balance_shape = BALANCE_SHAPES.index(cfg.balance_shape)
     p.com_aware = int(cfg.com_aware)
     p.track_tau, p.track_kappa = float(cfg.track_tau), float(cfg.track_kappa)
     p.track_w_min = float(cfg.track_w_min)
     return p
+
+
+def terms_markdown_table() -> str:
+    """The reward-term table of docs/rewards.md, rendered from REWARD_TABLE (a test keeps them equal)."""
+
+    def num(x: float) -> str:
+        return f"{x:g}" if x != int(x) else f"{x:.1f}"
+
+    rows = ["| name | value | weight | σ | frame / notes |", "|---|---|---|---|---|"]
+    for t in REWARD_TABLE:
+        value = ("w_track · " if t.w_track else "") + t.value
+        sigma = "–" if t.sigma is None else f"{num(t.sigma)} {t.sigma_unit}"
+        rows.append(f"| {t.name} | {value} | {num(t.weight).replace('-', '−')} | {sigma} | {t.notes} |")
+    return "\n".join(rows)
 
 
 def soft_joint_limits(mjm: mujoco.MjModel, factor: float = 0.9) -> tuple[np.ndarray, np.ndarray]:
@@ -325,24 +381,31 @@ def reward_kernel(
     wt = com_aware_tracking_weight(ref_com[w], ref_cop[w], p)
     w_track[w] = wt
     v = vec_terms()
-    v[0] = wt * reward_joint_pos(qpos, ref_joint_pos, w, p.sigma_joint_pos)
-    v[1] = wt * reward_body_pos(xpos, ref_body_pos_rel, tracked, w, p.sigma_body_pos)
-    v[2] = reward_body_ori(xquat, ref_body_quat_rel, tracked, w, p.sigma_body_ori)
-    v[3] = reward_body_vel(body_lin_vel, ref_body_lin_vel, tracked, w, p.sigma_body_lin_vel)
-    v[4] = reward_body_vel(body_ang_vel, ref_body_ang_vel, tracked, w, p.sigma_body_ang_vel)
-    v[5] = wt * reward_anchor_pos(xpos[w, anchor + 1], ref_body_pos_w[w, anchor], p.sigma_anchor_pos)
-    v[6] = reward_anchor_ori(xquat[w, anchor + 1], ref_body_quat_w[w, anchor], p.sigma_anchor_ori)
-    v[7] = reward_contact_mask(foot_contact, ref_contact, w)
-    v[8] = reward_action_rate(actions, last_actions, w)
-    v[9] = undesired_count[w]
+    v[T_JOINT_POS] = reward_joint_pos(qpos, ref_joint_pos, w, p.sigmas[T_JOINT_POS])
+    v[T_BODY_POS] = reward_body_pos(xpos, ref_body_pos_rel, tracked, w, p.sigmas[T_BODY_POS])
+    v[T_BODY_ORI] = reward_body_ori(xquat, ref_body_quat_rel, tracked, w, p.sigmas[T_BODY_ORI])
+    v[T_BODY_LIN_VEL] = reward_body_vel(body_lin_vel, ref_body_lin_vel, tracked, w, p.sigmas[T_BODY_LIN_VEL])
+    v[T_BODY_ANG_VEL] = reward_body_vel(body_ang_vel, ref_body_ang_vel, tracked, w, p.sigmas[T_BODY_ANG_VEL])
+    v[T_ANCHOR_POS] = reward_anchor_pos(
+        xpos[w, anchor + 1], ref_body_pos_w[w, anchor], p.sigmas[T_ANCHOR_POS]
+    )
+    v[T_ANCHOR_ORI] = reward_anchor_ori(
+        xquat[w, anchor + 1], ref_body_quat_w[w, anchor], p.sigmas[T_ANCHOR_ORI]
+    )
+    v[T_CONTACT_MASK] = reward_contact_mask(foot_contact, ref_contact, w)
+    v[T_ACTION_RATE] = reward_action_rate(actions, last_actions, w)
+    v[T_UNDESIRED_CONTACTS] = undesired_count[w]
     d = horizontal_distance(com[w], cop[w])
-    v[10] = balance_penalty(d, p.balance_margin, p.balance_scale, p.balance_shape)
+    v[T_BALANCE] = balance_penalty(d, p.balance_margin, p.balance_scale, p.balance_shape)
     if terminated[w]:
-        v[11] = 1.0
-    v[12] = reward_joint_limits(qpos, soft_lower, soft_upper, w)
+        v[T_TERMINATION] = 1.0
+    v[T_JOINT_LIMITS] = reward_joint_limits(qpos, soft_lower, soft_upper, w)
     total = wp.float32(0.0)
     for k in range(NUM_TERMS):
-        t = p.weights[k] * v[k]
+        x = v[k]
+        if p.w_track_mask[k] != 0.0:  # RewardTerm.w_track
+            x = wt * x
+        t = p.weights[k] * x
         terms[w, k] = t
         total += t
     reward[w] = total

@@ -25,7 +25,7 @@ from fast_warp import robot
 from fast_warp.kernels.contacts import contact_tables
 from fast_warp.kernels.observations import ObsNoiseConfig
 from fast_warp.kernels.randomization import FRICTION_MODES
-from fast_warp.kernels.rewards import BALANCE_SHAPES, RewardConfig, soft_joint_limits
+from fast_warp.kernels.rewards import BALANCE_SHAPES, REWARD_TABLE, RewardConfig, soft_joint_limits
 from fast_warp.kernels.terminations import TerminationConfig
 from fast_warp.sim.scene import FOOT_GEOM_RE, geom_ids
 
@@ -379,7 +379,7 @@ class TorchTwin:
         self, qpos: T, xpos: T, xquat: T, body_lin_vel: T, body_ang_vel: T, com: T, cop: T, foot_contact: T,
         undesired_count: T, actions: T, last_actions: T, terminated: T, ref: dict,
     ) -> dict[str, T]:  # fmt: skip
-        """reward (N,), terms (N, 13) = weight·dt·value in REWARD_TERMS order, w_track (N,)."""
+        """reward (N,), terms (N, NUM_TERMS) = weight·dt·value in REWARD_TERMS order, w_track (N,)."""
         p, tb = self.reward_cfg, self.tracked
 
         def gauss(err_sq: T, sigma: float) -> T:
@@ -404,21 +404,25 @@ class TorchTwin:
         else:
             balance = torch.exp(-e / s2)
             balance = 1.0 - balance if p.balance_shape == "exp" else balance
-        values = (
-            wt * gauss(((ref["joint_pos"] - q) ** 2).mean(1), p.sigma_joint_pos),
-            wt * gauss(sq(ref["body_pos_relative_w"][:, tb] - xpos[:, rb]).mean(1), p.sigma_body_pos),
-            gauss(sq(ori_err).mean(1), p.sigma_body_ori),
-            gauss(sq(ref["body_lin_vel_w"][:, tb] - body_lin_vel[:, rb]).mean(1), p.sigma_body_lin_vel),
-            gauss(sq(ref["body_ang_vel_w"][:, tb] - body_ang_vel[:, rb]).mean(1), p.sigma_body_ang_vel),
-            wt * gauss(sq(ref["body_pos_w"][:, ANCHOR] - xpos[:, ANCHOR + 1]), p.sigma_anchor_pos),
-            gauss(sq(qlog(qmul(ref_qa, qconj(qa)))), p.sigma_anchor_ori),
-            1.0 - 0.5 * (foot_contact - ref["contact"]).abs().sum(1),
-            sq(actions - last_actions),
-            undesired_count,
-            balance,
-            terminated.float(),
-            ((self.soft_lower - q).clamp_min(0.0) + (q - self.soft_upper).clamp_min(0.0)).sum(1),
-        )
+        by_name = dict(
+            joint_pos=gauss(((ref["joint_pos"] - q) ** 2).mean(1), p.sigma_joint_pos),
+            body_pos=gauss(sq(ref["body_pos_relative_w"][:, tb] - xpos[:, rb]).mean(1), p.sigma_body_pos),
+            body_ori=gauss(sq(ori_err).mean(1), p.sigma_body_ori),
+            body_lin_vel=gauss(sq(ref["body_lin_vel_w"][:, tb] - body_lin_vel[:, rb]).mean(1),
+                               p.sigma_body_lin_vel),
+            body_ang_vel=gauss(sq(ref["body_ang_vel_w"][:, tb] - body_ang_vel[:, rb]).mean(1),
+                               p.sigma_body_ang_vel),
+            anchor_pos=gauss(sq(ref["body_pos_w"][:, ANCHOR] - xpos[:, ANCHOR + 1]), p.sigma_anchor_pos),
+            anchor_ori=gauss(sq(qlog(qmul(ref_qa, qconj(qa)))), p.sigma_anchor_ori),
+            contact_mask=1.0 - 0.5 * (foot_contact - ref["contact"]).abs().sum(1),
+            action_rate=sq(actions - last_actions),
+            undesired_contacts=undesired_count,
+            balance=balance,
+            termination=terminated.float(),
+            joint_limits=((self.soft_lower - q).clamp_min(0.0) + (q - self.soft_upper).clamp_min(0.0)).sum(1),
+        )  # fmt: skip
+        # as the kernel: columns in REWARD_TABLE order, w_track on the rows that declare it
+        values = [wt * by_name[t.name] if t.w_track else by_name[t.name] for t in REWARD_TABLE]
         terms = torch.stack(values, 1) * self.reward_weights
         return dict(reward=terms.sum(1), terms=terms, w_track=wt)
 

@@ -47,7 +47,7 @@ from fast_warp.kernels.observations import (
 )
 from fast_warp.kernels.randomization import DomainRandomizer, advance_counter, make_counter
 from fast_warp.kernels.reference import ReferenceState, lookup_reference
-from fast_warp.kernels.rewards import REWARD_TERMS, RewardComputer
+from fast_warp.kernels.rewards import REWARD_TERMS, T_TERMINATION, RewardComputer
 from fast_warp.kernels.sampler import AdaptiveSampler
 from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig
 from fast_warp.motions.library import MotionLibrary
@@ -176,7 +176,7 @@ class TrackingEnv(VecEnv):
         term, rew = self.terminations, self.rewards
         self._terminated, self._time_out, self._nonfinite = t(term.terminated), t(term.time_out), t(term.nan)
         self._reward, self._terms, self._w_track = t(rew.reward), t(rew.terms), t(rew.w_track)
-        self._termination_term = self._terms[:, REWARD_TERMS.index("termination")]
+        self._termination_term = self._terms[:, T_TERMINATION]
         scale = self.dt if rewards_cfg.scale_by_dt else 1.0
         self._nonfinite_reward = float(rewards_cfg.w_termination * scale)  # all a diverged world earns
         # Buffers of the action/reward finiteness guard (the captured step must not allocate).

@@ -3,15 +3,24 @@
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
 import warp as wp
 from scipy.spatial.transform import Rotation
 
-from fast_warp import robot
+from fast_warp import config_cli, robot
+from fast_warp.kernels import rewards as rewards_mod
 from fast_warp.kernels.reference import ReferenceState
-from fast_warp.kernels.rewards import REWARD_TERMS, RewardComputer, RewardConfig, soft_joint_limits
+from fast_warp.kernels.rewards import (
+    REWARD_TABLE,
+    REWARD_TERMS,
+    RewardComputer,
+    RewardConfig,
+    soft_joint_limits,
+    terms_markdown_table,
+)
 
 from .conftest import np_quat_mul, random_quats
 
@@ -171,6 +180,29 @@ def test_rewards_match_numpy(sim4, rng, overrides):
     assert v["joint_limits"].max() > 0.1
     if cfg.com_aware:
         assert wt.min() == pytest.approx(cfg.track_w_min) and wt.max() == 1.0
+
+
+def test_reward_table_derives_config_slots_and_docs():
+    """One row per term: its w_/sigma_ fields (defaults, flags), its kernel slot and its docs row."""
+    cfg = RewardConfig()
+    fields = [f.name for f in dataclasses.fields(RewardConfig)]
+    for k, t in enumerate(REWARD_TABLE):
+        assert getattr(rewards_mod, f"T_{t.name.upper()}") == k == REWARD_TERMS.index(t.name)
+        assert getattr(cfg, f"w_{t.name}") == t.weight
+        assert (f"sigma_{t.name}" in fields) == (t.sigma is not None), t.name
+        if t.sigma is not None:
+            assert getattr(cfg, f"sigma_{t.name}") == t.sigma
+    np.testing.assert_allclose(cfg.weights(), [t.weight * cfg.dt for t in REWARD_TABLE])
+    # the flags users and saved configs name stay what they were
+    flags = config_cli.flag_paths(cfg)
+    for name in ("w_joint_pos", "w_balance", "sigma_joint_pos", "sigma_anchor_ori", "track_tau"):
+        assert name in flags
+    assert config_cli.from_dict(RewardConfig, {"w_balance": -1.0, "sigma_body_pos": 0.2}) == (
+        dataclasses.replace(cfg, w_balance=-1.0, sigma_body_pos=0.2)
+    )
+    docs = (Path(__file__).parents[2] / "docs" / "rewards.md").read_text(encoding="utf-8")
+    table = terms_markdown_table()
+    assert table in docs, f"docs/rewards.md: replace the reward-term table with\n{table}"
 
 
 def test_soft_joint_limits(sim4):
