@@ -375,6 +375,7 @@ def plot_seed_curves(runs: dict[str, list[Path]], tag: str, path: Path, ylabel: 
     if not drawn:
         plt.close(fig)
         return None
+    ax.set_title(f"{tag} (mean ± std over seeds)", fontsize=11)
     ax.set_xlabel("iteration")
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)

@@ -1,10 +1,10 @@
 """Training curves of several runs side by side, from their TensorBoard folders or event files.
 
     python -m fast_warp.eval.curves with=RUN_A without=RUN_B --out curves.png \\
-        [--tags Episode/success_rate,Train/mean_reward,Train/mean_episode_length]
+        [--tags Episode/success_rate,Train/mean_reward,Train/mean_episode_length] [--title TEXT]
 
 Each run is ``LABEL=PATH`` (a run folder of ``fast_warp.train``/``fast_warp.adapt``, one event file,
-or a CSV ``step,tag,value``); one panel per tag.
+or a CSV ``step,tag,value``); one panel per tag, titled with it; ``--title`` goes above them all.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ def main(argv: list[str] | None = None) -> Path:
     ap.add_argument("runs", nargs="+", help="LABEL=PATH of each run")
     ap.add_argument("--tags", default=DEFAULT_TAGS, help="comma-separated scalar tags, a panel each")
     ap.add_argument("--out", required=True, help="PNG to write")
+    ap.add_argument("--title", default=None, help="figure title above the panels (default: none)")
     args = ap.parse_args(argv)
     runs = {}
     for spec in args.runs:
@@ -35,7 +36,7 @@ def main(argv: list[str] | None = None) -> Path:
         missing = [t for t in tags if t not in scalars]
         if missing:
             raise SystemExit(f"{label}: no scalar {', '.join(missing)} in {runs[label]}")
-    out = plot_scalars(data, tags, args.out)
+    out = plot_scalars(data, tags, args.out, title=args.title)
     print(f"wrote {out}")
     return out
 

@@ -123,18 +123,39 @@ def _pyplot():
 
 
 def plot_curves(
-    runs: dict[str, str | Path], tag: str | list[str], path: str | Path, ylabel: str | list[str] | None = None
+    runs: dict[str, str | Path],
+    tag: str | list[str],
+    path: str | Path,
+    ylabel: str | list[str] | None = None,
+    title: str | None = None,
 ) -> Path:
     """Scalars (e.g. ``Episode/success_rate``) of several runs against the iteration: one panel per tag."""
     tags = [tag] if isinstance(tag, str) else list(tag)
-    return plot_scalars({label: read_scalars(src, tags) for label, src in runs.items()}, tags, path, ylabel)
+    data = {label: read_scalars(src, tags) for label, src in runs.items()}
+    return plot_scalars(data, tags, path, ylabel, title)
 
 
 def plot_scalars(
-    data: dict[str, dict], tags: list[str], path: str | Path, ylabel: str | list[str] | None = None
+    data: dict[str, dict],
+    tags: list[str],
+    path: str | Path,
+    ylabel: str | list[str] | None = None,
+    title: str | None = None,
 ) -> Path:
     """``plot_curves`` on scalars already read (``{label: read_scalars(...)}``)."""
-    labels = [ylabel] if isinstance(ylabel, str) else list(ylabel or tags)
+    plt = _pyplot()
+    fig = scalars_figure(data, tags, ylabel, title)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return Path(path)
+
+
+def scalars_figure(
+    data: dict[str, dict], tags: list[str], ylabel: str | list[str] | None = None, title: str | None = None
+):
+    """The Figure of ``plot_scalars`` (the caller closes it): a panel per tag, titled with the tag, its y
+    label the tag's last part unless given; ``title`` goes above all panels."""
+    labels = [ylabel] if isinstance(ylabel, str) else list(ylabel or [t.rsplit("/", 1)[-1] for t in tags])
     if len(labels) != len(tags):
         raise ValueError(f"{len(tags)} tags but {len(labels)} axis labels")
     plt = _pyplot()
@@ -143,14 +164,15 @@ def plot_scalars(
         for label, scalars in data.items():
             if t in scalars:
                 ax.plot(*scalars[t], label=label)
+        ax.set_title(t, fontsize=11)
         ax.set_xlabel("iteration")
         ax.set_ylabel(yl)
         ax.grid(alpha=0.3)
         ax.legend()
+    if title:
+        fig.suptitle(title, fontsize=12)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return fig
 
 
 def radar_scores(
@@ -172,21 +194,49 @@ def radar_scores(
 
 
 def plot_radar(
-    target: dict[str, MotionSetResult], source: dict[str, MotionSetResult], path: str | Path
+    target: dict[str, MotionSetResult],
+    source: dict[str, MotionSetResult],
+    path: str | Path,
+    title: str = "Adaptation (target set) vs retention (source set)",
 ) -> Path:
     """The paper's adaptation-vs-retention radar chart (one polygon per method)."""
     plt = _pyplot()
-    axes, scores = radar_scores(target, source)
-    angles = np.linspace(0, 2 * np.pi, len(axes), endpoint=False)
-    fig = plt.figure(figsize=(6, 6))
-    ax = fig.add_subplot(projection="polar")
-    for m, s in scores.items():
-        ax.plot(np.append(angles, angles[0]), np.append(s, s[0]), label=m)
-        ax.fill(np.append(angles, angles[0]), np.append(s, s[0]), alpha=0.1)
-    ax.set_xticks(angles, axes, fontsize=8)
-    ax.set_ylim(0, 1.05)
-    ax.legend(loc="upper right", bbox_to_anchor=(1.3, 1.1), fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig = radar_figure(target, source, title)
+    fig.savefig(path, dpi=120, bbox_inches="tight")
     plt.close(fig)
     return Path(path)
+
+
+def radar_figure(
+    target: dict[str, MotionSetResult],
+    source: dict[str, MotionSetResult],
+    title: str = "Adaptation (target set) vs retention (source set)",
+):
+    """The matplotlib Figure of ``plot_radar`` (the caller closes it)."""
+    plt = _pyplot()
+    axes, scores = radar_scores(target, source)
+    # Spokes half a step off 12 o'clock, clockwise: the target axes fill the right half, the source axes
+    # the left, and no label sits at 3 or 9 o'clock where it ran into the polygons or off the figure.
+    angles = (np.arange(len(axes)) + 0.5) * 2 * np.pi / len(axes)
+    fig = plt.figure(figsize=(6.5, 6.5))
+    ax = fig.add_subplot(projection="polar")
+    ax.set_theta_offset(np.pi / 2)
+    ax.set_theta_direction(-1)
+    for m, s in scores.items():
+        ax.plot(np.append(angles, angles[0]), np.append(s, s[0]), label=m, linewidth=1.8)
+        ax.fill(np.append(angles, angles[0]), np.append(s, s[0]), alpha=0.1)
+    ax.set_xticks(angles, axes, fontsize=9)
+    ax.tick_params(axis="x", pad=10)
+    for label, a in zip(ax.get_xticklabels(), angles, strict=True):
+        label.set_horizontalalignment("left" if np.sin(a) > 0 else "right")  # grow away from the circle
+    ax.set_ylim(0, 1.0)
+    ax.set_yticks([0.25, 0.5, 0.75, 1.0], ["0.25", "0.5", "0.75", "1 = best"], fontsize=7, color="0.35")
+    ax.set_rlabel_position(0)  # 12 o'clock, between the two halves' first spokes
+    ax.set_title(title, fontsize=11, pad=28)
+    legend = ax.legend(
+        loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=min(len(scores), 4), fontsize=9, frameon=False,
+        title="outer is better: each axis relative to the best method (Succ / best, best error / error)",
+        title_fontsize=8,
+    )  # fmt: skip
+    legend.get_title().set_color("0.3")
+    return fig

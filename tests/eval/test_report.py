@@ -7,7 +7,16 @@ import numpy as np
 import pytest
 
 from fast_warp.eval.metrics import summarize
-from fast_warp.eval.report import load_results, plot_curves, plot_radar, radar_scores, write_report
+from fast_warp.eval.report import (
+    _pyplot,
+    load_results,
+    plot_curves,
+    plot_radar,
+    radar_figure,
+    radar_scores,
+    scalars_figure,
+    write_report,
+)
 
 
 def result(method, motion_set, scale, succ):
@@ -44,6 +53,19 @@ def test_radar_and_curves(tmp_path):
     np.testing.assert_allclose(scores["fast"], [1, 1, 1, 1, 1, 0.5, 0.5, 0.5])
     np.testing.assert_allclose(scores["residual"], [0.5, 0.5, 0.5, 0.5, 1, 1, 1, 1])
     assert plot_radar(target, source, tmp_path / "radar.png").stat().st_size > 1000
+    fig = radar_figure(target, source)
+    fig.canvas.draw()
+    ax = fig.axes[0]
+    assert [t.get_text() for t in ax.get_xticklabels()] == axes
+    assert "outer is better" in ax.get_legend().get_title().get_text()
+    # every axis label sits wholly outside the chart's outer circle (none runs into the polygons)
+    centre = ax.transData.transform((0.0, 0.0))
+    radius = np.linalg.norm(ax.transData.transform((0.0, 1.0)) - centre)
+    for t in ax.get_xticklabels():
+        box = t.get_window_extent()
+        nearest = np.clip(centre, [box.x0, box.y0], [box.x1, box.y1])
+        assert np.linalg.norm(nearest - centre) > radius, t.get_text()
+    _pyplot().close(fig)
     scalars = tmp_path / "run.csv"
     scalars.write_text("step,tag,value\n0,Episode/success_rate,0.1\n1,Episode/success_rate,0.4\n")
     assert plot_curves({"fast": scalars}, "Episode/success_rate", tmp_path / "c.png").stat().st_size > 1000
@@ -60,6 +82,12 @@ def test_curves_cli_plots_a_panel_per_tag_and_names_bad_runs(tmp_path):
     from PIL import Image
 
     assert Image.open(out).size == (2 * 6 * 120, 4 * 120)  # two panels of 6 × 4 inches at 120 dpi
+    fig = scalars_figure(
+        {"one": {"x/A": ([0, 1], [0, 1]), "x/B": ([0, 1], [1, 0])}}, ["x/A", "x/B"], title="runs"
+    )
+    assert [a.get_title() for a in fig.axes] == ["x/A", "x/B"]
+    assert [a.get_ylabel() for a in fig.axes] == ["A", "B"] and fig._suptitle.get_text() == "runs"
+    _pyplot().close(fig)
     with pytest.raises(SystemExit, match="no scalar C"):
         curves.main([f"one={tmp_path / 'a.csv'}", "--tags", "A,C", "--out", str(tmp_path / "d.png")])
     with pytest.raises(SystemExit, match="LABEL=PATH"):
