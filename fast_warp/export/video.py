@@ -3,8 +3,9 @@
 The GL backend is fixed when mujoco is first imported: ``import fast_warp`` sets MUJOCO_GL
 (egl with an NVIDIA driver, else osmesa where libOSMesa is found) if it is unset and mujoco is not
 yet imported. The
-reference is drawn as a translucent ghost (its geoms added to the scene with alpha), CoM/CoP as
-small spheres and foot contacts as discs; the camera follows the pelvis with smoothing.
+reference is drawn as a translucent green ghost (its geoms added to the scene with alpha), the CoM
+as a red sphere with a plumb line to a floor dot, the CoP as a blue floor dot joined to it, and foot
+contacts as discs; the camera follows the pelvis with smoothing.
 """
 
 from __future__ import annotations
@@ -25,8 +26,12 @@ from fast_warp.assets import G1_XML
 from fast_warp.export import VIDEO_SUFFIXES
 from fast_warp.export.rollout import Rollout, RolloutError
 
-GHOST_RGBA = (0.35, 0.65, 1.0, 0.3)
-COM_RGBA, COP_RGBA, CONTACT_RGBA = (0.9, 0.1, 0.1, 1.0), (0.1, 0.8, 0.2, 1.0), (1.0, 0.6, 0.1, 1.0)
+# The G1 is grey, black and white: a saturated translucent green, lit flat (emission), reads as the
+# reference wherever it overlaps the robot. Markers are opaque and lit flat so shading never hides them.
+GHOST_RGBA, GHOST_EMISSION = (0.1, 0.95, 0.35, 0.35), 0.6
+COM_RGBA, COP_RGBA, CONTACT_RGBA = (0.95, 0.1, 0.1, 1.0), (0.15, 0.4, 1.0, 1.0), (1.0, 0.6, 0.1, 1.0)
+BALANCE_RGBA = (1.0, 1.0, 1.0, 1.0)  # floor segment CoM projection -> CoP: the balance term's d
+MARKER_EMISSION = 0.5
 
 
 @dataclass
@@ -116,14 +121,42 @@ def _frame_indices(
     return idx
 
 
-def _add_geom(scene: mujoco.MjvScene, gtype: int, size, pos, rgba) -> None:
+def _add_geom(scene: mujoco.MjvScene, gtype: int, size, pos, rgba, to=None) -> None:
+    """A marker geom at ``pos``; with ``to``, a connector (capsule) of width ``size[0]`` from pos to it."""
     if scene.ngeom >= scene.maxgeom:
         return
+    g = scene.geoms[scene.ngeom]
     mujoco.mjv_initGeom(
-        scene.geoms[scene.ngeom], gtype, np.asarray(size, float), np.asarray(pos, float), np.eye(3).ravel(),
+        g,
+        gtype,
+        np.asarray(size, float),
+        np.asarray(pos, float),
+        np.eye(3).ravel(),
         np.asarray(rgba, np.float32),
-    )  # fmt: skip
+    )
+    if to is not None:
+        mujoco.mjv_connector(g, gtype, float(size[0]), np.asarray(pos, float), np.asarray(to, float))
+    g.emission = MARKER_EMISSION
     scene.ngeom += 1
+
+
+def _add_balance_markers(scene: mujoco.MjvScene, com: np.ndarray | None, cop: np.ndarray | None) -> None:
+    """CoM sphere with a plumb line to its floor projection, CoP on the floor, and the segment between.
+    The CoM sits inside the pelvis, so the sphere alone is hidden most of the time: the plumb line and
+    the floor dot show it from any camera; the CoP (z = 0) is drawn as a dot resting on the floor."""
+    sphere, capsule = mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CAPSULE
+    r = 0.03
+    if com is not None:
+        ground = np.array([com[0], com[1], r])
+        _add_geom(scene, sphere, [0.05, 0, 0], com, COM_RGBA)
+        _add_geom(scene, capsule, [0.008, 0, 0], com, COM_RGBA, to=ground)
+        _add_geom(scene, sphere, [r, 0, 0], ground, COM_RGBA)
+    if cop is not None:
+        _add_geom(scene, sphere, [r, 0, 0], [cop[0], cop[1], r], COP_RGBA)
+    if com is not None and cop is not None:
+        a, b = np.array([com[0], com[1], 0.01]), np.array([cop[0], cop[1], 0.01])
+        if np.linalg.norm(b - a) > 1e-4:  # a zero-length connector has no direction
+            _add_geom(scene, capsule, [0.006, 0, 0], a, BALANCE_RGBA, to=b)
 
 
 def render_frames(
@@ -181,11 +214,12 @@ def render_frames(
                 mujoco.mjv_addGeoms(model, ref, opt, pert, mujoco.mjtCatBit.mjCAT_DYNAMIC, scene)
                 for g in range(n0, scene.ngeom):
                     scene.geoms[g].rgba[:] = GHOST_RGBA
-            sphere, cyl = mujoco.mjtGeom.mjGEOM_SPHERE, mujoco.mjtGeom.mjGEOM_CYLINDER
-            if rollout.com_w is not None:
-                _add_geom(scene, sphere, [0.035, 0, 0], rollout.com_w[world, t], COM_RGBA)
-            if rollout.cop_w is not None:
-                _add_geom(scene, sphere, [0.03, 0, 0], rollout.cop_w[world, t], COP_RGBA)
+                    scene.geoms[g].emission = GHOST_EMISSION
+                    scene.geoms[g].texid = -1  # a textured mesh would keep its texture's colours
+            com = None if rollout.com_w is None else rollout.com_w[world, t].astype(np.float64)
+            cop = None if rollout.cop_w is None else rollout.cop_w[world, t].astype(np.float64)
+            _add_balance_markers(scene, com, cop)
+            cyl = mujoco.mjtGeom.mjGEOM_CYLINDER
             if rollout.contact is not None:
                 for k, b in enumerate(feet):
                     if rollout.contact[world, t, k] > 0.5:

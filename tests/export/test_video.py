@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 
 import mujoco
@@ -38,8 +39,22 @@ def test_frames_not_blank_and_ghost_drawn(short):
     )  # sky, floor and robot, not one colour
     diff = np.abs(with_ghost[0].astype(int) - plain[0].astype(int)).sum(-1) > 30
     assert diff.mean() > 0.005  # the ghost covers part of the image
-    bluish = with_ghost[0][diff].astype(int)
-    assert (bluish[:, 2] > bluish[:, 0]).mean() > 0.5  # and is tinted blue
+    ghost = with_ghost[0][diff].astype(int)
+    # and is tinted green, a hue of no part of the grey/black/white G1
+    assert ((ghost[:, 1] > ghost[:, 0] + 20) & (ghost[:, 1] > ghost[:, 2] + 20)).mean() > 0.5
+
+
+def test_com_and_cop_markers_drawn(short):
+    """Red CoM (sphere, plumb line, floor dot) and blue CoP dot: seen, not hidden inside the robot."""
+    view = ViewConfig(shadows=False, reflection=False, distance=1.5, elevation=-30.0)
+    bare = dataclasses.replace(short, com_w=None, cop_w=None, contact=None)
+    kw = dict(width=W * 2, height=H * 2, view=view, ghost=False, duration=0.0)
+    marked = next(render_frames(dataclasses.replace(short, contact=None), **kw)).astype(int)
+    plain = next(render_frames(bare, **kw)).astype(int)
+    px = marked[np.abs(marked - plain).sum(-1) > 30]
+    r, g, b = px[:, 0], px[:, 1], px[:, 2]
+    assert ((r > g + 80) & (r > b + 80)).sum() > 30, "CoM marker not visible"
+    assert ((b > r + 80) & (b > g + 40)).sum() > 10, "CoP marker not visible"
 
 
 def test_gif_size_frames_and_fps(short, tmp_path):
