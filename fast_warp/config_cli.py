@@ -354,7 +354,10 @@ def parse_args(
         parser.error(msg)
     out = default
     for path, value in vars(ns).items():
-        out = replace_path(out, path, value)
+        try:
+            out = replace_path(out, path, value)
+        except ValueError as e:  # a config's own check (__post_init__): one line, exit code 2
+            parser.error(f"--{path} {value!r}: {e}")
     return out
 
 

@@ -6,6 +6,7 @@ everything and names the field and first bad frame on failure.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import zipfile
@@ -33,6 +34,22 @@ ARRAY_FIELDS: dict[str, tuple[int, ...]] = {
     "cop_w": (3,),
     "contact": (2,),
 }
+
+
+# Physical plausibility bounds (real mocap and video retargets stay far inside: joint-range excess
+# <= 0.02 rad, root <= 6 m/s, any body <= 10 m/s over G1 Moves, ASAP, TWIST2 and kimodo).
+JOINT_LIMIT_MARGIN = 0.25  # rad beyond the G1 model's joint range
+MAX_ROOT_SPEED = 15.0  # m/s, pelvis
+MAX_BODY_SPEED = 30.0  # m/s, any body
+
+
+@functools.cache
+def joint_ranges() -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) of the 29 joints from the G1 model (MJCF ranges)."""
+    from fast_warp.sim.scene import build_model  # mujoco: only once a motion is validated
+
+    lo, hi = build_model().jnt_range[1:].T
+    return lo.copy(), hi.copy()
 
 
 class MotionFormatError(ValueError):
@@ -114,6 +131,36 @@ class Motion:
         if bad.any():
             frame = _first_bad_frame(bad)
             raise MotionFormatError(f"{where}: field 'cop_w' is off the ground (z != 0) at frame {frame}")
+        self._validate_physics(where)
+
+    def _validate_physics(self, where: str) -> None:
+        """Finite but impossible data (joints at 1e30 rad, a root at 100 m/s) would reach the policy's
+        normaliser and end training with a cryptic error: refuse it here, naming joint/body and frame."""
+        lo, hi = joint_ranges()
+        excess = np.maximum(self.joint_pos - hi, lo - self.joint_pos)
+        bad = excess > JOINT_LIMIT_MARGIN
+        if bad.any():
+            t = _first_bad_frame(bad)
+            j = int(np.argmax(bad[t]))
+            raise MotionFormatError(
+                f"{where}: field 'joint_pos' puts {robot.JOINT_NAMES[j]} at {self.joint_pos[t, j]:.4g} rad "
+                f"at frame {t}, {excess[t, j]:.3g} rad outside its range [{lo[j]:.3f}, {hi[j]:.3f}] "
+                f"(margin {JOINT_LIMIT_MARGIN} rad)"
+            )
+        speed = np.linalg.norm(self.body_lin_vel_w, axis=-1)  # (T, B)
+        root = robot.body_index(robot.ROOT_BODY)
+        for mask, what, bound in (
+            (speed[:, root : root + 1] > MAX_ROOT_SPEED, "the root", MAX_ROOT_SPEED),
+            (speed > MAX_BODY_SPEED, "body {b}", MAX_BODY_SPEED),
+        ):
+            if mask.any():
+                t = _first_bad_frame(mask)
+                b = root if mask.shape[1] == 1 else int(np.argmax(mask[t]))
+                name = what.format(b=repr(robot.BODY_NAMES[b]))
+                raise MotionFormatError(
+                    f"{where}: field 'body_lin_vel_w' moves {name} at {speed[t, b]:.4g} m/s at frame {t} "
+                    f"(bound {bound:g} m/s)"
+                )
 
     def meta(self) -> dict:
         return {

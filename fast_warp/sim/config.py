@@ -18,3 +18,9 @@ class SimConfig:
     use_graph: bool = True  # capture the substep loop as a CUDA graph
     per_world_model: bool = True  # give RANDOMISED_MODEL_FIELDS a world dimension
     scene: SceneConfig = field(default_factory=SceneConfig)
+
+    def __post_init__(self) -> None:
+        bad = [f"sim.{k} {getattr(self, k)!r} must be >= 1" for k in ("substeps", "nconmax", "njmax")
+               if not (isinstance(getattr(self, k), int) and getattr(self, k) >= 1)]  # fmt: skip
+        if bad:
+            raise ValueError("; ".join(bad))

@@ -32,6 +32,17 @@ class SceneConfig:
     self_collisions: bool = True
     xml: Path = G1_XML
 
+    def __post_init__(self) -> None:
+        bad = []
+        if not (self.timestep > 0 and self.timestep <= 0.05):  # NaN fails too
+            bad.append(f"sim.scene.timestep {self.timestep!r} must be in (0, 0.05] s")
+        bad += [f"sim.scene.{k} {getattr(self, k)!r} must be >= 1" for k in ("iterations", "ls_iterations")
+                if not getattr(self, k) >= 1]  # fmt: skip
+        bad += [f"sim.scene.{k} {getattr(self, k)!r} must be > 0" for k in ("foot_friction", "floor_friction")
+                if not getattr(self, k) > 0]  # fmt: skip
+        if bad:
+            raise ValueError("; ".join(bad))
+
 
 def build_spec(cfg: SceneConfig | None = None) -> mujoco.MjSpec:
     cfg = cfg or SceneConfig()

@@ -83,3 +83,35 @@ def test_not_an_npz(tmp_path):
     path.write_text("hello")
     with pytest.raises(MotionFormatError, match="not a readable npz"):
         load_motion(path)
+
+
+@pytest.mark.parametrize(
+    ("edit", "match"),
+    [
+        (lambda m: m.joint_pos.__setitem__((5, 3), 1e30), r"left_knee_joint at 1e\+30 rad at frame 5"),
+        (lambda m: m.body_lin_vel_w.__setitem__((8, 0), [100.0, 0, 0]), r"the root at 100 m/s at frame 8"),
+        (
+            lambda m: m.body_lin_vel_w.__setitem__((4, 20), [0, 0, 40.0]),
+            r"'left_wrist_roll_link' at 40 m/s at frame 4",
+        ),
+    ],
+)
+def test_finite_but_impossible_motions_are_refused(walk_motion, edit, match):
+    import copy
+
+    m = copy.deepcopy(walk_motion)
+    edit(m)
+    with pytest.raises(MotionFormatError, match=match):
+        m.validate()
+
+
+def test_library_refuses_an_absurd_clip_among_good_ones(walk_motion):
+    import copy
+
+    from fast_warp.motions.library import MotionLibrary
+
+    bad = copy.deepcopy(walk_motion)
+    bad.name = "absurd"
+    bad.joint_pos[10, 0] = 1e30
+    with pytest.raises(MotionFormatError, match="motion 'absurd'.*frame 10"):
+        MotionLibrary([walk_motion, bad], "cpu")

@@ -69,3 +69,18 @@ def test_resume_under_another_preset_is_one_line_and_leaves_no_run(tmp_path, cap
     argv = ["--out", str(runs), "--resume", str(base), "--env.num_worlds", "2", "--max_iterations", "1"]
     _fails(capsys, train_cli.main, argv, "does not fit this run")
     assert not runs.exists() or not any(runs.iterdir())
+
+
+@pytest.mark.parametrize(
+    ("flag", "value", "match"),
+    [
+        ("--env.sim.scene.timestep", "0", "must be in (0, 0.05] s"),
+        ("--env.sim.substeps", "0", "sim.substeps 0 must be >= 1"),
+        ("--env.sim.scene.foot_friction", "-1", "must be > 0"),
+    ],
+)
+def test_physics_settings_are_checked_when_parsed(tmp_path, capsys, flag, value, match):
+    with pytest.raises(SystemExit) as e:
+        train_cli.main(["--out", str(tmp_path / "runs"), flag, value])
+    assert e.value.code == 2 and match in capsys.readouterr().err
+    assert not (tmp_path / "runs").exists()
