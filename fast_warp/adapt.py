@@ -39,14 +39,14 @@ from fast_warp.eval.report import markdown_table, plot_radar, write_per_motion_c
 from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
 from fast_warp.motions.format import ARRAY_FIELDS, Motion
 from fast_warp.motions.sets import load_motions, motion_set_label
-from fast_warp.training.checkpoint import load_checkpoint
-from fast_warp.training.fast_ppo import (
+from fast_warp.training.adapt_ppo import (
     ALL_VARIANTS,
     PAPER_COEFS,
     RESIDUAL_VARIANTS,
     VARIANTS,
     AdaptConfig,
 )
+from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
 from fast_warp.training.residual import STD_MODES
 from fast_warp.training.safe_classes import resolve_allowed
@@ -168,7 +168,7 @@ def variant_train_cfg(train: TrainConfig, adapt: AdaptConfig, base_path: str) ->
     cfg = build_train_cfg(dataclasses.replace(train, seed=adapt.seed))
     parseval_coef, kl_coef = adapt.coefs()
     cfg["algorithm"].update(
-        class_name="fast_warp.training.fast_ppo:AdaptPPO",
+        class_name="fast_warp.training.adapt_ppo:AdaptPPO",
         parseval_coef=parseval_coef,
         parseval_scale=adapt.parseval_scale,
         kl_coef=kl_coef,

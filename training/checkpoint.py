@@ -140,9 +140,11 @@ def load_checkpoint(
         raise CheckpointError(f"cannot read checkpoint {path}: {type(e).__name__}: {e}") from e
     if not isinstance(data, dict) or "format_version" not in data:
         raise CheckpointError(f"{path} is not a fast_warp checkpoint (no format_version)")
-    from fast_warp.training.safe_classes import check_classes  # (imports this module)
+    from fast_warp.training.safe_classes import check_classes, upgrade_class_names  # (imports this module)
 
     check_classes(data.get("config"), str(path))  # stored model configs name only the project's classes
+    if "config" in data:
+        data["config"] = upgrade_class_names(data["config"])  # earlier versions' class names -> today's
     if data["format_version"] != FORMAT_VERSION:
         raise CheckpointError(
             f"{path} has checkpoint format {data['format_version']}, this code reads format {FORMAT_VERSION}"

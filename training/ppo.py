@@ -18,7 +18,7 @@ from tqdm import tqdm
 
 from fast_warp.training import checkpoint as ckpt
 from fast_warp.training.config import ModelConfig, TrainConfig, train_preset  # noqa: F401 (re-exported)
-from fast_warp.training.safe_classes import check_classes
+from fast_warp.training.safe_classes import check_classes, upgrade_class_names
 
 
 def _model_cfg(m: ModelConfig) -> dict:
@@ -261,6 +261,7 @@ class FastRunner(OnPolicyRunner):
         verbose: bool = False,
     ) -> None:
         check_classes(train_cfg, "train_cfg")  # before rsl-rl imports and calls its class_name strings
+        train_cfg = upgrade_class_names(train_cfg)  # e.g. a train_cfg from an earlier version's checkpoint
         # rsl-rl prints both models' module trees (40-60 lines) while building them: only when asked.
         dump = io.StringIO()
         with contextlib.redirect_stdout(dump) if not verbose else contextlib.nullcontext():

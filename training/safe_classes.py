@@ -16,9 +16,12 @@ ALLOWED_CLASSES = frozenset(
         "fast_warp.training.residual:ResidualModel",
         "rsl_rl.modules.distribution:GaussianDistribution",
         "fast_warp.training.ppo:FastPPO",
-        "fast_warp.training.fast_ppo:AdaptPPO",
+        "fast_warp.training.adapt_ppo:AdaptPPO",
     }
 )
+# Names earlier versions wrote into checkpoints (key: old ``class_name``, value: today's): accepted on load
+# and rewritten, so old adapted checkpoints still validate and resolve although the module was renamed.
+RENAMED_CLASSES = {"fast_warp.training.fast_ppo:AdaptPPO": "fast_warp.training.adapt_ppo:AdaptPPO"}
 
 
 class UnknownClassError(CheckpointError):
@@ -30,7 +33,7 @@ def check_classes(cfg: object, where: str = "config") -> None:
     would import and is not in the allow-list: every ``class_name``, ``*_func`` strings, another logger."""
     for path, key, value in _items(cfg, ""):
         bad = (
-            (key == "class_name" and value not in ALLOWED_CLASSES)
+            (key == "class_name" and value not in ALLOWED_CLASSES and value not in RENAMED_CLASSES)
             or (key.endswith("_func") and isinstance(value, str))
             or (path == ".logger" and value not in ("tensorboard", None))
         )
@@ -46,7 +49,21 @@ def resolve_allowed(cfg: dict, where: str = "config") -> tuple[Callable, dict]:
     from rsl_rl.utils import resolve_class
 
     check_classes(cfg, where)
-    return resolve_class(cfg)
+    return resolve_class(upgrade_class_names(cfg))
+
+
+def upgrade_class_names(cfg: object) -> object:
+    """A copy of ``cfg`` (nested dicts/lists) with every renamed ``class_name`` (``RENAMED_CLASSES``) replaced
+    by today's; anything else is returned as is."""
+    if isinstance(cfg, dict):
+        out = {k: upgrade_class_names(v) for k, v in cfg.items()}
+        name = out.get("class_name")
+        if isinstance(name, str):
+            out["class_name"] = RENAMED_CLASSES.get(name, name)
+        return out
+    if isinstance(cfg, list | tuple):
+        return type(cfg)(upgrade_class_names(v) for v in cfg)
+    return cfg
 
 
 def _items(node: object, path: str):

@@ -96,3 +96,23 @@ def test_fast_runner_validates_train_cfg_before_rsl_rl():
 def test_bundled_base_checkpoint_loads_weights_only():
     data = ckpt.load_checkpoint(BASE)
     assert data["slim"] and data["actor_state_dict"] and data["config"]["train"]
+
+
+def test_checkpoint_naming_adapt_ppo_by_its_old_module_still_loads(tmp_path):
+    """Adapted checkpoints of earlier versions store ``fast_warp.training.fast_ppo:AdaptPPO`` (the module
+    is now ``adapt_ppo``): they validate, and the name is mapped to today's class."""
+    from fast_warp.training.adapt_ppo import AdaptPPO
+
+    old = "fast_warp.training.fast_ppo:AdaptPPO"
+    stored = {"train_cfg": {"algorithm": {"class_name": old, "kl_coef": 1e-4}, "actor": {"class_name": old}}}
+    path = tmp_path / "old_adapted.pt"
+    torch.save(_valid(config=stored), path)
+    data = ckpt.load_checkpoint(path)
+    new = "fast_warp.training.adapt_ppo:AdaptPPO"
+    assert data["config"]["train_cfg"]["algorithm"] == {"class_name": new, "kl_coef": 1e-4}
+    assert data["config"]["train_cfg"]["actor"]["class_name"] == new
+    assert stored["train_cfg"]["algorithm"]["class_name"] == old  # the caller's dict is left alone
+    cls, kwargs = resolve_allowed({"class_name": old, "kl_coef": 1e-4})
+    assert cls is AdaptPPO and kwargs == {"kl_coef": 1e-4}
+    with pytest.raises(UnknownClassError, match="fast_ppo:FastPPO"):  # only the renamed class, not the module
+        check_classes({"algorithm": {"class_name": "fast_warp.training.fast_ppo:FastPPO"}})

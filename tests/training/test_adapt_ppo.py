@@ -11,8 +11,8 @@ from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
+from fast_warp.training.adapt_ppo import EXTRA_VARIANTS, VARIANTS, AdaptConfig, AdaptPPO
 from fast_warp.training.checkpoint import save_checkpoint
-from fast_warp.training.fast_ppo import EXTRA_VARIANTS, VARIANTS, AdaptConfig, AdaptPPO
 from fast_warp.training.moe import MoEModel
 from fast_warp.training.parseval import hidden_linears, parseval_penalty
 from fast_warp.training.ppo import FastPPO
@@ -289,7 +289,7 @@ def test_variant_train_cfgs():
         adapt = AdaptConfig(variant=variant, budget=3)
         cfg = variant_train_cfg(train, adapt, "base.pt")
         alg = cfg["algorithm"]
-        assert alg["class_name"] == "fast_warp.training.fast_ppo:AdaptPPO"
+        assert alg["class_name"] == "fast_warp.training.adapt_ppo:AdaptPPO"
         assert (alg["parseval_coef"], alg["kl_coef"]) == adapt.coefs()
         if adapt.is_residual:
             assert cfg["actor"]["class_name"] == "fast_warp.training.residual:ResidualModel"
