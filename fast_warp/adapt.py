@@ -47,16 +47,17 @@ from fast_warp.training.adapt_ppo import (
     AdaptConfig,
 )
 from fast_warp.training.checkpoint import load_checkpoint
+from fast_warp.training.config import ENV_PRESETS, OBS_GROUPS
 from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
 from fast_warp.training.residual import STD_MODES
 from fast_warp.training.safe_classes import resolve_allowed
 
 BUNDLED_BASE = Path(__file__).resolve().parent / "data" / "checkpoints" / "base.pt"
-OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
 EVAL_METRICS = ("mpjpe", "mpkpe", "vel", "slip", "mpd")
-PRESETS = {  # per preset: training worlds, evaluation worlds (at most one per clip), PPO iterations
-    "cpu": {"num_worlds": 64, "eval_worlds": 16, "budget": 10},
-    "gpu": {"num_worlds": 4096, "eval_worlds": 1024, "budget": 500},
+# Per preset: training worlds (as pretraining), evaluation worlds (at most one per clip), PPO iterations.
+PRESET_SIZES = {
+    "cpu": {"num_worlds": ENV_PRESETS["cpu"]["num_worlds"], "eval_worlds": 16, "budget": 10},
+    "gpu": {"num_worlds": ENV_PRESETS["gpu"]["num_worlds"], "eval_worlds": 1024, "budget": 500},
 }
 # --coefficients: (λ_p, λ_k) when --parseval_coef / --kl_coef are not given. "paper": the paper's table.
 COEF_PRESETS = {"paper": dict(PAPER_COEFS)}
@@ -446,7 +447,7 @@ def run_settings(
 ) -> dict:
     """Everything a row of results.json depends on, resolved: ``--resume`` reuses rows only if equal.
     A sweep's field is per row (``setting``), so it is left out and the swept field recorded instead."""
-    preset, now = PRESETS[args.preset], {**to_dict(args), **resolved_coefs(args)}
+    preset, now = PRESET_SIZES[args.preset], {**to_dict(args), **resolved_coefs(args)}
     return {
         **{k: now[k] for k in RESUME_KEYS if k != sweep_field},
         "sweep": sweep_field,
@@ -498,7 +499,7 @@ def check_method_flags(args: AdaptRun, variants: tuple[str, ...]) -> None:
 
 
 def run(args: AdaptRun) -> list[dict]:
-    preset = PRESETS[args.preset]
+    preset = PRESET_SIZES[args.preset]
     variants = parse_variants(args.variant)
     check_method_flags(args, variants)
     sweep_field, sweep_values = parse_sweep(args.sweep, variants, args)

@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Literal
 from fast_warp import config_cli as cc
 from fast_warp.cli_errors import fail, user_errors
 from fast_warp.env.config import EnvConfig
-from fast_warp.training.config import TrainConfig, train_preset
+from fast_warp.training.config import ENV_PRESETS, PRESETS, TrainConfig, train_preset
 
 # torch, rsl-rl, mujoco-warp and the env load in the functions that use them, after the arguments parse:
 # ``--help`` and a refused flag answer in about a second instead of after several seconds of imports.
@@ -28,12 +28,6 @@ if TYPE_CHECKING:
     from fast_warp.env.tracking import TrackingEnv
 
 PROG = "python -m fast_warp.train"
-PRESETS = ("cpu", "gpu")
-# Env fields each preset sets (applied only where EnvConfig has the field).
-ENV_PRESETS: dict[str, dict[str, object]] = {
-    "cpu": {"num_worlds": 64, "device": "cpu"},
-    "gpu": {"num_worlds": 4096},
-}
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""PPO and model settings (dataclasses; every field is a CLI flag) and the two presets.
+"""PPO and model settings (dataclasses; every field is a CLI flag), the two presets and the observation
+groups the models read.
 
 Kept free of torch and rsl-rl so ``--help`` and config parsing stay fast; ``fast_warp.training.ppo``
 re-exports them."""
@@ -7,6 +8,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Literal
+
+# rsl-rl ``obs_groups``: the actor reads the env's "policy" observations, the critic its "critic" ones.
+OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
+PRESETS = ("cpu", "gpu")
+# Env fields each preset sets (applied only where EnvConfig has the field); train_preset gives the PPO side.
+ENV_PRESETS: dict[str, dict[str, object]] = {
+    "cpu": {"num_worlds": 64, "device": "cpu"},
+    "gpu": {"num_worlds": 4096},
+}
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,12 @@ from rsl_rl.utils.logger import Logger
 from tqdm import tqdm
 
 from fast_warp.training import checkpoint as ckpt
-from fast_warp.training.config import ModelConfig, TrainConfig, train_preset  # noqa: F401 (re-exported)
+from fast_warp.training.config import (  # noqa: F401 (re-exported)
+    OBS_GROUPS,
+    ModelConfig,
+    TrainConfig,
+    train_preset,
+)
 from fast_warp.training.safe_classes import check_classes, upgrade_class_names
 
 
@@ -55,7 +60,7 @@ def build_train_cfg(cfg: TrainConfig) -> dict:
         "logger": "tensorboard",
         "check_for_nan": True,
         "torch_compile_mode": cfg.torch_compile_mode,
-        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "obs_groups": {k: list(v) for k, v in OBS_GROUPS.items()},  # own lists per cfg
         "actor": actor,
         "critic": _model_cfg(cfg.critic),
         "algorithm": {

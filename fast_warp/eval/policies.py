@@ -15,11 +15,12 @@ import numpy as np
 import torch
 from tensordict import TensorDict
 
+from fast_warp.training.config import OBS_GROUPS
+
 if TYPE_CHECKING:
     from fast_warp.env.config import EnvConfig
 
 EXTERNAL_NAMES = ("twist2", "unitree_mimic")
-OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
 
 
 @runtime_checkable

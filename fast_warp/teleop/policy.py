@@ -61,6 +61,7 @@ def fresh_actor(small: bool = True, seed: int = 0):
     import torch
     from tensordict import TensorDict
 
+    from fast_warp.training.config import OBS_GROUPS
     from fast_warp.training.moe import MoEModel
 
     torch.manual_seed(seed)
@@ -68,7 +69,7 @@ def fresh_actor(small: bool = True, seed: int = 0):
     obs = TensorDict({"policy": torch.zeros(2, dim)}, [2])
     hidden, experts = ((64, 32, 16), 4) if small else ((512, 256, 128), 12)
     gauss = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": 1.0}
-    return MoEModel(obs, {"actor": ["policy"]}, "actor", robot.NUM_JOINTS, hidden_dims=hidden,
+    return MoEModel(obs, OBS_GROUPS, "actor", robot.NUM_JOINTS, hidden_dims=hidden,
                     num_experts=experts, distribution_cfg=gauss)  # fmt: skip
 
 

@@ -13,13 +13,13 @@ from tensordict import TensorDict
 
 from fast_warp.training.adapt_ppo import EXTRA_VARIANTS, VARIANTS, AdaptConfig, AdaptPPO
 from fast_warp.training.checkpoint import save_checkpoint
+from fast_warp.training.config import OBS_GROUPS as GROUPS
 from fast_warp.training.moe import MoEModel
 from fast_warp.training.parseval import hidden_linears, parseval_penalty
 from fast_warp.training.ppo import FastPPO
 from fast_warp.training.residual import ResidualModel, gaussian_kl
 
 N, T, D, A = 32, 8, 24, 6
-GROUPS = {"actor": ["policy"], "critic": ["critic"]}
 GAUSS = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": 0.5}
 BASE_CFG = {
     "class_name": "fast_warp.training.moe:MoEModel",

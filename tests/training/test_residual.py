@@ -10,13 +10,13 @@ from rsl_rl.modules.distribution import GaussianDistribution
 from tensordict import TensorDict
 
 from fast_warp.training.checkpoint import save_checkpoint
+from fast_warp.training.config import OBS_GROUPS as GROUPS
 from fast_warp.training.onnx_export import export_policy_onnx
 from fast_warp.training.parseval import parseval_penalty
 from fast_warp.training.residual import ResidualModel, gaussian_kl
 from fast_warp.training.safe_classes import UnknownClassError
 
 N, D_POLICY, D_CRITIC, A = 64, 40, 52, 29
-GROUPS = {"actor": ["policy"], "critic": ["critic"]}
 BASE_CFG = {
     "class_name": "fast_warp.training.moe:MoEModel",
     "hidden_dims": [32, 16],
