@@ -105,7 +105,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
             f"--motion-root is only read for a corpus (corpus:NAME or a .yaml), not --motions {args.motions}"
         )
     # checked before the (long) evaluation, not after it
-    from fast_warp.export import USD_SUFFIXES, VIDEO_SUFFIXES
+    from fast_warp.export.formats import USD_SUFFIXES, VIDEO_SUFFIXES
 
     if args.export_usd:
         if Path(args.export_usd).suffix not in USD_SUFFIXES:

@@ -6,10 +6,8 @@ The exporters are imported lazily (``from fast_warp.export.usd import export_usd
 
 from __future__ import annotations
 
+from fast_warp.export.formats import USD_SUFFIXES, VIDEO_SUFFIXES  # re-exported (their home: formats)
 from fast_warp.export.rollout import Rollout, RolloutError, load_rollout_or_motion
-
-USD_SUFFIXES = (".usd", ".usda", ".usdc")  # binary or text by suffix, as usd-core decides (case matters)
-VIDEO_SUFFIXES = (".gif", ".mp4")  # compared lower-cased
 
 
 def export_usd(*args, **kwargs):

@@ -19,7 +19,7 @@ from pxr import Gf, Sdf, Tf, Usd, UsdGeom, Vt
 
 from fast_warp import robot
 from fast_warp.assets import G1_XML
-from fast_warp.export import USD_SUFFIXES
+from fast_warp.export.formats import USD_SUFFIXES
 from fast_warp.export.rollout import Rollout, RolloutError
 
 VISUAL_GROUP, COLLISION_GROUP = 2, 3

@@ -23,7 +23,7 @@ import numpy as np
 
 from fast_warp import robot
 from fast_warp.assets import G1_XML
-from fast_warp.export import VIDEO_SUFFIXES
+from fast_warp.export.formats import VIDEO_SUFFIXES
 from fast_warp.export.rollout import Rollout, RolloutError
 
 # The G1 is grey, black and white: a saturated translucent green, lit flat (emission), reads as the
