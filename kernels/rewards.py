@@ -23,7 +23,7 @@ flight the CoP is the CoM projection so d = 0). See docs/rewards.md for every fo
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import mujoco
 import numpy as np
@@ -341,74 +341,118 @@ def reward_joint_limits(
 
 
 # ------------------------------------------------------------------------------------------- kernel
+@dataclass(frozen=True)
+class RewardInputs:
+    """The robot-side arrays the reward reads, (N, ...) on the computer's device; field order = the kernel's
+    "Data in (robot)" parameters. The env binds its persistent buffers once (``TrackingEnv.reward_inputs``),
+    so every step (and a captured CUDA graph) reads the same arrays."""
+
+    qpos: wp.array  # (N, 36) float32
+    xpos: wp.array  # (N, 31) vec3, world body first
+    xquat: wp.array  # (N, 31) quat
+    body_lin_vel: wp.array  # (N, 31) vec3, world frame
+    body_ang_vel: wp.array  # (N, 31) vec3, world frame
+    com: wp.array  # (N,) vec3, robot CoM (world)
+    cop: wp.array  # (N,) vec3, robot CoP (world; ``ContactSensor``)
+    foot_contact: wp.array  # (N, 2) float32 0/1
+    undesired_count: wp.array  # (N,) float32 (``ContactSensor``)
+    actions: wp.array  # (N, 29) float32
+    last_actions: wp.array  # (N, 29) float32
+    terminated: wp.array  # (N,) bool, failures (not time-outs)
+
+    def arrays(self) -> list[wp.array]:
+        """The arrays in field (kernel parameter) order."""
+        return [getattr(self, f.name) for f in fields(self)]
+
+
+# ``kernels.reference.ReferenceState`` fields the kernel reads, in its "Data in (reference)" order.
+REF_FIELDS = (
+    "joint_pos",
+    "body_pos_w",
+    "body_quat_w",
+    "body_pos_relative_w",
+    "body_quat_relative_w",
+    "body_lin_vel_w",
+    "body_ang_vel_w",
+    "com_w",
+    "cop_w",
+    "contact",
+)
+
+
 @wp.kernel
 def reward_kernel(
+    # Model:
     p: RewardParams,
     tracked: wp.array(dtype=int),
     anchor: int,
     soft_lower: wp.array(dtype=float),
     soft_upper: wp.array(dtype=float),
-    # robot
-    qpos: wp.array2d(dtype=float),
-    xpos: wp.array2d(dtype=wp.vec3),
-    xquat: wp.array2d(dtype=wp.quat),
-    body_lin_vel: wp.array2d(dtype=wp.vec3),
-    body_ang_vel: wp.array2d(dtype=wp.vec3),
-    com: wp.array(dtype=wp.vec3),
-    cop: wp.array(dtype=wp.vec3),
-    foot_contact: wp.array2d(dtype=float),
-    undesired_count: wp.array(dtype=float),
-    actions: wp.array2d(dtype=float),
-    last_actions: wp.array2d(dtype=float),
-    terminated: wp.array(dtype=wp.bool),
-    # reference
-    ref_joint_pos: wp.array2d(dtype=float),
-    ref_body_pos_w: wp.array2d(dtype=wp.vec3),
-    ref_body_quat_w: wp.array2d(dtype=wp.quat),
-    ref_body_pos_rel: wp.array2d(dtype=wp.vec3),
-    ref_body_quat_rel: wp.array2d(dtype=wp.quat),
-    ref_body_lin_vel: wp.array2d(dtype=wp.vec3),
-    ref_body_ang_vel: wp.array2d(dtype=wp.vec3),
-    ref_com: wp.array(dtype=wp.vec3),
-    ref_cop: wp.array(dtype=wp.vec3),
-    ref_contact: wp.array2d(dtype=float),
-    # out
-    reward: wp.array(dtype=float),
-    terms: wp.array2d(dtype=float),
-    w_track: wp.array(dtype=float),
+    # Data in (robot, RewardInputs order):
+    qpos_in: wp.array2d(dtype=float),
+    xpos_in: wp.array2d(dtype=wp.vec3),
+    xquat_in: wp.array2d(dtype=wp.quat),
+    body_lin_vel_in: wp.array2d(dtype=wp.vec3),
+    body_ang_vel_in: wp.array2d(dtype=wp.vec3),
+    com_in: wp.array(dtype=wp.vec3),
+    cop_in: wp.array(dtype=wp.vec3),
+    foot_contact_in: wp.array2d(dtype=float),
+    undesired_count_in: wp.array(dtype=float),
+    actions_in: wp.array2d(dtype=float),
+    last_actions_in: wp.array2d(dtype=float),
+    terminated_in: wp.array(dtype=wp.bool),
+    # Data in (reference, REF_FIELDS order):
+    ref_joint_pos_in: wp.array2d(dtype=float),
+    ref_body_pos_w_in: wp.array2d(dtype=wp.vec3),
+    ref_body_quat_w_in: wp.array2d(dtype=wp.quat),
+    ref_body_pos_rel_in: wp.array2d(dtype=wp.vec3),
+    ref_body_quat_rel_in: wp.array2d(dtype=wp.quat),
+    ref_body_lin_vel_in: wp.array2d(dtype=wp.vec3),
+    ref_body_ang_vel_in: wp.array2d(dtype=wp.vec3),
+    ref_com_in: wp.array(dtype=wp.vec3),
+    ref_cop_in: wp.array(dtype=wp.vec3),
+    ref_contact_in: wp.array2d(dtype=float),
+    # Data out:
+    reward_out: wp.array(dtype=float),
+    terms_out: wp.array2d(dtype=float),
+    w_track_out: wp.array(dtype=float),
 ):
     w = wp.tid()
-    wt = com_aware_tracking_weight(ref_com[w], ref_cop[w], p)
-    w_track[w] = wt
+    wt = com_aware_tracking_weight(ref_com_in[w], ref_cop_in[w], p)
+    w_track_out[w] = wt
     v = vec_terms()
-    v[T_JOINT_POS] = reward_joint_pos(qpos, ref_joint_pos, w, p.sigmas[T_JOINT_POS])
-    v[T_BODY_POS] = reward_body_pos(xpos, ref_body_pos_rel, tracked, w, p.sigmas[T_BODY_POS])
-    v[T_BODY_ORI] = reward_body_ori(xquat, ref_body_quat_rel, tracked, w, p.sigmas[T_BODY_ORI])
-    v[T_BODY_LIN_VEL] = reward_body_vel(body_lin_vel, ref_body_lin_vel, tracked, w, p.sigmas[T_BODY_LIN_VEL])
-    v[T_BODY_ANG_VEL] = reward_body_vel(body_ang_vel, ref_body_ang_vel, tracked, w, p.sigmas[T_BODY_ANG_VEL])
+    v[T_JOINT_POS] = reward_joint_pos(qpos_in, ref_joint_pos_in, w, p.sigmas[T_JOINT_POS])
+    v[T_BODY_POS] = reward_body_pos(xpos_in, ref_body_pos_rel_in, tracked, w, p.sigmas[T_BODY_POS])
+    v[T_BODY_ORI] = reward_body_ori(xquat_in, ref_body_quat_rel_in, tracked, w, p.sigmas[T_BODY_ORI])
+    v[T_BODY_LIN_VEL] = reward_body_vel(
+        body_lin_vel_in, ref_body_lin_vel_in, tracked, w, p.sigmas[T_BODY_LIN_VEL]
+    )
+    v[T_BODY_ANG_VEL] = reward_body_vel(
+        body_ang_vel_in, ref_body_ang_vel_in, tracked, w, p.sigmas[T_BODY_ANG_VEL]
+    )
     v[T_ANCHOR_POS] = reward_anchor_pos(
-        xpos[w, anchor + 1], ref_body_pos_w[w, anchor], p.sigmas[T_ANCHOR_POS]
+        xpos_in[w, anchor + 1], ref_body_pos_w_in[w, anchor], p.sigmas[T_ANCHOR_POS]
     )
     v[T_ANCHOR_ORI] = reward_anchor_ori(
-        xquat[w, anchor + 1], ref_body_quat_w[w, anchor], p.sigmas[T_ANCHOR_ORI]
+        xquat_in[w, anchor + 1], ref_body_quat_w_in[w, anchor], p.sigmas[T_ANCHOR_ORI]
     )
-    v[T_CONTACT_MASK] = reward_contact_mask(foot_contact, ref_contact, w)
-    v[T_ACTION_RATE] = reward_action_rate(actions, last_actions, w)
-    v[T_UNDESIRED_CONTACTS] = undesired_count[w]
-    d = horizontal_distance(com[w], cop[w])
+    v[T_CONTACT_MASK] = reward_contact_mask(foot_contact_in, ref_contact_in, w)
+    v[T_ACTION_RATE] = reward_action_rate(actions_in, last_actions_in, w)
+    v[T_UNDESIRED_CONTACTS] = undesired_count_in[w]
+    d = horizontal_distance(com_in[w], cop_in[w])
     v[T_BALANCE] = balance_penalty(d, p.balance_margin, p.balance_scale, p.balance_shape)
-    if terminated[w]:
+    if terminated_in[w]:
         v[T_TERMINATION] = 1.0
-    v[T_JOINT_LIMITS] = reward_joint_limits(qpos, soft_lower, soft_upper, w)
+    v[T_JOINT_LIMITS] = reward_joint_limits(qpos_in, soft_lower, soft_upper, w)
     total = wp.float32(0.0)
     for k in range(NUM_TERMS):
         x = v[k]
         if p.w_track_mask[k] != 0.0:  # RewardTerm.w_track
             x = wt * x
         t = p.weights[k] * x
-        terms[w, k] = t
+        terms_out[w, k] = t
         total += t
-    reward[w] = total
+    reward_out[w] = total
 
 
 class RewardComputer:
@@ -430,32 +474,9 @@ class RewardComputer:
             self.w_track = wp.zeros(nworld, dtype=float)
         self.anchor = robot.body_index(robot.ANCHOR_BODY)
 
-    def compute(
-        self,
-        qpos: wp.array,
-        xpos: wp.array,
-        xquat: wp.array,
-        body_lin_vel: wp.array,
-        body_ang_vel: wp.array,
-        com: wp.array,
-        cop: wp.array,
-        foot_contact: wp.array,
-        undesired_count: wp.array,
-        actions: wp.array,
-        last_actions: wp.array,
-        terminated: wp.array,
-        ref,
-    ) -> None:
-        """One launch over worlds.
-
-        Args:
-            qpos: (N, 36) float32; xpos, xquat, body_lin_vel, body_ang_vel: (N, 31) vec3/quat
-                (world body first).
-            com, cop: (N,) vec3 robot CoM and CoP (world); foot_contact: (N, 2) float32 0/1;
-            undesired_count: (N,) float32 (``ContactSensor``).
-            actions, last_actions: (N, 29) float32; terminated: (N,) bool (failures, not time-outs).
-            ref: ``kernels.reference.ReferenceState``.
-        """
+    def compute(self, robot: RewardInputs, ref) -> None:
+        """One launch over worlds: writes ``reward``, ``terms`` and ``w_track`` from ``robot`` and ``ref``
+        (a ``kernels.reference.ReferenceState``)."""
         wp.launch(
             reward_kernel,
             dim=self.reward.shape[0],
@@ -465,29 +486,9 @@ class RewardComputer:
                 self.anchor,
                 self.soft_lower,
                 self.soft_upper,
-                qpos,
-                xpos,
-                xquat,
-                body_lin_vel,
-                body_ang_vel,
-                com,
-                cop,
-                foot_contact,
-                undesired_count,
-                actions,
-                last_actions,
-                terminated,
-                ref.joint_pos,
-                ref.body_pos_w,
-                ref.body_quat_w,
-                ref.body_pos_relative_w,
-                ref.body_quat_relative_w,
-                ref.body_lin_vel_w,
-                ref.body_ang_vel_w,
-                ref.com_w,
-                ref.cop_w,
-                ref.contact,
-            ],  # fmt: skip
+                *robot.arrays(),
+                *[getattr(ref, name) for name in REF_FIELDS],
+            ],
             outputs=[self.reward, self.terms, self.w_track],
             device=self.device,
         )

@@ -35,7 +35,7 @@ def setup():
 
 def kernel_terms(env, qpos, xpos, rewards=None):
     """Terminations and rewards from the kernels for (possibly perturbed) qpos/xpos."""
-    d, r, c = env.sim.data, env.ref, env.contacts
+    d, r = env.sim.data, env.ref
     wq, wx = wp.from_torch(qpos), wp.from_torch(xpos, dtype=wp.vec3)
     t, rw = env.terminations, rewards or env.rewards
     with wp.ScopedDevice(env.wp_device):
@@ -43,10 +43,7 @@ def kernel_terms(env, qpos, xpos, rewards=None):
             wq, d.qvel, wx, d.xquat, r, env.wp_episode_length, env.max_episode_length, env.wp_motion_time,
             env.wp_world_duration, env.dt,
         )  # fmt: skip
-        rw.compute(
-            wq, wx, d.xquat, env.body_lin_vel, env.body_ang_vel, env.com, c.cop, c.foot_contact,
-            c.undesired_count, env.wp_actions, env.wp_last_actions, t.terminated, r,
-        )  # fmt: skip
+        rw.compute(replace(env.reward_inputs, qpos=wq, xpos=wx), r)  # the perturbed state, else the env's
     return t, rw
 
 

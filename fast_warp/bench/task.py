@@ -97,10 +97,7 @@ def kernel_groups(env: TrackingEnv, mask: torch.Tensor) -> dict[str, Callable[[]
         )  # fmt: skip
 
     def rewards():
-        rw.compute(
-            d.qpos, d.xpos, d.xquat, env.body_lin_vel, env.body_ang_vel, env.com, c.cop, c.foot_contact,
-            c.undesired_count, env.wp_actions, env.wp_last_actions, t.terminated, ref,
-        )  # fmt: skip
+        rw.compute(env.reward_inputs, ref)
 
     def reset():
         # Pre-physics push, then TrackingEnv's reset of the masked worlds without mujoco-warp's

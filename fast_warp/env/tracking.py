@@ -47,7 +47,7 @@ from fast_warp.kernels.observations import (
 )
 from fast_warp.kernels.randomization import DomainRandomizer, advance_counter, make_counter
 from fast_warp.kernels.reference import ReferenceState, lookup_reference
-from fast_warp.kernels.rewards import REWARD_TERMS, T_TERMINATION, RewardComputer
+from fast_warp.kernels.rewards import REWARD_TERMS, T_TERMINATION, RewardComputer, RewardInputs
 from fast_warp.kernels.sampler import AdaptiveSampler
 from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig
 from fast_warp.motions.library import MotionLibrary
@@ -170,6 +170,12 @@ class TrackingEnv(VecEnv):
         self.wp_episode_length = w(self._episode_length)
         self.wp_world_duration = w(self.world_duration)
         self.wp_reset_mask, self.wp_failed = w(self.reset_mask), w(self.failed)
+        d, c = sim.data, self.contacts
+        # Bound once: the step (and its CUDA graph) reads these persistent buffers.
+        self.reward_inputs = RewardInputs(
+            d.qpos, d.xpos, d.xquat, self.body_lin_vel, self.body_ang_vel, self.com, c.cop, c.foot_contact,
+            c.undesired_count, self.wp_actions, self.wp_last_actions, self.terminations.terminated,
+        )  # fmt: skip
         self.wp_obs_actor, self.wp_obs_critic = w(self.obs_actor), w(self.obs_critic)
         self.step_counter = make_counter(sim.device)  # env steps, on the device: the actor-noise stream
         t = wp.to_torch  # views of kernel outputs, made once (the step must not rebuild them)
@@ -329,11 +335,7 @@ class TrackingEnv(VecEnv):
             self.wp_motion_time, self.wp_world_duration, self.dt,
         )  # fmt: skip
         torch.bitwise_or(self._nonfinite, self._bad_actions, out=self._nonfinite)
-        self.rewards.compute(
-            d.qpos, d.xpos, d.xquat, self.body_lin_vel, self.body_ang_vel, self.com, self.contacts.cop,
-            self.contacts.foot_contact, self.contacts.undesired_count, self.wp_actions, self.wp_last_actions,
-            t.terminated, self.ref,
-        )  # fmt: skip
+        self.rewards.compute(self.reward_inputs, self.ref)
         torch.abs(self._reward, out=self._abs_rewards)  # a non-finite reward (finite state) diverged too
         torch.lt(self._abs_rewards, float("inf"), out=self._bad_rewards)
         torch.logical_not(self._bad_rewards, out=self._bad_rewards)

@@ -18,6 +18,7 @@ from fast_warp.kernels.rewards import (
     REWARD_TERMS,
     RewardComputer,
     RewardConfig,
+    RewardInputs,
     soft_joint_limits,
     terms_markdown_table,
 )
@@ -165,9 +166,7 @@ def test_rewards_match_numpy(sim4, rng, overrides):
     s, r = _random_state(rng, n, lower, upper)
     ws, wr = _to_warp(s, r)
     rc = RewardComputer(cfg, sim4.mjm, n, DEV)
-    keys = ("qpos", "xpos", "xquat", "body_lin_vel", "body_ang_vel", "com", "cop", "foot_contact")
-    keys += ("undesired_count", "actions", "last_actions", "terminated")
-    rc.compute(*[ws[k] for k in keys], wr)
+    rc.compute(RewardInputs(**{f.name: ws[f.name] for f in dataclasses.fields(RewardInputs)}), wr)
     terms, wt, v = _np_rewards(cfg, s, r, lower, upper)
     got = rc.terms.numpy()
     for k, name in enumerate(REWARD_TERMS):
@@ -251,8 +250,11 @@ def test_real_state_tracking_itself_scores_full(sim4):
     cfg = RewardConfig()
     rc = RewardComputer(cfg, sim.mjm, n, DEV)
     act = wp.zeros((n, NJ), dtype=float, device=DEV)
-    rc.compute(d.qpos, d.xpos, d.xquat, lin, ang, com, cs.cop, cs.foot_contact, cs.undesired_count, act, act,
-               wp.zeros(n, dtype=wp.bool, device=DEV), ref)  # fmt: skip
+    bad = wp.zeros(n, dtype=wp.bool, device=DEV)
+    robot_in = RewardInputs(
+        d.qpos, d.xpos, d.xquat, lin, ang, com, cs.cop, cs.foot_contact, cs.undesired_count, act, act, bad
+    )
+    rc.compute(robot_in, ref)
     terms = rc.terms.numpy()
     expect = cfg.weights()
     # all worlds run the same deterministic physics from the same pose: each tracks world 0 exactly
