@@ -17,8 +17,13 @@ from rsl_rl.utils.logger import Logger
 from tqdm import tqdm
 
 from fast_warp.training import checkpoint as ckpt
-from fast_warp.training.config import ModelConfig, TrainConfig, train_preset  # noqa: F401 (re-exported)
-from fast_warp.training.safe_classes import check_classes
+from fast_warp.training.config import (  # noqa: F401 (re-exported)
+    OBS_GROUPS,
+    ModelConfig,
+    TrainConfig,
+    train_preset,
+)
+from fast_warp.training.safe_classes import check_classes, upgrade_class_names
 
 
 def _model_cfg(m: ModelConfig) -> dict:
@@ -55,7 +60,7 @@ def build_train_cfg(cfg: TrainConfig) -> dict:
         "logger": "tensorboard",
         "check_for_nan": True,
         "torch_compile_mode": cfg.torch_compile_mode,
-        "obs_groups": {"actor": ["policy"], "critic": ["critic"]},
+        "obs_groups": {k: list(v) for k, v in OBS_GROUPS.items()},  # own lists per cfg
         "actor": actor,
         "critic": _model_cfg(cfg.critic),
         "algorithm": {
@@ -261,6 +266,7 @@ class FastRunner(OnPolicyRunner):
         verbose: bool = False,
     ) -> None:
         check_classes(train_cfg, "train_cfg")  # before rsl-rl imports and calls its class_name strings
+        train_cfg = upgrade_class_names(train_cfg)  # e.g. a train_cfg from an earlier version's checkpoint
         # rsl-rl prints both models' module trees (40-60 lines) while building them: only when asked.
         dump = io.StringIO()
         with contextlib.redirect_stdout(dump) if not verbose else contextlib.nullcontext():
