@@ -61,6 +61,12 @@ def _first_bad_frame(bad: np.ndarray) -> int:
     return int(np.argmax(bad.reshape(bad.shape[0], -1).any(axis=1)))
 
 
+def _first_bad_cell(bad: np.ndarray) -> tuple[int, int]:
+    """(frame, column) of the first True entry of a (T, N) mask."""
+    t = _first_bad_frame(bad)
+    return t, int(np.argmax(bad[t]))
+
+
 @dataclass
 class Motion:
     name: str
@@ -118,8 +124,7 @@ class Motion:
         norm_err = np.abs(np.linalg.norm(self.body_quat_w, axis=-1) - 1.0)
         bad = norm_err >= QUAT_NORM_TOL
         if bad.any():
-            t = _first_bad_frame(bad)
-            b = int(np.argmax(bad[t]))
+            t, b = _first_bad_cell(bad)
             raise MotionFormatError(
                 f"{where}: field 'body_quat_w' has a non-unit quaternion at frame {t} "
                 f"(body {robot.BODY_NAMES[b]!r}, |norm-1| = {norm_err[t, b]:.3g} >= {QUAT_NORM_TOL})"
@@ -140,8 +145,7 @@ class Motion:
         excess = np.maximum(self.joint_pos - hi, lo - self.joint_pos)
         bad = excess > JOINT_LIMIT_MARGIN
         if bad.any():
-            t = _first_bad_frame(bad)
-            j = int(np.argmax(bad[t]))
+            t, j = _first_bad_cell(bad)
             raise MotionFormatError(
                 f"{where}: field 'joint_pos' puts {robot.JOINT_NAMES[j]} at {self.joint_pos[t, j]:.4g} rad "
                 f"at frame {t}, {excess[t, j]:.3g} rad outside its range [{lo[j]:.3f}, {hi[j]:.3f}] "
@@ -154,8 +158,8 @@ class Motion:
             (speed > MAX_BODY_SPEED, "body {b}", MAX_BODY_SPEED),
         ):
             if mask.any():
-                t = _first_bad_frame(mask)
-                b = root if mask.shape[1] == 1 else int(np.argmax(mask[t]))
+                t, b = _first_bad_cell(mask)
+                b = root if mask.shape[1] == 1 else b
                 name = what.format(b=repr(robot.BODY_NAMES[b]))
                 raise MotionFormatError(
                     f"{where}: field 'body_lin_vel_w' moves {name} at {speed[t, b]:.4g} m/s at frame {t} "
