@@ -23,34 +23,32 @@ import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
-import torch
 
 from fast_warp.cli_errors import user_errors
 from fast_warp.config_cli import from_dict, parse_args, to_dict
-from fast_warp.env.config import EnvConfig
-from fast_warp.env.tracking import TrackingEnv
-from fast_warp.eval.metrics import MotionSetResult, summarize
-from fast_warp.eval.policies import TorchPolicy
-from fast_warp.eval.protocols import PROTOCOLS
-from fast_warp.eval.report import markdown_table, plot_radar, write_per_motion_csv
-from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
-from fast_warp.motions.format import ARRAY_FIELDS, Motion
-from fast_warp.motions.sets import load_motions, motion_set_label
-from fast_warp.training.adapt_ppo import (
+from fast_warp.training.adapt_config import (
     ALL_VARIANTS,
     PAPER_COEFS,
     RESIDUAL_VARIANTS,
+    STD_MODES,
     VARIANTS,
     AdaptConfig,
 )
-from fast_warp.training.checkpoint import load_checkpoint
-from fast_warp.training.config import ENV_PRESETS, OBS_GROUPS
-from fast_warp.training.ppo import FastRunner, TrainConfig, build_train_cfg, train_preset
-from fast_warp.training.residual import STD_MODES
-from fast_warp.training.safe_classes import resolve_allowed
+from fast_warp.training.config import ENV_PRESETS, OBS_GROUPS, TrainConfig, train_preset
+
+# torch, rsl-rl, the env and the evaluator load in the functions that use them, after the arguments parse:
+# ``--help`` and a refused flag answer in well under a second (as fast_warp.train).
+if TYPE_CHECKING:
+    import torch
+
+    from fast_warp.env.config import EnvConfig
+    from fast_warp.env.tracking import TrackingEnv
+    from fast_warp.eval.metrics import MotionSetResult
+    from fast_warp.motions.format import Motion
+    from fast_warp.training.ppo import FastRunner
 
 BUNDLED_BASE = Path(__file__).resolve().parent / "data" / "checkpoints" / "base.pt"
 EVAL_METRICS = ("mpjpe", "mpkpe", "vel", "slip", "mpd")
@@ -108,6 +106,9 @@ class AdaptRun(AdaptConfig):
 def eval_motions(spec: str, steps: int | None, motion_root: str | None = None) -> list[Motion]:
     """The motions of ``spec`` for the evaluation env; with ``steps``, every clip cut to its first
     ``steps`` policy steps (``steps + 1`` frames)."""
+    from fast_warp.motions.format import ARRAY_FIELDS
+    from fast_warp.motions.sets import load_motions
+
     motions = load_motions(spec, motion_root)
     if steps is None:
         return motions
@@ -128,12 +129,19 @@ class MotionSetEvaluator:
     def __init__(
         self, base_cfg: EnvConfig, motions: list[Motion], label: str, protocol: str, max_worlds: int
     ):
+        from fast_warp.env.tracking import TrackingEnv
+        from fast_warp.eval.rollout_runner import eval_env_config
+
         cfg = eval_env_config(
             base_cfg, label, protocol, max(1, min(max_worlds, len(motions))), base_cfg.device
         )
         self.env, self.label, self.protocol = TrackingEnv(cfg, motions), label, protocol
 
     def __call__(self, policy: torch.nn.Module, method: str) -> MotionSetResult:
+        from fast_warp.eval.metrics import summarize
+        from fast_warp.eval.policies import TorchPolicy
+        from fast_warp.eval.rollout_runner import evaluate_in_env
+
         bar = f"eval {method} on {self.label}"
         res = evaluate_in_env(TorchPolicy(policy, method), self.env, progress=bar)
         return summarize(res.per_motion, res.names, res.frames_total, method, self.label, self.protocol)
@@ -150,6 +158,8 @@ def result_line(r: MotionSetResult) -> str:
 # --------------------------------------------------------------------------------- models
 def base_configs(data: dict, preset: str) -> tuple[TrainConfig, EnvConfig]:
     """The pretraining TrainConfig/EnvConfig stored in a checkpoint (the preset's if absent)."""
+    from fast_warp.env.config import EnvConfig
+
     cfg = data.get("config") or {}
     train = from_dict(TrainConfig, cfg["train"], strict=False) if "train" in cfg else train_preset(preset)
     env = from_dict(EnvConfig, cfg["env"], strict=False) if "env" in cfg else EnvConfig()
@@ -158,6 +168,9 @@ def base_configs(data: dict, preset: str) -> tuple[TrainConfig, EnvConfig]:
 
 def base_policy(env: TrackingEnv, train: TrainConfig, data: dict) -> torch.nn.Module:
     """The pretrained actor, in eval mode, from a loaded checkpoint."""
+    from fast_warp.training.ppo import build_train_cfg
+    from fast_warp.training.safe_classes import resolve_allowed
+
     actor_class, actor_cfg = resolve_allowed(build_train_cfg(train)["actor"], "base actor config")
     actor = actor_class(env.get_observations(), OBS_GROUPS, "actor", env.num_actions, **actor_cfg)
     actor.load_state_dict(data["actor_state_dict"])
@@ -166,6 +179,8 @@ def base_policy(env: TrackingEnv, train: TrainConfig, data: dict) -> torch.nn.Mo
 
 def variant_train_cfg(train: TrainConfig, adapt: AdaptConfig, base_path: str) -> dict:
     """rsl-rl train_cfg of one variant: AdaptPPO with its (λ_p, λ_k), and the residual actor if any."""
+    from fast_warp.training.ppo import build_train_cfg
+
     cfg = build_train_cfg(dataclasses.replace(train, seed=adapt.seed))
     parseval_coef, kl_coef = adapt.coefs()
     cfg["algorithm"].update(
@@ -200,6 +215,10 @@ def adapt_variant(
     verbose: bool = False,
 ) -> FastRunner:
     """Train one (non-frozen) variant on ``env``; returns the runner (policy: runner.alg.get_policy())."""
+    import torch
+
+    from fast_warp.training.ppo import FastRunner
+
     torch.manual_seed(adapt.seed)  # same network init for every variant
     cfg = variant_train_cfg(train, adapt, base_path)
     run_config = {"adapt": to_dict(adapt), "train": to_dict(train), "env": to_dict(env.cfg), "train_cfg": cfg}
@@ -292,6 +311,9 @@ def seed_table(groups: dict[str, list[dict]]) -> str:
 def comparison_table(rows: list[dict], field: str | None = None) -> str:
     """The seed-aggregated table (mean ± std over seeds), then the paper's layout per run: target and
     source Succ (%), E_mpjpe, E_mpkpe, E_vel, Slip, E_mpd (mean ± std over motions), frames tracked."""
+    from fast_warp.eval.metrics import MotionSetResult
+    from fast_warp.eval.report import markdown_table
+
     results = [r[split] for r in rows for split in ("target", "source")]
     per_run = markdown_table([r if isinstance(r, MotionSetResult) else MotionSetResult(**r) for r in results],
                              EVAL_METRICS)  # fmt: skip
@@ -461,6 +483,8 @@ def run_settings(
 
 def resumed_rows(args: AdaptRun, settings: dict, path: Path) -> list[dict]:
     """Rows of an earlier run in ``path`` (results.json) with the same settings; [] if there is none."""
+    from fast_warp.eval.metrics import MotionSetResult
+
     if not args.resume or not path.exists():
         return []
     try:
@@ -499,6 +523,14 @@ def check_method_flags(args: AdaptRun, variants: tuple[str, ...]) -> None:
 
 
 def run(args: AdaptRun) -> list[dict]:
+    import torch
+
+    from fast_warp.env.tracking import TrackingEnv
+    from fast_warp.eval.protocols import PROTOCOLS
+    from fast_warp.first_run import announce_compile
+    from fast_warp.motions.sets import motion_set_label
+    from fast_warp.training.checkpoint import load_checkpoint
+
     preset = PRESET_SIZES[args.preset]
     variants = parse_variants(args.variant)
     check_method_flags(args, variants)
@@ -525,6 +557,7 @@ def run(args: AdaptRun) -> list[dict]:
         raise SystemExit(f"--eval_protocol {args.eval_protocol!r}: choose one of {', '.join(PROTOCOLS)}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    announce_compile(env_cfg.device)  # the first env below compiles MuJoCo-Warp's kernels on a cold cache
     # fast_warp.eval's evaluation of the target (adaptation) and source (retention) sets, with the base
     # run's env settings (CoM terms, gains) and the evaluation physics (deterministic: no seed).
     evaluators = {
@@ -615,6 +648,8 @@ def regulariser_stats(run_dir: Path) -> dict:
 
 def write_outputs(rows: list[dict], out: Path, sweep_field: str | None, coefs: dict[str, float]) -> None:
     """comparison.md, per_motion.csv, and (several groups) radar.png, pareto.png, curves_success.png."""
+    from fast_warp.eval.report import plot_radar, write_per_motion_csv
+
     table = comparison_table(rows, sweep_field)
     (out / "comparison.md").write_text(table + "\n")
     write_per_motion_csv([r[split] for r in rows for split in ("target", "source")], out / "per_motion.csv")
@@ -646,6 +681,8 @@ def write_results(args: AdaptRun, settings: dict, rows: list[dict], path: Path) 
     """results.json (atomically): base first, then ALL_VARIANTS' order, settings, seeds; ``args`` are the
     latest call's (the rows may come from several ``--resume`` calls), ``settings`` what every row was
     measured with."""
+    from fast_warp.eval.metrics import MotionSetResult
+
     rows.sort(key=_sort_key)
     serial = [{k: v.to_dict() if isinstance(v, MotionSetResult) else v for k, v in r.items()} for r in rows]
     saved = {"args": to_dict(args), "settings": settings, "rows": serial}

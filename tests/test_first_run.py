@@ -31,6 +31,32 @@ def test_train_help_imports_no_heavy_module():
     assert "--env.sim.nconmax" in out.stdout and out.stdout.strip().endswith("[]"), out.stdout[-300:]
 
 
+def test_adapt_help_imports_no_heavy_module():
+    # --help used to import torch, rsl-rl, warp and the env first (7.5 s idle)
+    out = _python(
+        "import sys\nfrom fast_warp import adapt\n"
+        "try:\n    adapt.main(['--help'])\nexcept SystemExit:\n    pass\n"
+        f"print([m for m in {HEAVY!r} if m in sys.modules])"
+    )
+    assert out.returncode == 0, out.stderr
+    assert "--residual_init" in out.stdout and out.stdout.strip().endswith("[]"), out.stdout[-300:]
+
+
+def test_adapt_announces_compile_before_its_first_env(tmp_path, monkeypatch):
+    from fast_warp import adapt
+
+    calls = []
+    monkeypatch.setattr(first_run, "announce_compile", lambda device: calls.append(device))
+
+    def no_env(*a, **k):
+        raise SystemExit("stop before the env")
+
+    monkeypatch.setattr(adapt, "MotionSetEvaluator", no_env)
+    with pytest.raises(SystemExit, match="stop before the env"):
+        adapt.main(["--budget", "1", "--device", "cpu", "--out", str(tmp_path / "o")])
+    assert calls == ["cpu"]
+
+
 def test_sim_config_pointer_names_an_existing_bench():
     out = _python(
         "from fast_warp import train\ntry:\n    train.parse(['--help'])\nexcept SystemExit:\n    pass"

@@ -28,12 +28,10 @@ from rsl_rl.modules.distribution import GaussianDistribution, HeteroscedasticGau
 from rsl_rl.utils import unpad_trajectories
 from tensordict import TensorDict
 
+from fast_warp.training.adapt_config import RESIDUAL_INITS, STD_MODES
 from fast_warp.training.checkpoint import load_checkpoint
 from fast_warp.training.parseval import init_parseval_mlp, zero_last_layer
 from fast_warp.training.safe_classes import resolve_allowed
-
-STD_MODES = ("base", "shared", "learned")
-RESIDUAL_INITS = ("orthogonal", "standard")
 
 
 def gaussian_kl(
