@@ -31,6 +31,7 @@ def body_velocity_kernel(
     lin_vel: wp.array2d(dtype=wp.vec3),
     ang_vel: wp.array2d(dtype=wp.vec3),
 ):
+    """Per (world, body): body-origin linear (m/s) and angular (rad/s) velocity, world frame."""
     w, b = wp.tid()
     root = wp.min(b, 1)  # single free-floating tree: every robot body's root is body 1
     if use_rootid != 0:
@@ -54,7 +55,8 @@ def compute_body_velocities(
         xpos: (nworld, nbody) vec3, body frame origins (``data.xpos``).
         subtree_com: (nworld, nbody) vec3 (``data.subtree_com``).
         cvel: (nworld, nbody) spatial_vector ``[ang, lin]`` (``data.cvel``).
-        lin_vel, ang_vel: (nworld, nbody) vec3 outputs, m/s and rad/s; column 0 is the world body.
+        lin_vel: (nworld, nbody) vec3 output, m/s; column 0 is the world body.
+        ang_vel: (nworld, nbody) vec3 output, rad/s.
         body_rootid: (nbody,) int32 (``model.body_rootid``); None assumes one tree rooted at body 1
             (the G1 scene: bodies 1..30 hang off the pelvis free joint).
     """

@@ -32,6 +32,7 @@ def com_kernel(
     # out
     com: wp.array(dtype=wp.vec3),
 ):
+    """Per world: mass-weighted mean of the body CoMs ``xipos`` (m, world frame)."""
     w = wp.tid()
     com[w] = whole_body_com(body_mass, xipos, w)
 

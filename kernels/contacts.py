@@ -73,6 +73,10 @@ def contact_accumulate_kernel(
     cop_moment: wp.array(dtype=wp.vec3),
     body_force: wp.array2d(dtype=float),
 ):
+    """Per contact slot: atomically add foot–floor normal forces, CoP moments and body forces.
+
+    The per-world accumulators ``foot_force``, ``cop_moment`` and ``body_force`` must be zeroed first.
+    """
     c = wp.tid()
     if c >= nacon[0]:
         return
@@ -133,6 +137,7 @@ def contact_world_kernel(
     cop_valid: wp.array(dtype=float),
     undesired_count: wp.array(dtype=float),
 ):
+    """Per world: foot contact mask, foot slip, CoP and undesired-contact count from the accumulators."""
     w = wp.tid()
     total = wp.float32(0.0)
     for f in range(2):

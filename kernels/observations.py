@@ -29,6 +29,8 @@ from fast_warp.kernels.randomization import make_counter
 
 
 class ObsTerm(NamedTuple):
+    """One observation term: name, width (floats), expressed frame and a one-line description."""
+
     name: str
     size: int
     frame: str

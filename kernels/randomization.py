@@ -51,6 +51,11 @@ FRICTION_MODES = {"min": 0, "static": 1, "dynamic": 2}
 
 @dataclass
 class RandomizationConfig:
+    """Domain-randomization ranges: friction, restitution, joint offsets, torso CoM, pushes, reset noise.
+
+    Each range is a (low, high) uniform interval (per axis for ``Range3``); units in the field comments.
+    """
+
     static_friction: Range = (0.3, 1.6)
     dynamic_friction: Range = (0.3, 1.2)
     friction_mode: str = "min"  # "min" | "static" | "dynamic", see module docstring
@@ -118,7 +123,7 @@ def damping_ratio(e: float) -> float:
 
 @wp.func
 def quat_from_rpy(roll: float, pitch: float, yaw: float) -> wp.quat:
-    """wxyz quaternion of extrinsic X-Y-Z Euler angles: R = Rz(yaw) Ry(pitch) Rx(roll)."""
+    """The wxyz quaternion of extrinsic X-Y-Z Euler angles: R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cr = wp.cos(0.5 * roll)
     sr = wp.sin(0.5 * roll)
     cp = wp.cos(0.5 * pitch)
@@ -424,7 +429,7 @@ class DomainRandomizer:
         qvel: wp.array,
         noise: bool = True,
     ) -> None:
-        """qpos (N, 36)/qvel (N, 35) rows of masked worlds from the reference state (N, 30)/(N, 29)."""
+        """Write qpos (N, 36)/qvel (N, 35) rows of masked worlds from the reference state (N, 30)/(N, 29)."""
         c = self.cfg
         z = ((0.0, 0.0),) * 3
         pos, rpy, lin, ang = (

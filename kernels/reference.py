@@ -76,6 +76,9 @@ class ReferenceState:
 
     @classmethod
     def zeros(cls, nworld: int, device: wp.context.Devicelike = None) -> ReferenceState:
+        """Allocate zeroed (identity quaternions) per-world reference buffers for ``nworld`` worlds on
+        ``device``.
+        """
         v3, q = wp.vec3, wp.quat
         shapes = {
             "joint_pos": ((nworld, NJ), float), "joint_vel": ((nworld, NJ), float),
@@ -108,6 +111,7 @@ def frame_blend(clip_start: int, clip_length: int, fps: float, t: float):
 
 @wp.func
 def lerp3(a: wp.vec3, b: wp.vec3, t: float) -> wp.vec3:
+    """Linear interpolation a + t·(b − a) of two vec3."""
     return a + t * (b - a)
 
 
@@ -140,6 +144,9 @@ def reference_bodies_kernel(
     body_pos_relative_w: wp.array2d(dtype=wp.vec3),
     body_quat_relative_w: wp.array2d(dtype=wp.quat),
 ):
+    """Per (world, tracked body): interpolated reference body pose/velocity, absolute and re-rooted under the
+    robot anchor.
+    """
     w, b = wp.tid()
     c = clip_id[w]
     i0, i1, a = frame_blend(clip_start[c], clip_length[c], fps, time[w])
@@ -188,6 +195,9 @@ def reference_world_kernel(
     anchor_pos_b: wp.array(dtype=wp.vec3),
     anchor_quat_b: wp.array(dtype=wp.quat),
 ):
+    """Per world: interpolated reference joints, CoM, CoP, foot contact, and the anchor yaw delta and relative
+    transform.
+    """
     w = wp.tid()
     c = clip_id[w]
     i0, i1, a = frame_blend(clip_start[c], clip_length[c], fps, time[w])
@@ -221,10 +231,12 @@ def lookup_reference(
 
     Args:
         motion: motion library arrays (``MotionArrays``).
-        clip_id: (N,) int32 clip index per world; time: (N,) float32 seconds into the clip.
+        clip_id: (N,) int32 clip index per world.
+        time: (N,) float32 seconds into the clip.
         origin: (N,) vec3 world-frame offset added to reference positions.
-        xpos, xquat: (N, 31) vec3 / quat wxyz, the robot's body poses (mujoco-warp ``data``), for
-            the relative targets and anchor transforms.
+        xpos: (N, 31) vec3, the robot's body positions (mujoco-warp ``data``), for the relative
+            targets and anchor transforms.
+        xquat: (N, 31) quat wxyz, the robot's body orientations.
         out: preallocated ``ReferenceState.zeros(N)``.
     """
     m, o = motion, out

@@ -146,6 +146,10 @@ class RewardConfig:
 
 @wp.struct
 class RewardParams:
+    """Device-side reward parameters (built from ``RewardConfig``): per-term weights and sigmas, balance and
+    tracking-gate constants.
+    """
+
     weights: vec_terms
     sigmas: vec_terms  # Gaussian widths in term slots (0 for the other terms)
     w_track_mask: vec_terms  # 1 where w_track multiplies the term
@@ -200,11 +204,13 @@ def soft_joint_limits(mjm: mujoco.MjModel, factor: float = 0.9) -> tuple[np.ndar
 # ------------------------------------------------------------------------------------------- helpers
 @wp.func
 def gaussian(err_sq: float, sigma: float) -> float:
+    """Tracking kernel exp(−err²/σ²) in (0, 1]."""
     return wp.exp(-err_sq / (sigma * sigma))
 
 
 @wp.func
 def horizontal_distance(a: wp.vec3, b: wp.vec3) -> float:
+    """Distance (m) between ``a`` and ``b`` in the xy plane."""
     dx = a[0] - b[0]
     dy = a[1] - b[1]
     return wp.sqrt(dx * dx + dy * dy)
@@ -417,6 +423,7 @@ def reward_kernel(
     terms_out: wp.array2d(dtype=float),
     w_track_out: wp.array(dtype=float),
 ):
+    """Per world: every reward term (unweighted) and the weighted total, from robot and reference inputs."""
     w = wp.tid()
     wt = com_aware_tracking_weight(ref_com_in[w], ref_cop_in[w], p)
     w_track_out[w] = wt

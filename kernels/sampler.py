@@ -42,6 +42,10 @@ SAMPLER_SALT = 7919  # offsets the sampler's random stream from the observation-
 
 @dataclass
 class SamplerConfig:
+    """Adaptive (failure-weighted) motion/segment sampling: segment length, update cadence, smoothing and
+    priors.
+    """
+
     segment_s: float = 1.0  # segment (clip) length, s
     update_every: int = 50  # env steps between distribution updates
     alpha: float = 0.1  # weight of the newest window in the smoothed counts
@@ -337,6 +341,7 @@ class AdaptiveSampler:
                     "mot_rate", "mot_prob", "mot_cdf", "draws")  # fmt: skip
 
     def state_dict(self) -> dict:
+        """CPU copies of the sampler's counts and distributions plus its step counter, for checkpoints."""
         state = {k: wp.to_torch(getattr(self, k)).detach().cpu().clone() for k in self.STATE_ARRAYS}
         state["steps"] = self._steps
         state["num_segments"], state["num_motions"] = self.num_segments, self.num_motions

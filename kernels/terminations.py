@@ -72,12 +72,13 @@ def _thr(x: float | None) -> float:
 
 @wp.func
 def exceeds(err: float, threshold: float) -> bool:
-    """err > threshold for an enabled (≥ 0) threshold."""
+    """True when err > threshold for an enabled (≥ 0) threshold."""
     return threshold >= 0.0 and err > threshold
 
 
 @wp.func
 def state_is_finite(qpos: wp.array2d(dtype=float), qvel: wp.array2d(dtype=float), w: int) -> bool:
+    """True when every entry of world ``w``'s ``qpos`` and ``qvel`` rows is finite."""
     for i in range(qpos.shape[1]):
         if not wp.isfinite(qpos[w, i]):
             return False
@@ -133,6 +134,7 @@ def termination_kernel(
     nonfinite: wp.array(dtype=wp.bool),
     reason: wp.array(dtype=int),
 ):
+    """Per world: termination flags (tracking thresholds, non-finite state), time-outs, first reason."""
     w = wp.tid()
     bits = 0
     if not state_is_finite(qpos, qvel, w):
@@ -193,11 +195,16 @@ class TerminationChecker:
         """One launch over worlds.
 
         Args:
-            qpos (N, nq), qvel (N, nv) float32; xpos, xquat (N, 31) vec3/quat (world body first);
-            ref: ``kernels.reference.ReferenceState`` (body_pos_w, body_quat_w, body_pos_relative_w);
-            episode_length (N,) int32 policy steps; max_episode_length ≤ 0 disables that time-out;
-            time (N,) float32 s into the clip; clip_duration (N,) float32 s, (L − 1)/fps of each
-            world's clip; dt: policy step (s).
+            qpos: (N, nq) float32 joint positions.
+            qvel: (N, nv) float32 joint velocities.
+            xpos: (N, 31) vec3 body positions (world body first).
+            xquat: (N, 31) quat wxyz body orientations.
+            ref: ``kernels.reference.ReferenceState`` (body_pos_w, body_quat_w, body_pos_relative_w).
+            episode_length: (N,) int32 policy steps.
+            max_episode_length: policy steps; ≤ 0 disables that time-out.
+            time: (N,) float32 s into the clip.
+            clip_duration: (N,) float32 s, (L − 1)/fps of each world's clip.
+            dt: policy step (s).
         """
         c = self.cfg
         wp.launch(
