@@ -93,6 +93,7 @@ class AdaptConfig:
 
     @property
     def is_residual(self) -> bool:
+        """True for the variants that train a residual on a frozen base (validates ``variant`` first)."""
         self._check_variant()
         return self.variant in RESIDUAL_VARIANTS
 
@@ -153,6 +154,7 @@ class AdaptPPO(FastPPO):
         }
 
     def update(self) -> dict[str, float]:
+        """One PPO update with the adaptation loss; returns the loss dict and refreshes ``last_stats``."""
         loss_dict = self._ppo_update()
         self.last_stats = self.rollout_stats()  # what FastPPO.update adds after PPO.update
         return loss_dict

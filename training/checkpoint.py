@@ -26,6 +26,7 @@ class CheckpointError(RuntimeError):
 
 
 def robot_metadata() -> dict:
+    """Joint names, default pose, PD gains and action scale of the G1, stored with every checkpoint."""
     return {
         "joint_names": list(robot.JOINT_NAMES),
         "default_joint_pos": robot.DEFAULT_JOINT_POS.tolist(),

@@ -21,6 +21,8 @@ ENV_PRESETS: dict[str, dict[str, object]] = {
 
 @dataclass(frozen=True)
 class ModelConfig:
+    """Actor or critic network: MoE (or plain MLP) sizes, activation and input normalisation."""
+
     kind: Literal["moe", "mlp"] = "moe"  # "mlp" = rsl-rl's plain MLPModel (ablation)
     num_experts: int = 12  # experts in the mixture
     hidden_dims: tuple[int, ...] = (512, 256, 128)  # hidden layers of each expert
@@ -65,7 +67,8 @@ class TrainConfig:
 
 
 def train_preset(name: str) -> TrainConfig:
-    """ "gpu": the paper's setup; "cpu": a tiny network that learns visibly in minutes on 2 cores."""
+    """Training preset by name: "gpu" is the paper's setup; "cpu" a tiny network that learns visibly
+    in minutes on 2 cores."""
     if name == "gpu":
         return TrainConfig()
     if name == "cpu":

@@ -36,6 +36,7 @@ class ExpertLinear(nn.Module):
         nn.init.uniform_(self.bias, -bound, bound)
 
     def extra_repr(self) -> str:
+        """Shape summary for ``print(module)``."""
         e, i, o = self.weight.shape
         return f"experts={e}, in_features={i}, out_features={o}"
 
@@ -96,6 +97,7 @@ class MixtureOfExperts(nn.Module):
         return self.head(h)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Gate-weighted sum of the expert outputs: (batch, in) -> (batch, out)."""
         y = self.expert_outputs(x)
         g = self.gate_weights(x).to(y.dtype)
         return torch.einsum("be,ebo->bo", g, y)

@@ -17,6 +17,10 @@ DEFAULT_STD_FLOOR = 0.05  # raw units (rad, m, m/s): a joint that never moved st
 
 
 class RobustNormalization(EmpiricalNormalization):
+    """Running mean/std normaliser whose output is clipped to ±``clip`` and whose std is floored
+    at ``std_floor``, so inputs never seen during training (std ~0) stay bounded.
+    """
+
     def __init__(self, shape, clip: float = DEFAULT_CLIP, std_floor: float = DEFAULT_STD_FLOOR, **kwargs):
         super().__init__(shape, **kwargs)
         if not clip > 0 or not std_floor >= 0:
@@ -24,10 +28,12 @@ class RobustNormalization(EmpiricalNormalization):
         self.clip, self.std_floor = float(clip), float(std_floor)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Normalise ``x`` (batch, dim): clamp((x − μ) / (max(σ, std_floor) + eps), ±clip)."""
         z = (x - self._mean) / (torch.clamp(self._std, min=self.std_floor) + self.eps)
         return torch.clamp(z, -self.clip, self.clip)
 
     def extra_repr(self) -> str:
+        """Clip and std floor for ``print(module)``."""
         return f"clip=±{self.clip:g}, std_floor={self.std_floor:g}"
 
 

@@ -82,6 +82,7 @@ def export_policy_onnx(
 
 
 def read_metadata(path: str | os.PathLike) -> dict[str, str]:
+    """The key/value metadata of an exported ONNX file (without loading external weights)."""
     return {p.key: p.value for p in onnx.load(str(path), load_external_data=False).metadata_props}
 
 

@@ -106,6 +106,7 @@ class FastPPO(PPO):
 
     @property
     def learning_rate(self) -> float:
+        """Current learning rate; the setter clamps it to the configured (min_lr, max_lr)."""
         return self._learning_rate
 
     @learning_rate.setter
@@ -113,6 +114,7 @@ class FastPPO(PPO):
         self._learning_rate = min(max(float(value), self._lr_bounds[0]), self._lr_bounds[1])
 
     def act(self, obs):
+        """Sample actions for ``obs`` and store a copy of ``obs`` (the env refreshes its buffers in place)."""
         actions = super().act(obs)
         # rsl-rl keeps a reference to obs until process_env_step() copies it into storage, i.e. after
         # env.step(). An env that refreshes its observation buffers in place (TrackingEnv's Warp
@@ -121,6 +123,9 @@ class FastPPO(PPO):
         return actions
 
     def update(self) -> dict[str, float]:
+        """One PPO update; returns the loss dict and refreshes ``last_stats`` (rollout KL / gate
+        statistics).
+        """
         loss_dict = super().update()
         self.last_stats = self.rollout_stats()
         return loss_dict
@@ -167,6 +172,7 @@ class ProgressLogger(Logger):
     def log(
         self, it: int, start_it: int, total_it: int, collect_time: float, learn_time: float, **kwargs
     ) -> None:
+        """Log one iteration to TensorBoard and the progress bar (rsl-rl's console dump is swallowed)."""
         if self.writer is None:
             return
         success = self._success_rate()  # before super().log() clears ep_extras
@@ -211,11 +217,13 @@ class ProgressLogger(Logger):
         return " | ".join(parts)
 
     def close_bar(self) -> None:
+        """Close the tqdm bar, if any (idempotent)."""
         if self.bar is not None:
             self.bar.close()
             self.bar = None
 
     def summary(self) -> str:
+        """Multi-line plain-text summary of the logged iterations (throughput, reward, success, LR, KL)."""
         if not self.history:
             return "no iterations logged"
         first, last = self.history[0], self.history[-1]
@@ -303,10 +311,12 @@ class FastRunner(OnPolicyRunner):
             print(f"checkpoint      {self.last_checkpoint}")
 
     def obs_dims(self) -> dict[str, int]:
+        """Actor and critic observation widths and the action width."""
         a, c = self.alg.get_policy(), self.alg._raw_critic
         return {"actor": a.obs_dim, "critic": c.obs_dim, "actions": self.env.num_actions}
 
     def save(self, path: str, infos: dict | None = None) -> None:
+        """Write an atomic checkpoint at ``path``: algorithm state, iteration, ``infos`` and the env state."""
         state = self.alg.save()
         state["iter"] = self.current_learning_iteration
         state["infos"] = infos

@@ -119,6 +119,7 @@ class ResidualModel(MLPModel):
         self.residual_mean: torch.Tensor | None = None
 
     def train(self, mode: bool = True) -> ResidualModel:
+        """Set train/eval mode on the residual; the frozen base always stays in eval mode."""
         super().train(mode)
         self.base.eval()  # frozen: no dropout, no normaliser updates, ever
         return self
@@ -126,6 +127,7 @@ class ResidualModel(MLPModel):
     def get_latent(
         self, obs: TensorDict, masks: torch.Tensor | None = None, hidden_state: HiddenState = None
     ) -> torch.Tensor:
+        """The frozen base's latent for ``obs``, which the residual MLP also reads."""
         return self.base.get_latent(obs, masks, hidden_state)
 
     def forward(
@@ -135,6 +137,7 @@ class ResidualModel(MLPModel):
         hidden_state: HiddenState = None,
         stochastic_output: bool = False,
     ) -> torch.Tensor:
+        """Action mean μ_b(s) + Δμ(s) (base under no_grad), or a sample of it with ``stochastic_output``."""
         obs = unpad_trajectories(obs, masks) if masks is not None else obs
         with torch.no_grad():
             self.base_mean = self.base(obs)  # deterministic output of a Gaussian = its mean
@@ -146,9 +149,11 @@ class ResidualModel(MLPModel):
         return mean
 
     def update_normalization(self, obs: TensorDict) -> None:
+        """No-op: the base's normaliser is frozen and the residual has none."""
         pass  # the base's normaliser is frozen; the residual has none of its own
 
     def base_std(self) -> torch.Tensor:
+        """Action std of the frozen base's distribution."""
         return gaussian_std(self.base.distribution)
 
     def kl_to_base(self) -> torch.Tensor:
@@ -161,9 +166,11 @@ class ResidualModel(MLPModel):
         return gaussian_kl(self.distribution.mean, std, self.base_mean, self.base_std().expand_as(std))
 
     def as_jit(self) -> nn.Module:
+        """TorchScript-able wrapper of base + residual, for rsl-rl's JIT export."""
         return _JitResidual(self)
 
     def as_onnx(self, verbose: bool) -> nn.Module:
+        """ONNX-exportable wrapper of base + residual, for rsl-rl's ONNX export."""
         return _OnnxResidual(self, verbose)
 
 

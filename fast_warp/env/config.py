@@ -21,6 +21,12 @@ from fast_warp.sim.config import SimConfig
 
 @dataclass
 class EnvConfig:
+    """Everything that defines a ``TrackingEnv``: world count, device, physics backend, motions,
+    episode length, CoM-aware rewards, randomisation, observation layout and termination protocol.
+
+    Sub-configs: ``sim`` (physics), ``rewards``, ``randomization`` and ``noise`` (actor observation noise).
+    """
+
     num_worlds: int = 64
     device: str | None = None  # None: CUDA when available, else Warp's CPU device
     seed: int = 0

@@ -223,6 +223,9 @@ class TrackingEnv(VecEnv):
 
     # ---------------------------------------------------------------------------- VecEnv
     def get_observations(self) -> TensorDict:
+        """Actor (``policy``) and critic observations, (num_envs, dim) each, cloned so the next step can't
+        alias them.
+        """
         # Copies: the kernels rewrite the buffers in place next step, while rsl-rl keeps this
         # step's observations until after env.step() (rollout storage).
         return TensorDict(
@@ -261,6 +264,11 @@ class TrackingEnv(VecEnv):
         return self.get_observations()
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Apply ``actions`` (num_envs, 29) and advance every world one policy step (resetting the done ones).
+
+        Returns:
+            (observations, rewards (num_envs,), dones (num_envs,), extras) in rsl-rl's ``VecEnv`` layout.
+        """
         if actions.shape != self.actions.shape:
             raise ValueError(
                 f"actions must have shape {tuple(self.actions.shape)}, got {tuple(actions.shape)}"
@@ -443,10 +451,12 @@ class TrackingEnv(VecEnv):
         return {"time_outs": time_out, "log": log}
 
     def close(self) -> None:
+        """No-op: the Warp buffers are freed with the env (rsl-rl's ``VecEnv`` interface)."""
         pass
 
     # ------------------------------------------------------------------------------ helpers
     def motion_names(self) -> list[str]:
+        """Names of the loaded clips, in clip-id order."""
         return list(self.motions.names)
 
     def state_dict(self) -> dict:
@@ -456,6 +466,7 @@ class TrackingEnv(VecEnv):
                 "step_counter": wp.to_torch(self.step_counter).cpu().clone()}  # fmt: skip
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore the sampler statistics and step counters saved by ``state_dict`` (exact resume)."""
         self.sampler.load_state_dict(state["sampler"])
         self.step_count = int(state["step_count"])
         wp.to_torch(self.step_counter).copy_(state["step_counter"])
