@@ -44,6 +44,7 @@ PROG = "python -m fast_warp.eval"
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
+    """Parse the ``fast-warp-eval`` command line (``argv`` None: ``sys.argv[1:]``)."""
     p = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
     p.add_argument(
         "--policy",
@@ -126,6 +127,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
+    """Evaluate a checkpoint or ONNX export of ours in the batched env; writes under ``out``."""
     from fast_warp.env.tracking import TrackingEnv
     from fast_warp.eval.policies import load_policy
     from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
@@ -207,7 +209,7 @@ def _job_clips(env, segment_s):
 
 
 def _condition_suffix(args) -> str:
-    """ " · MuJoCo <conditions>" for our exports and for released controllers off their defaults."""
+    """Suffix " · MuJoCo <conditions>" for our exports and for released controllers off their defaults."""
     from fast_warp.eval.conditions import Conditions
 
     plain = args.policy in EXTERNAL_NAMES and args.conditions == Conditions()
@@ -215,6 +217,7 @@ def _condition_suffix(args) -> str:
 
 
 def run_external_policy(args) -> tuple[MotionSetResult, object]:
+    """Evaluate a released baseline (or ``--backend cpu``) on plain CPU MuJoCo, one world at a time."""
     from fast_warp.eval.cpu_rollout import evaluate_external
 
     policy = cpu_policy(args, PROG)
@@ -254,6 +257,7 @@ def run_external_policy(args) -> tuple[MotionSetResult, object]:
 
 
 def main(argv: list[str] | None = None) -> MotionSetResult:
+    """Run one evaluation, write its reports under ``--out`` and return the motion-set result."""
     args = parse(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

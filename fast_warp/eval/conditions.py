@@ -36,6 +36,11 @@ FRICTION_RANGE = (0.4, 1.2)
 
 @dataclass(frozen=True)
 class Conditions:
+    """Sim-to-sim test conditions of a CPU MuJoCo rollout: physics rate (Hz), observation-noise
+    scale, action delay (ms, a multiple of the physics step), PD gain scale and floor friction (None:
+    the model's). Validated on construction (ValueError).
+    """
+
     physics_hz: int = 200
     obs_noise: float = 0.0
     action_delay_ms: float = 0.0
@@ -65,10 +70,12 @@ class Conditions:
 
     @property
     def substeps(self) -> int:
+        """Physics steps per 50 Hz control step."""
         return self.physics_hz // CONTROL_HZ
 
     @property
     def delay_substeps(self) -> int:
+        """Physics steps during which the previous PD target stays applied (the action delay)."""
         return round(self.action_delay_ms * self.physics_hz / 1000.0)
 
     def label(self) -> str:

@@ -82,6 +82,7 @@ class CpuWorld:
         self._force = np.zeros(6)
 
     def reset_to(self, motion: Motion, frame: int) -> None:
+        """Reset the MuJoCo state to ``motion``'s root pose/velocity and joint state at ``frame``."""
         d = self.data
         mujoco.mj_resetData(self.model, d)
         d.qpos[0:3] = motion.body_pos_w[frame, 0]
@@ -95,12 +96,14 @@ class CpuWorld:
         mujoco.mj_forward(self.model, d)
 
     def step(self, target: np.ndarray) -> None:
+        """One control step: ``substeps`` physics steps of PD target ``target`` (29,) rad, with the delay."""
         for i in range(self.substeps):
             self.data.ctrl[:] = self._prev_target if i < self.delay_substeps else target
             mujoco.mj_step(self.model, self.data)
         self._prev_target = np.array(target, dtype=np.float64)
 
     def state(self) -> WorldState:
+        """Copy of the current qpos, qvel and the robot body poses (world body dropped)."""
         d = self.data
         return WorldState(d.qpos.copy(), d.qvel.copy(), d.xpos[1:].copy(), d.xquat[1:].copy())
 
@@ -124,6 +127,7 @@ class CpuWorld:
         return force, cop, bool(total > 1e-6)
 
     def foot_speed_xy(self) -> np.ndarray:
+        """Horizontal speed (m/s) of the left and right ankle-roll bodies, (2,)."""
         v = np.zeros(6)
         out = np.zeros(2)
         for k, b in enumerate(_FEET):
@@ -133,6 +137,7 @@ class CpuWorld:
 
 
 def quat_to_matrix_T(q: np.ndarray) -> np.ndarray:
+    """Transpose (world -> body) of the rotation matrix of wxyz quaternion ``q``, (3, 3)."""
     mat = np.zeros(9)
     mujoco.mju_quat2Mat(mat, np.asarray(q, dtype=np.float64))
     return mat.reshape(3, 3).T

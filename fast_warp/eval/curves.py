@@ -1,6 +1,6 @@
-"""Training curves of several runs side by side, from their TensorBoard folders or event files.
+r"""Training curves of several runs side by side, from their TensorBoard folders or event files.
 
-    python -m fast_warp.eval.curves with=RUN_A without=RUN_B --out curves.png \\
+    python -m fast_warp.eval.curves with=RUN_A without=RUN_B --out curves.png \
         [--tags Episode/success_rate,Train/mean_reward,Train/mean_episode_length] [--title TEXT]
 
 Each run is ``LABEL=PATH`` (a run folder of ``fast_warp.train``/``fast_warp.adapt``, one event file,
@@ -18,6 +18,7 @@ DEFAULT_TAGS = "Episode/success_rate,Train/mean_reward,Train/mean_episode_length
 
 
 def main(argv: list[str] | None = None) -> Path:
+    """Plot the runs' scalar tags into one PNG (``--out``) and return its path."""
     ap = argparse.ArgumentParser(prog="python -m fast_warp.eval.curves", description=__doc__.split("\n")[0])
     ap.add_argument("runs", nargs="+", help="LABEL=PATH of each run")
     ap.add_argument("--tags", default=DEFAULT_TAGS, help="comma-separated scalar tags, a panel each")

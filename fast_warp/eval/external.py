@@ -142,10 +142,12 @@ class Twist2Policy:
         return full
 
     def reset(self) -> None:
+        """Forget the last action and the observation history (new episode)."""
         self.last_action = np.zeros(29)
         self.history = None
 
     def act(self, s: WorldState, ref: RefFrames) -> np.ndarray:
+        """PD target (29,) rad for state ``s`` and reference ``ref``: default pose + 0.5·clip(action)."""
         obs = self.observation(s, ref)
         (a,) = self.session.run(None, {"input": obs[None].astype(np.float32)})
         self.last_action = a[0].astype(np.float64)
@@ -207,6 +209,7 @@ class MimicPolicy:
         self.last_action = np.zeros(29)
 
     def observation(self, s: WorldState, ref: RefFrames) -> np.ndarray:
+        """The policy's input row for state ``s`` and reference ``ref`` (layout of ``variant``)."""
         q_a, p_a = s.body_quat[ANCHOR], s.body_pos[ANCHOR]
         ori = quat_to_matrix(quat_mul(quat_conj(q_a), ref.body_quat[1, ANCHOR]))[:, :2].reshape(-1)
         omega = s.qvel[3:6]  # pelvis angular velocity in the pelvis frame (= mjlab's gyro site frame)
@@ -221,9 +224,11 @@ class MimicPolicy:
         return np.concatenate(parts)
 
     def reset(self) -> None:
+        """Forget the last action (new episode)."""
         self.last_action = np.zeros(29)
 
     def act(self, s: WorldState, ref: RefFrames) -> np.ndarray:
+        """PD target (29,) rad for state ``s`` and reference ``ref``: offset + scale·action."""
         obs = self.observation(s, ref)
         (a,) = self.session.run(None, {self.input_name: obs[None].astype(np.float32)})
         self.last_action = a[0].astype(np.float64)

@@ -124,6 +124,7 @@ class MotionSetResult:
     nonfinite_actions: int = 0  # policy steps (world x step) whose action held NaN/inf: a diverged policy
 
     def to_dict(self) -> dict:
+        """Plain dict of the fields (JSON-serialisable; ``MotionSetResult(**d)`` restores it)."""
         return dict(self.__dict__)
 
 

@@ -25,11 +25,17 @@ EXTERNAL_NAMES = ("twist2", "unitree_mimic")
 
 @runtime_checkable
 class Policy(Protocol):
+    """What ``evaluate_in_env`` drives: a name, ``reset(mask)`` at episode starts and ``act(obs)``
+    mapping the env's observation TensorDict to (num_envs, 29) actions.
+    """
+
     name: str
 
-    def reset(self, mask: torch.Tensor) -> None: ...
+    def reset(self, mask: torch.Tensor) -> None:
+        """Start new episodes in the worlds where ``mask`` (num_envs,) bool is True."""
 
-    def act(self, obs: TensorDict) -> torch.Tensor: ...
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        """Actions (num_envs, 29) for the env's observations ``obs``."""
 
 
 class TorchPolicy:
@@ -39,11 +45,13 @@ class TorchPolicy:
         self.actor, self.name = actor.eval(), name
 
     def reset(self, mask: torch.Tensor) -> None:
+        """Reset the actor's recurrent state of the worlds in ``mask``, if it has any."""
         if hasattr(self.actor, "reset"):
             self.actor.reset(mask)
 
     @torch.no_grad()
     def act(self, obs: TensorDict) -> torch.Tensor:
+        """Actions (num_envs, 29) of the actor for ``obs``."""
         return self.actor(obs)
 
 
@@ -96,9 +104,11 @@ class OnnxPolicy:
         self.obs_dim = int(self.session.get_inputs()[0].shape[-1])
 
     def reset(self, mask: torch.Tensor) -> None:
+        """No-op: the exported policies are feed-forward."""
         pass
 
     def act(self, obs: TensorDict) -> torch.Tensor:
+        """Actions (num_envs, 29) for ``obs['policy']``, run on the CPU and moved to the policy's device."""
         x = obs["policy"].detach().to("cpu", torch.float32).numpy()
         if x.shape[-1] != self.obs_dim:
             raise ValueError(

@@ -34,7 +34,7 @@ def protocol_config(name: str) -> TerminationConfig:
 
 
 def _gravity_z(quat_wxyz: np.ndarray) -> float:
-    """z component of world gravity (0, 0, −1) in the frame of ``quat_wxyz``: −R[2, 2]."""
+    """The z component of world gravity (0, 0, −1) in the frame of ``quat_wxyz``: −R[2, 2]."""
     w, x, y, z = quat_wxyz / np.linalg.norm(quat_wxyz)
     return -(1.0 - 2.0 * (x * x + y * y))
 

@@ -61,6 +61,7 @@ def markdown_table(results: list[MotionSetResult], metrics: tuple[str, ...] = TA
 
 
 def write_per_motion_csv(results: list[MotionSetResult], path: str | Path) -> Path:
+    """Write one CSV row per (result, motion) with success, frames and every metric; returns ``path``."""
     fields = ["method", "motion_set", "protocol", "motion", "success", "frames", "frames_total", *METRICS]
     buf = io.StringIO(newline="")
     w = csv.DictWriter(buf, fieldnames=fields)
@@ -85,6 +86,7 @@ def write_report(
 
 
 def load_results(path: str | Path) -> list[MotionSetResult]:
+    """Read the results a ``results.json`` holds back into ``MotionSetResult``s."""
     return [MotionSetResult(**d) for d in json.loads(Path(path).read_text())]
 
 

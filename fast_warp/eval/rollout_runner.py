@@ -47,6 +47,9 @@ def make_plan(clip_length: np.ndarray, fps: float, segment_s: float | None = Non
 def eval_env_config(
     base: EnvConfig, motions: str, protocol: str, num_worlds: int, device: str | None
 ) -> EnvConfig:
+    """``base`` set up for evaluation: no randomisation, observation noise, episode time-out or
+    adaptive sampling; ``protocol``'s terminations.
+    """
     return dataclasses.replace(
         base,
         motions=motions,
@@ -121,6 +124,8 @@ CHECK_EVERY = 10  # policy steps between checks whether any world of the batch i
 
 @dataclass
 class EnvEvalResult:
+    """Raw outcome of ``evaluate_in_env``: per-motion metric arrays, names, frame totals, trajectories."""
+
     per_motion: dict[str, np.ndarray]
     names: list[str]
     frames_total: np.ndarray  # per motion: reference frames that could have been tracked

@@ -127,6 +127,7 @@ class DeployPolicy:
         self.last_action = np.zeros(robot.NUM_JOINTS)
 
     def reset(self) -> None:
+        """Forget the last action (new episode)."""
         self.last_action = np.zeros(robot.NUM_JOINTS)
 
     def _kinematics(self, sen: Sensors, root_pos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -168,6 +169,7 @@ class DeployPolicy:
         return out
 
     def observation(self, s: WorldState, ref: RefFrames) -> np.ndarray:
+        """The actor observation row for ``s`` and ``ref``, built from sensor-like terms (plus noise)."""
         t = self.terms(Sensors.of(s), ref, s if self.privileged else None)
         row = np.concatenate([t[term.name] for term in self.layout])
         if self.noise.any():
@@ -175,6 +177,7 @@ class DeployPolicy:
         return row
 
     def act(self, s: WorldState, ref: RefFrames) -> np.ndarray:
+        """PD target (29,) rad for ``s`` and ``ref``: offset + scale·action."""
         obs = self.observation(s, ref)
         (a,) = self.session.run(None, {self.input_name: obs[None].astype(np.float32)})
         self.last_action = a[0].astype(np.float64)

@@ -48,6 +48,7 @@ def rows(quick: bool) -> list[list[str]]:
 
 
 def main(argv: list[str] | None = None) -> str:
+    """Run the sim-to-sim gap study for one ONNX policy and return the report text."""
     p = argparse.ArgumentParser(prog="python -m fast_warp.eval.gap", description=__doc__.split("\n")[0])
     p.add_argument("--policy", required=True, help="ONNX export of ours (python -m fast_warp.export onnx)")
     p.add_argument("--privileged", action="store_true", help="full-layout policy: privileged CPU terms")
