@@ -77,6 +77,7 @@ def _inspect(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``python -m fast_warp.motions`` parser, one subcommand per tool (``synth`` is forwarded)."""
     parser = argparse.ArgumentParser(
         prog="python -m fast_warp.motions",
         description=DESCRIPTION,
@@ -130,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run one motion subcommand on ``argv`` (None: ``sys.argv[1:]``); returns the exit status."""
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["synth"]:  # hand everything after "synth" over untouched (its own --help too)
         from fast_warp.motions.synth import main as synth_main

@@ -52,10 +52,12 @@ class Kinematics:
 
     @property
     def num_frames(self) -> int:
+        """Number of frames T."""
         return self.root_pos.shape[0]
 
     @classmethod
     def from_motion(cls, motion: Motion) -> Kinematics:
+        """The root pose and joint angles of ``motion`` (its derived quantities are dropped)."""
         root = robot.body_index(robot.ROOT_BODY)
         return cls(
             name=motion.name,
@@ -67,6 +69,9 @@ class Kinematics:
         )
 
     def annotate(self, *, source: str, licence: str, name: str | None = None, **kwargs) -> Motion:
+        """Derive the full ``Motion`` (velocities, CoM, CoP, contacts) and tag it with
+        ``source``/``licence``.
+        """
         return annotate(
             self.root_pos,
             self.root_quat,
@@ -161,6 +166,8 @@ def perturb_knees(joint_pos: np.ndarray, delta: float | np.ndarray) -> np.ndarra
 
 @dataclass
 class AugmentConfig:
+    """Kinematic augmentation ranges: retiming, knee bend offsets and the foot-height adjustment target."""
+
     speed_range: tuple[float, float] = (0.8, 1.25)  # retime factor, uniform
     knee_range: tuple[float, float] = (-0.15, 0.2)  # rad added to both knees, uniform
     knee_variation: float = 0.05  # rad, amplitude of a slow per-clip sine on top

@@ -61,6 +61,8 @@ GMT_23_JOINTS: tuple[str, ...] = robot.JOINT_NAMES[:19] + robot.JOINT_NAMES[22:2
 
 @dataclass
 class ConvertConfig:
+    """Limits and checks of the clip converter (frame counts, fps, quaternion sanity, corrupt-frame trims)."""
+
     max_frames: int = 360_000  # input and 50 fps output frames per clip (2 h at 50 fps): a memory cap
     min_fps: float = 1.0  # frame rates outside [min_fps, max_fps] are refused
     max_fps: float = 1000.0
@@ -90,10 +92,12 @@ class RawClip:
 
 
 def xyzw_to_wxyz(q: np.ndarray) -> np.ndarray:
+    """Reorder quaternions (..., 4) from xyzw to wxyz (float64)."""
     return np.roll(np.asarray(q, dtype=np.float64), 1, axis=-1)
 
 
 def to_wxyz(q: np.ndarray, order: str) -> np.ndarray:
+    """Quaternions (..., 4) in ``order`` ("wxyz" or "xyzw") as wxyz float64; ValueError for another order."""
     if order not in QUAT_ORDERS:
         raise ValueError(f"unknown quaternion order {order!r}, choose from {QUAT_ORDERS}")
     return xyzw_to_wxyz(q) if order == "xyzw" else np.asarray(q, dtype=np.float64)
@@ -124,6 +128,7 @@ def check_root_quaternions(
 
 
 def check_fps(where: str, fps, cfg: ConvertConfig) -> float:
+    """The clip's frame rate as a float; MotionFormatError (naming ``where``) outside the configured range."""
     try:
         value = float(np.asarray(fps).reshape(-1)[0])
     except (TypeError, ValueError, IndexError):
@@ -162,6 +167,7 @@ def read_bytes(path: Path) -> bytes:
 
 
 def clip_name(path: Path) -> str:
+    """Clip name of ``path``: its file name without the known clip suffixes."""
     name = path.name
     for suffix in (".gz", ".csv", ".pkl", ".npz", ".json"):
         name = name.removesuffix(suffix)
@@ -213,6 +219,7 @@ def read_lafan_csv(
 
 # ---------------------------------------------------------------------------- pickles
 def safe_pickle_load(path: Path):
+    """Unpickle ``path`` with the allow-list unpickler; a refusal becomes a MotionFormatError."""
     raw = read_bytes(path)
     try:
         return safe_load(path, raw)
@@ -370,6 +377,7 @@ def export_mjlab_npz(motion: Motion, path: str | Path) -> None:
 
 # ---------------------------------------------------------------------------- JSON
 def read_json(path: Path, fps: float | None = None) -> RawClip:
+    """Read a JSON clip (root pose, joint angles, fps) into a ``RawClip``; ``fps`` overrides the file's."""
     where = str(path)
     try:
         data = json.loads(read_bytes(path))
@@ -466,6 +474,7 @@ def trim_corrupt_frames(clip: RawClip, cfg: ConvertConfig) -> RawClip:
 
 
 def detect_format(path: Path) -> str:
+    """Input format ("lafan_csv", "pkl", "npz" or "json") from the file suffix of ``path``."""
     name = path.name.lower()
     for suffixes, fmt in (
         ((".csv", ".csv.gz"), "lafan_csv"),

@@ -45,6 +45,8 @@ CLIP_SUFFIXES = (".csv", ".csv.gz", ".pkl", ".npz", ".json")
 
 @dataclass
 class SourceSpec:
+    """One source of a corpus manifest: a folder or file, its source tag, performers and glob filters."""
+
     path: str
     source: str | None = None
     performers: list[str] | None = None
@@ -54,6 +56,8 @@ class SourceSpec:
 
 @dataclass
 class CorpusAugment:
+    """Augmentation of a corpus manifest: augmented copies per clip, seed and the ``AugmentConfig`` ranges."""
+
     copies: int = 0
     seed: int = 0
     speed_range: tuple[float, float] = (0.8, 1.25)
@@ -63,6 +67,8 @@ class CorpusAugment:
 
 @dataclass
 class Corpus:
+    """A parsed corpus manifest (YAML): its sources, height adjustment and augmentation."""
+
     name: str
     sources: list[SourceSpec]
     height_adjust: bool = True
@@ -70,20 +76,24 @@ class Corpus:
     manifest: Path | None = None
 
     def augment_config(self) -> AugmentConfig:
+        """The manifest's augmentation ranges as an ``AugmentConfig``."""
         a = self.augment
         return AugmentConfig(speed_range=tuple(a.speed_range), knee_range=tuple(a.knee_range),
                              knee_variation=a.knee_variation)  # fmt: skip
 
 
 def corpus_dir() -> Path:
+    """Folder of the bundled corpus manifests (``fast_warp/data/corpora``)."""
     return Path(__file__).resolve().parent.parent / "data" / "corpora"
 
 
 def bundled_corpora() -> list[str]:
+    """Names of the bundled corpora (``corpus:NAME``)."""
     return sorted(p.stem for p in corpus_dir().glob("*.yaml"))
 
 
 def is_corpus_spec(spec: str) -> bool:
+    """True when ``spec`` names a corpus (``corpus:NAME`` or a .yaml/.yml manifest)."""
     return spec.startswith(CORPUS_PREFIX) or spec.lower().endswith((".yaml", ".yml"))
 
 
@@ -134,6 +144,7 @@ def load_manifest(spec: str) -> Corpus:
 
 
 def motion_root(corpus: Corpus, root: str | None) -> Path:
+    """Where the corpus's relative paths start: ``root``, $FAST_WARP_MOTIONS, the manifest's folder or cwd."""
     root = root or os.environ.get(MOTION_ROOT_ENV)
     if root:
         return Path(root).expanduser()
@@ -141,7 +152,7 @@ def motion_root(corpus: Corpus, root: str | None) -> Path:
 
 
 def _performers(folder: Path) -> dict[str, str]:
-    """clip -> performer from a G1 Moves style manifest.csv beside the clips."""
+    """Map clip -> performer from a G1 Moves style manifest.csv beside the clips."""
     table = folder / "manifest.csv"
     if not table.is_file():
         raise MotionFormatError(
@@ -229,6 +240,7 @@ def load_corpus(spec: str, root: str | None = None, workers: int | None = None) 
 
 
 def corpus_summary(motions: list[Motion]) -> str:
+    """One line: clip count, frames and minutes of ``motions``."""
     frames = sum(m.num_frames for m in motions)
     seconds = sum(m.duration for m in motions)
     return f"{len(motions)} clips, {frames:,} frames, {seconds / 60:.1f} min at 50 fps"

@@ -63,6 +63,10 @@ def _first_bad_frame(bad: np.ndarray) -> int:
 
 @dataclass
 class Motion:
+    """A reference clip at 50 fps in the G1's joint and body order, with its derived quantities
+    (velocities, CoM, CoP, foot contacts) and provenance. Shapes and frames are in the field comments.
+    """
+
     name: str
     joint_pos: np.ndarray  # (T,29) float32, robot.JOINT_NAMES order
     joint_vel: np.ndarray  # (T,29)
@@ -81,6 +85,7 @@ class Motion:
 
     @property
     def num_frames(self) -> int:
+        """Number of frames T."""
         return int(self.joint_pos.shape[0])
 
     @property
@@ -163,6 +168,9 @@ class Motion:
                 )
 
     def meta(self) -> dict:
+        """JSON-serialisable metadata (schema version, provenance, joint and body names) stored with the
+        arrays.
+        """
         return {
             "schema_version": SCHEMA_VERSION,
             "name": self.name,

@@ -30,6 +30,8 @@ _DOFS = np.r_[0, 1, 6 : 6 + LEG_JOINTS]
 # ---- the solver ----
 @dataclass
 class IKConfig:
+    """Whole-body IK solver settings: iterations, step limits, damping and task weights."""
+
     iterations: int = 25
     tolerance: float = 1e-7  # stop when the step is this small (m / rad)
     max_step: float = 0.1  # m / rad per iteration
@@ -77,6 +79,8 @@ class IKTargets:
 
 @dataclass
 class IKResult:
+    """Solved root pose and joints per frame, with the residual foot and CoM errors."""
+
     root_pos: np.ndarray  # (T,3)
     root_quat: np.ndarray  # (T,4)
     joint_pos: np.ndarray  # (T,29)
@@ -86,6 +90,10 @@ class IKResult:
 
 
 class WholeBodyIK:
+    """Per-frame Gauss-Newton IK on the G1 MuJoCo model: planted feet and CoM targets first, then
+    posture, with the legs clamped inside their joint ranges.
+    """
+
     def __init__(self, cfg: IKConfig | None = None, model: mujoco.MjModel | None = None):
         self.cfg = cfg or IKConfig()
         self.model = model if model is not None else build_model()
@@ -147,6 +155,7 @@ class WholeBodyIK:
         return step + null @ np.linalg.solve(lhs, rhs)
 
     def solve(self, targets: IKTargets) -> IKResult:
+        """Solve every frame of ``targets`` in order (each warm-started from the previous frame)."""
         cfg, d = self.cfg, self.data
         num = targets.root_z.shape[0]
         qpos = np.zeros(self.model.nq)

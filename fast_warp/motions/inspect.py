@@ -13,6 +13,8 @@ from fast_warp.motions.format import Motion
 
 @dataclass
 class MotionStats:
+    """Summary statistics of a clip: duration, support phases, CoM-CoP distance and root speed."""
+
     name: str
     frames: int
     duration: float  # s
@@ -27,6 +29,7 @@ class MotionStats:
 
 
 def summarize(motion: Motion) -> MotionStats:
+    """Statistics of ``motion`` (see ``MotionStats``)."""
     feet_down = motion.contact.sum(axis=1)
     com_cop = np.linalg.norm(motion.com_w[:, :2] - motion.cop_w[:, :2], axis=1)
     root_speed = np.linalg.norm(motion.body_lin_vel_w[:, robot.body_index(robot.ROOT_BODY)], axis=1)
@@ -46,6 +49,7 @@ def summarize(motion: Motion) -> MotionStats:
 
 
 def format_stats(s: MotionStats, motion: Motion | None = None) -> str:
+    """Human-readable multi-line report of ``s`` (plus provenance when ``motion`` is given)."""
     lines = [
         f"motion      {s.name}",
         f"duration    {s.duration:.2f} s, {s.frames} frames at 50 fps",

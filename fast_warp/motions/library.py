@@ -72,6 +72,7 @@ class MotionLibrary:
 
     @classmethod
     def from_motions(cls, motions: list[Motion], device: str | None = None) -> MotionLibrary:
+        """Library of ``motions`` on ``device`` (same as the constructor)."""
         return cls(motions, device)
 
     @classmethod
@@ -88,13 +89,16 @@ class MotionLibrary:
 
     @property
     def num_clips(self) -> int:
+        """Number of clips."""
         return len(self.names)
 
     @property
     def num_frames(self) -> int:
+        """Total frames over all clips."""
         return int(self.host["clip_length"].sum())
 
     def clip_index(self, name: str) -> int:
+        """Clip id of the clip ``name`` (KeyError when absent)."""
         if name not in self.names:
             raise KeyError(f"no clip named {name!r} in the library")
         return self.names.index(name)

@@ -29,6 +29,10 @@ from fast_warp.npquat import (
 
 @dataclass
 class LowQualityConfig:
+    """Artefacts of a degraded clip: jitter, foot skating, repeated/dropped frames, time warp,
+    lean, tipping.
+    """
+
     joint_jitter: float = 0.01  # rad, std of band-limited joint noise
     root_jitter: float = 0.01  # m, std of root position noise
     root_rot_jitter: float = 0.02  # rad, std of root rotation noise
@@ -83,6 +87,7 @@ def lowest_sole_point(root_pos: np.ndarray, root_quat: np.ndarray, joint_pos: np
 
 
 def degrade(kin: Kinematics, cfg: LowQualityConfig, rng: np.random.Generator) -> Kinematics:
+    """A low-quality copy of ``kin`` with the artefacts of ``cfg``, drawn from ``rng``."""
     num, fps = kin.num_frames, kin.fps
     floor = min(0.0, float(lowest_sole_point(kin.root_pos, kin.root_quat, kin.joint_pos).min()))
     pos, quat, joints = _resample_at(kin, glitch_times(num, fps, cfg, rng))

@@ -142,6 +142,7 @@ class SafeUnpickler(pickle._Unpickler):  # type: ignore[name-defined]  (pure Pyt
     dispatch = dict(pickle._Unpickler.dispatch)  # type: ignore[attr-defined]
 
     def find_class(self, module: str, name: str):
+        """Resolve only allow-listed globals; anything else raises UnsafePickleError."""
         if (module, name) == JOBLIB_WRAPPER:
             return _ArrayWrapper
         if (module, name) not in SAFE_GLOBALS:
@@ -149,6 +150,7 @@ class SafeUnpickler(pickle._Unpickler):  # type: ignore[name-defined]  (pure Pyt
         return SAFE_GLOBALS[(module, name)]
 
     def load_build(self) -> None:
+        """BUILD opcode: rebuild numpy dtypes and arrays from raw bytes without calling ``__setstate__``."""
         state, inst = self.stack[-1], self.stack[-2]
         if isinstance(inst, np.dtype):
             self.stack.pop()
@@ -182,7 +184,7 @@ RestrictedUnpickler = SafeUnpickler  # the name the motion readers have always u
 
 
 def is_joblib(raw: bytes) -> bool:
-    """joblib dumps name their array wrapper class near the start of the stream."""
+    """True for a joblib dump: joblib names its array wrapper class near the start of the stream."""
     return b"NumpyArrayWrapper" in raw[:4096] and b"joblib.numpy_pickle" in raw[:4096]
 
 

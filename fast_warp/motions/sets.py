@@ -19,6 +19,7 @@ BUNDLED_PREFIX = "bundled:"
 
 
 def motion_set_label(spec: str) -> str:
+    """Short label of a motion spec for reports: the bundled/corpus name, or the file/folder name."""
     for prefix in (BUNDLED_PREFIX, "corpus:"):
         if spec.startswith(prefix):
             return spec.removeprefix(prefix)
@@ -77,4 +78,5 @@ def load_motions(spec: str, motion_root: str | None = None) -> list[Motion]:
 
 
 def count_motions(spec: str, motion_root: str | None = None) -> int:
+    """Number of clips ``spec`` loads to."""
     return len(load_motions(spec, motion_root))

@@ -73,6 +73,7 @@ def keyed(t: np.ndarray, keys: list[tuple[float, np.ndarray]]) -> np.ndarray:
 
 
 def rot2(yaw: float, v: np.ndarray) -> np.ndarray:
+    """Rotate the 2-D vector ``v`` by ``yaw`` (rad)."""
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([c * v[0] - s * v[1], s * v[0] + c * v[1]])
 
@@ -112,16 +113,20 @@ class Plan:
     arm_swing_gain: float = 1.2  # rad of shoulder pitch per m of fore-aft foot separation
 
     def pose(self, k: int) -> np.ndarray:
+        """Latest planted pose (x, y, yaw) of foot ``k``."""
         return self.feet[k][-1][1]
 
     def sole_centre(self, k: int) -> np.ndarray:
+        """Horizontal position (m) of foot ``k``'s sole centre at its latest planted pose."""
         x, y, yaw = self.pose(k)
         return np.array([x, y]) + rot2(yaw, np.array([SOLE_CENTRE_X, 0.0]))
 
     def com_now(self) -> np.ndarray:
+        """Current CoM target (x, y): the last keyed one, else the mid-point of the soles."""
         return self.com[-1][1] if self.com else (self.sole_centre(0) + self.sole_centre(1)) / 2
 
     def hold(self, dur: float) -> Plan:
+        """Advance the plan's clock by ``dur`` seconds with everything held."""
         self.now += dur
         return self
 
@@ -144,12 +149,14 @@ class Plan:
         return self
 
     def joint(self, name: str, curve: Curve) -> Plan:
+        """Add ``curve`` (t -> rad, offset from the default pose) to joint ``name``."""
         if name not in robot.JOINT_NAMES:
             raise ValueError(f"unknown joint {name!r}")
         self.joints.append((name, curve))
         return self
 
     def joint_keys(self, name: str, keys: list[tuple[float, float]]) -> Plan:
+        """Add a keyed (time s, offset rad) curve to joint ``name``."""
         return self.joint(name, lambda t: keyed(t, [(a, np.float64(v)) for a, v in keys]))
 
     def lift_leg(self, k: int, keys: list[tuple[float, list[float]]], rise: float, fall: float) -> Plan:
@@ -161,6 +168,7 @@ class Plan:
         return self
 
     def build(self, tail: float = 0.3) -> tuple[np.ndarray, IKTargets]:
+        """Sample the plan at 50 fps (plus ``tail`` s held): frame times and the IK targets."""
         t = np.arange(int(round((self.now + tail) * FPS)) + 1) / FPS
         num = t.size
         foot = np.stack([keyed(t, self.feet[k]) for k in range(2)], axis=1)  # (T,2,[x,y,yaw])
@@ -265,6 +273,7 @@ def _walk(
 
 
 def stand_weight_shift(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: shift the weight onto one foot, then the other, back to the middle."""
     frac, first = rng.uniform(0.55, 0.8), int(rng.integers(2))
     p.hold(0.4)
     for k in (first, 1 - first):
@@ -280,6 +289,7 @@ def stand_weight_shift(p: Plan, rng: np.random.Generator) -> None:
 
 
 def squat(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: two squats."""
     depth, down, up = rng.uniform(0.15, 0.21), rng.uniform(0.65, 0.8), rng.uniform(0.65, 0.8)
     keys, now = [(0.0, 0.0)], 0.3
     for _ in range(2):
@@ -296,6 +306,7 @@ def squat(p: Plan, rng: np.random.Generator) -> None:
 
 
 def forward_bend(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: bend forward at the hips and waist, hold, come back up."""
     pitch, waist, t_down, t_hold = rng.uniform(0.4, 0.55), rng.uniform(0.3, 0.45), rng.uniform(1.2, 1.5), 0.8
     keys = [(0.3, 0.0), (0.3 + t_down, 1.0), (0.3 + t_down + t_hold, 1.0), (0.6 + 2 * t_down + t_hold, 0.0)]
     p.hold(keys[-1][0])
@@ -309,6 +320,7 @@ def forward_bend(p: Plan, rng: np.random.Generator) -> None:
 
 
 def walk_in_place(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: a few steps on the spot."""
     p.hold(0.3)
     _walk(
         p, [(0.0, 0.0, 0.0)] * 3, int(rng.integers(2)), 0.5, rng.uniform(0.55, 0.65), rng.uniform(0.09, 0.13)
@@ -316,6 +328,7 @@ def walk_in_place(p: Plan, rng: np.random.Generator) -> None:
 
 
 def walk_turn(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: walk forward while turning to one side, then stop."""
     length, turn = rng.uniform(0.12, 0.16), rng.uniform(0.15, 0.25) * rng.choice([-1.0, 1.0])
     steps = [
         (length, 0.0, 0.0),
@@ -328,6 +341,7 @@ def walk_turn(p: Plan, rng: np.random.Generator) -> None:
 
 
 def side_steps(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: a side step one way, then back."""
     w = rng.uniform(0.035, 0.055)
     p.hold(0.3)
     _walk(p, [(0.0, w, 0.0), (0.0, 0.0, 0.0)], 0, 0.4, 0.5, 0.08)
@@ -351,6 +365,7 @@ def _leg_lift(
 
 
 def high_knees(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: lift each knee high in turn."""
     hip, first = rng.uniform(-1.6, -1.35), int(rng.integers(2))
     pose = [hip, -0.05, 0.0, -hip + 0.15, -0.15, 0.0]
     p.hold(0.3)
@@ -359,6 +374,7 @@ def high_knees(p: Plan, rng: np.random.Generator) -> None:
 
 
 def single_leg_balance(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: stand on one leg with the arms out, then put the foot down."""
     hip, k, hold = rng.uniform(-1.0, -0.7), int(rng.integers(2)), rng.uniform(1.5, 2.0)
     t0 = 0.3 + 0.8 + 0.1 + 0.6
     p.hold(0.3)
@@ -371,6 +387,7 @@ def single_leg_balance(p: Plan, rng: np.random.Generator) -> None:
 
 
 def front_kick(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: one front kick (side drawn from the seed)."""
     hip, first = rng.uniform(-1.45, -1.2), int(rng.integers(2))
     chamber, extend = [hip + 0.1, 0.0, 0.0, 1.8, -0.4, 0.0], [hip, 0.0, 0.0, 0.2, 0.3, 0.0]
     p.hold(0.3)
@@ -379,6 +396,7 @@ def front_kick(p: Plan, rng: np.random.Generator) -> None:
 
 
 def side_kick(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: one side kick (side drawn from the seed)."""
     roll, first = rng.uniform(-0.7, -0.55), int(rng.integers(2))
     chamber, extend = [-0.7, roll * 0.6, 0.0, 1.5, -0.4, 0.0], [-0.3, roll, 0.0, 0.2, 0.0, 0.0]
     p.hold(0.3)
@@ -390,6 +408,7 @@ def side_kick(p: Plan, rng: np.random.Generator) -> None:
 
 
 def punches(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: alternating punches from a guard, with a torso twist."""
     period, count, twist = rng.uniform(0.45, 0.55), 6, rng.uniform(0.2, 0.35)
     guard_t = 0.7
     p.hold(guard_t + count * period + 0.8)
@@ -405,6 +424,7 @@ def punches(p: Plan, rng: np.random.Generator) -> None:
 
 
 def arm_swings(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: arm swings, fore-aft then sideways."""
     freq, amp = rng.uniform(0.7, 0.9), rng.uniform(0.8, 1.1)
     duration = 4.5
     p.hold(duration)
@@ -422,6 +442,7 @@ def arm_swings(p: Plan, rng: np.random.Generator) -> None:
 
 
 def sway_walk_turn(p: Plan, rng: np.random.Generator) -> None:
+    """Plan: a short turning walk with exaggerated pelvis sway."""
     length, turn = rng.uniform(0.07, 0.1), rng.uniform(0.2, 0.3) * rng.choice([-1.0, 1.0])
     p.sway_gain, p.arm_swing_gain = rng.uniform(0.6, 0.8), 0.0
     p.hold(0.3)
@@ -481,10 +502,12 @@ def generate_kinematics(name: str, seed: int = DEFAULT_SEED) -> Kinematics:
 
 
 def generate_motion(name: str, seed: int = DEFAULT_SEED) -> Motion:
+    """The bundled procedural clip ``name`` for ``seed`` (kinematics solved, then annotated)."""
     return generate_kinematics(name, seed).annotate(source=SOURCE, licence=LICENCE)
 
 
 def generate_lowq_motion(kin: Kinematics, seed: int = DEFAULT_SEED) -> Motion:
+    """The low-quality variant ``<name>_lowq`` of ``kin`` (``lowquality.degrade``, stream 1 of ``seed``)."""
     from fast_warp.motions.lowquality import LowQualityConfig, degrade
 
     bad = degrade(kin, LowQualityConfig(), clip_rng(seed, kin.name, stream=1))
