@@ -20,7 +20,7 @@ its last step counts as terminated, not timed out. ``reason`` is a bitmask of th
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import warp as wp
 
@@ -106,69 +106,111 @@ def ee_height_error(
     return e
 
 
+# ------------------------------------------------------------------------------------------- kernel
+@dataclass(frozen=True)
+class TerminationInputs:
+    """The robot-side arrays the checks read, (N, ...) on the checker's device; field order = the kernel's
+    "Data in (robot)" parameters. The env binds its persistent buffers once
+    (``TrackingEnv.termination_inputs``), so every step (and a captured CUDA graph) reads the same arrays."""
+
+    qpos: wp.array  # (N, nq) float32
+    qvel: wp.array  # (N, nv) float32
+    xpos: wp.array  # (N, 31) vec3, world body first
+    xquat: wp.array  # (N, 31) quat wxyz, world body first
+    time: wp.array  # (N,) float32, s into the clip
+    clip_duration: wp.array  # (N,) float32, s: (L − 1)/fps of each world's clip
+    episode_length: wp.array  # (N,) int32, policy steps
+
+    def arrays(self) -> list[wp.array]:
+        """The arrays in field (kernel parameter) order."""
+        return [getattr(self, f.name) for f in fields(self)]
+
+
+# ``kernels.reference.ReferenceState`` fields the kernel reads, in its "Data in (reference)" order.
+REF_FIELDS = ("body_pos_w", "body_quat_w", "body_pos_relative_w")
+
+
 @wp.kernel
 def termination_kernel(
+    # Model:
     root_height: float,
     anchor_gravity: float,
     ee_height: float,
     root_pos: float,
     time_out_at_clip_end: int,
     max_episode_length: int,
+    dt: float,
     root: int,
     anchor: int,
     ee: wp.array(dtype=int),
-    qpos: wp.array2d(dtype=float),
-    qvel: wp.array2d(dtype=float),
-    xpos: wp.array2d(dtype=wp.vec3),
-    xquat: wp.array2d(dtype=wp.quat),
-    ref_body_pos_w: wp.array2d(dtype=wp.vec3),
-    ref_body_quat_w: wp.array2d(dtype=wp.quat),
-    ref_body_pos_rel: wp.array2d(dtype=wp.vec3),
-    time: wp.array(dtype=float),
-    clip_duration: wp.array(dtype=float),
-    dt: float,
-    episode_length: wp.array(dtype=int),
-    # out
-    terminated: wp.array(dtype=wp.bool),
-    time_out: wp.array(dtype=wp.bool),
-    nonfinite: wp.array(dtype=wp.bool),
-    reason: wp.array(dtype=int),
+    # Data in (robot, TerminationInputs order):
+    qpos_in: wp.array2d(dtype=float),
+    qvel_in: wp.array2d(dtype=float),
+    xpos_in: wp.array2d(dtype=wp.vec3),
+    xquat_in: wp.array2d(dtype=wp.quat),
+    time_in: wp.array(dtype=float),
+    clip_duration_in: wp.array(dtype=float),
+    episode_length_in: wp.array(dtype=int),
+    # Data in (reference, REF_FIELDS order):
+    ref_body_pos_w_in: wp.array2d(dtype=wp.vec3),
+    ref_body_quat_w_in: wp.array2d(dtype=wp.quat),
+    ref_body_pos_rel_in: wp.array2d(dtype=wp.vec3),
+    # Data out:
+    terminated_out: wp.array(dtype=wp.bool),
+    time_out_out: wp.array(dtype=wp.bool),
+    nonfinite_out: wp.array(dtype=wp.bool),
+    reason_out: wp.array(dtype=int),
 ):
     """Per world: termination flags (tracking thresholds, non-finite state), time-outs, first reason."""
     w = wp.tid()
     bits = 0
-    if not state_is_finite(qpos, qvel, w):
+    if not state_is_finite(qpos_in, qvel_in, w):
         bits = 16
     else:
-        p_root = xpos[w, root + 1]
-        p_ref = ref_body_pos_w[w, root]
+        p_root = xpos_in[w, root + 1]
+        p_ref = ref_body_pos_w_in[w, root]
         if exceeds(wp.abs(p_root[2] - p_ref[2]), root_height):
             bits = bits | 1
-        if exceeds(anchor_gravity_error(xquat[w, anchor + 1], ref_body_quat_w[w, anchor]), anchor_gravity):
+        if exceeds(
+            anchor_gravity_error(xquat_in[w, anchor + 1], ref_body_quat_w_in[w, anchor]), anchor_gravity
+        ):
             bits = bits | 2
-        if exceeds(ee_height_error(xpos, ref_body_pos_rel, ee, w), ee_height):
+        if exceeds(ee_height_error(xpos_in, ref_body_pos_rel_in, ee, w), ee_height):
             bits = bits | 4
         if exceeds(wp.length(p_root - p_ref), root_pos):
             bits = bits | 8
     failed = bits != 0
     out_of_time = False
-    if time_out_at_clip_end != 0 and time[w] >= clip_duration[w] - 0.5 * dt:
+    if time_out_at_clip_end != 0 and time_in[w] >= clip_duration_in[w] - 0.5 * dt:
         out_of_time = True
-    if max_episode_length > 0 and episode_length[w] >= max_episode_length:
+    if max_episode_length > 0 and episode_length_in[w] >= max_episode_length:
         out_of_time = True
-    terminated[w] = failed
-    time_out[w] = out_of_time and not failed
-    nonfinite[w] = bits == 16
-    reason[w] = bits
+    terminated_out[w] = failed
+    time_out_out[w] = out_of_time and not failed
+    nonfinite_out[w] = bits == 16
+    reason_out[w] = bits
 
 
 class TerminationChecker:
     """Preallocated ``terminated``, ``time_out``, ``nonfinite`` (alias ``nan``) (N,) bool and ``reason``
-    (N,) int32 bitmask (``REASON_BITS``)."""
+    (N,) int32 bitmask (``REASON_BITS``).
 
-    def __init__(self, cfg: TerminationConfig, nworld: int, device: wp.context.Devicelike = None):
+    The model side is fixed at construction: the thresholds of ``cfg``, the policy step ``dt`` (s; the
+    clip-end time-out fires half a step early) and ``max_episode_length`` (policy steps; ≤ 0 disables
+    that time-out)."""
+
+    def __init__(
+        self,
+        cfg: TerminationConfig,
+        nworld: int,
+        device: wp.context.Devicelike = None,
+        *,
+        dt: float,
+        max_episode_length: int = 0,
+    ):
         self.cfg = cfg
         self.device = wp.get_device(device)
+        self.dt, self.max_episode_length = float(dt), int(max_episode_length)
         self.root = robot.body_index(robot.ROOT_BODY)
         self.anchor = robot.body_index(robot.ANCHOR_BODY)
         with wp.ScopedDevice(self.device):
@@ -178,60 +220,27 @@ class TerminationChecker:
             self.nonfinite = wp.zeros(nworld, dtype=wp.bool)
             self.reason = wp.zeros(nworld, dtype=int)
         self.nan = self.nonfinite
+        c = cfg
+        self._model = [
+            _thr(c.root_height),
+            _thr(c.anchor_gravity),
+            _thr(c.ee_height),
+            _thr(c.root_pos),
+            int(c.time_out_at_clip_end),
+            self.max_episode_length,
+            self.dt,
+            self.root,
+            self.anchor,
+            self.ee,
+        ]  # the kernel's "Model" parameters, in order
 
-    def compute(
-        self,
-        qpos: wp.array,
-        qvel: wp.array,
-        xpos: wp.array,
-        xquat: wp.array,
-        ref,
-        episode_length: wp.array,
-        max_episode_length: int,
-        time: wp.array,
-        clip_duration: wp.array,
-        dt: float,
-    ) -> None:
-        """One launch over worlds.
-
-        Args:
-            qpos: (N, nq) float32 joint positions.
-            qvel: (N, nv) float32 joint velocities.
-            xpos: (N, 31) vec3 body positions (world body first).
-            xquat: (N, 31) quat wxyz body orientations.
-            ref: ``kernels.reference.ReferenceState`` (body_pos_w, body_quat_w, body_pos_relative_w).
-            episode_length: (N,) int32 policy steps.
-            max_episode_length: policy steps; ≤ 0 disables that time-out.
-            time: (N,) float32 s into the clip.
-            clip_duration: (N,) float32 s, (L − 1)/fps of each world's clip.
-            dt: policy step (s).
-        """
-        c = self.cfg
+    def compute(self, robot: TerminationInputs, ref) -> None:
+        """One launch over worlds: writes ``terminated``, ``time_out``, ``nonfinite`` and ``reason`` from
+        ``robot`` and ``ref`` (a ``kernels.reference.ReferenceState``; ``REF_FIELDS`` are read)."""
         wp.launch(
             termination_kernel,
             dim=self.terminated.shape[0],
-            inputs=[
-                _thr(c.root_height),
-                _thr(c.anchor_gravity),
-                _thr(c.ee_height),
-                _thr(c.root_pos),
-                int(c.time_out_at_clip_end),
-                int(max_episode_length),
-                self.root,
-                self.anchor,
-                self.ee,
-                qpos,
-                qvel,
-                xpos,
-                xquat,
-                ref.body_pos_w,
-                ref.body_quat_w,
-                ref.body_pos_relative_w,
-                time,
-                clip_duration,
-                float(dt),
-                episode_length,
-            ],  # fmt: skip
+            inputs=[*self._model, *robot.arrays(), *[getattr(ref, name) for name in REF_FIELDS]],
             outputs=[self.terminated, self.time_out, self.nonfinite, self.reason],
             device=self.device,
         )

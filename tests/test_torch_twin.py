@@ -35,14 +35,11 @@ def setup():
 
 def kernel_terms(env, qpos, xpos, rewards=None):
     """Terminations and rewards from the kernels for (possibly perturbed) qpos/xpos."""
-    d, r = env.sim.data, env.ref
+    r = env.ref
     wq, wx = wp.from_torch(qpos), wp.from_torch(xpos, dtype=wp.vec3)
     t, rw = env.terminations, rewards or env.rewards
     with wp.ScopedDevice(env.wp_device):
-        t.compute(
-            wq, d.qvel, wx, d.xquat, r, env.wp_episode_length, env.max_episode_length, env.wp_motion_time,
-            env.wp_world_duration, env.dt,
-        )  # fmt: skip
+        t.compute(replace(env.termination_inputs, qpos=wq, xpos=wx), r)
         rw.compute(replace(env.reward_inputs, qpos=wq, xpos=wx), r)  # the perturbed state, else the env's
     return t, rw
 

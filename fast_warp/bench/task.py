@@ -91,10 +91,7 @@ def kernel_groups(env: TrackingEnv, mask: torch.Tensor) -> dict[str, Callable[[]
     t, c, rw = env.terminations, env.contacts, env.rewards
 
     def terminations():
-        t.compute(
-            d.qpos, d.qvel, d.xpos, d.xquat, ref, env.wp_episode_length, env.max_episode_length,
-            env.wp_motion_time, env.wp_world_duration, env.dt,
-        )  # fmt: skip
+        t.compute(env.termination_inputs, ref)
 
     def rewards():
         rw.compute(env.reward_inputs, ref)

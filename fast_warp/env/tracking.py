@@ -49,7 +49,7 @@ from fast_warp.kernels.randomization import DomainRandomizer, advance_counter, m
 from fast_warp.kernels.reference import ReferenceState, lookup_reference
 from fast_warp.kernels.rewards import REWARD_TERMS, T_TERMINATION, RewardComputer, RewardInputs
 from fast_warp.kernels.sampler import AdaptiveSampler
-from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig
+from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig, TerminationInputs
 from fast_warp.motions.library import MotionLibrary
 from fast_warp.motions.sets import load_motions
 from fast_warp.sim.backend import make_sim
@@ -146,7 +146,9 @@ class TrackingEnv(VecEnv):
         rewards_cfg = cfg.rewards
         self.rewards = RewardComputer(rewards_cfg, sim.mjm, n, sim.device)
         term_cfg = TerminationConfig.from_protocol(cfg.termination_protocol)
-        self.terminations = TerminationChecker(term_cfg, n, sim.device)
+        self.terminations = TerminationChecker(
+            term_cfg, n, sim.device, dt=self.dt, max_episode_length=self.max_episode_length
+        )
         self.sampler = AdaptiveSampler(
             self.motions.host["clip_length"],
             self.motions.fps,
@@ -176,6 +178,15 @@ class TrackingEnv(VecEnv):
             d.qpos, d.xpos, d.xquat, self.body_lin_vel, self.body_ang_vel, self.com, c.cop, c.foot_contact,
             c.undesired_count, self.wp_actions, self.wp_last_actions, self.terminations.terminated,
         )  # fmt: skip
+        self.termination_inputs = TerminationInputs(
+            d.qpos,
+            d.qvel,
+            d.xpos,
+            d.xquat,
+            self.wp_motion_time,
+            self.wp_world_duration,
+            self.wp_episode_length,
+        )
         self.wp_obs_actor, self.wp_obs_critic = w(self.obs_actor), w(self.obs_critic)
         self.step_counter = make_counter(sim.device)  # env steps, on the device: the actor-noise stream
         t = wp.to_torch  # views of kernel outputs, made once (the step must not rebuild them)
@@ -338,10 +349,7 @@ class TrackingEnv(VecEnv):
         self._episode_length += 1
         self.motion_time += self.dt
         self._measure()
-        t.compute(
-            d.qpos, d.qvel, d.xpos, d.xquat, self.ref, self.wp_episode_length, self.max_episode_length,
-            self.wp_motion_time, self.wp_world_duration, self.dt,
-        )  # fmt: skip
+        t.compute(self.termination_inputs, self.ref)
         torch.bitwise_or(self._nonfinite, self._bad_actions, out=self._nonfinite)
         self.rewards.compute(self.reward_inputs, self.ref)
         torch.abs(self._reward, out=self._abs_rewards)  # a non-finite reward (finite state) diverged too

@@ -8,7 +8,12 @@ import warp as wp
 
 from fast_warp import robot
 from fast_warp.kernels.reference import ReferenceState
-from fast_warp.kernels.terminations import REASON_BITS, TerminationChecker, TerminationConfig
+from fast_warp.kernels.terminations import (
+    REASON_BITS,
+    TerminationChecker,
+    TerminationConfig,
+    TerminationInputs,
+)
 
 from .conftest import np_quat_rotate_inv, random_quats
 
@@ -72,12 +77,14 @@ def _run(cfg, s, dt, max_len):
     ref.body_pos_w.assign(wa(s["ref_pos"], wp.vec3))
     ref.body_quat_w.assign(wa(s["ref_quat"], wp.quat))
     ref.body_pos_relative_w.assign(wa(s["ref_rel"], wp.vec3))
-    tc = TerminationChecker(cfg, n, DEV)
-    tc.compute(
-        wa(s["qpos"], float), wa(s["qvel"], float), wa(s["xpos"], wp.vec3), wa(s["xquat"], wp.quat), ref,
-        wa(s["episode_length"], wp.int32), max_len, wa(s["time"].astype(np.float32), float),
-        wa(s["duration"].astype(np.float32), float), dt,
+    tc = TerminationChecker(cfg, n, DEV, dt=dt, max_episode_length=max_len)
+    robot_in = TerminationInputs(
+        qpos=wa(s["qpos"], float), qvel=wa(s["qvel"], float), xpos=wa(s["xpos"], wp.vec3),
+        xquat=wa(s["xquat"], wp.quat), time=wa(s["time"].astype(np.float32), float),
+        clip_duration=wa(s["duration"].astype(np.float32), float),
+        episode_length=wa(s["episode_length"], wp.int32),
     )  # fmt: skip
+    tc.compute(robot_in, ref)
     return tc.terminated.numpy(), tc.time_out.numpy(), tc.nonfinite.numpy(), tc.reason.numpy()
 
 
