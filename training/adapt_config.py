@@ -74,5 +74,6 @@ class AdaptConfig:
 
     @property
     def is_residual(self) -> bool:
+        """True for the variants that train a residual on a frozen base (validates ``variant`` first)."""
         self._check_variant()
         return self.variant in RESIDUAL_VARIANTS

@@ -96,6 +96,7 @@ class AdaptPPO(FastPPO):
         }
 
     def update(self) -> dict[str, float]:
+        """One PPO update with the adaptation loss; returns the loss dict and refreshes ``last_stats``."""
         loss_dict = self._ppo_update()
         self.last_stats = self.rollout_stats()  # what FastPPO.update adds after PPO.update
         return loss_dict

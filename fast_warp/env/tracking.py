@@ -49,7 +49,7 @@ from fast_warp.kernels.randomization import DomainRandomizer, advance_counter, m
 from fast_warp.kernels.reference import ReferenceState, lookup_reference
 from fast_warp.kernels.rewards import REWARD_TERMS, T_TERMINATION, RewardComputer, RewardInputs
 from fast_warp.kernels.sampler import AdaptiveSampler
-from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig
+from fast_warp.kernels.terminations import TerminationChecker, TerminationConfig, TerminationInputs
 from fast_warp.motions.library import MotionLibrary
 from fast_warp.motions.sets import load_motions
 from fast_warp.sim.backend import make_sim
@@ -146,7 +146,9 @@ class TrackingEnv(VecEnv):
         rewards_cfg = cfg.rewards
         self.rewards = RewardComputer(rewards_cfg, sim.mjm, n, sim.device)
         term_cfg = TerminationConfig.from_protocol(cfg.termination_protocol)
-        self.terminations = TerminationChecker(term_cfg, n, sim.device)
+        self.terminations = TerminationChecker(
+            term_cfg, n, sim.device, dt=self.dt, max_episode_length=self.max_episode_length
+        )
         self.sampler = AdaptiveSampler(
             self.motions.host["clip_length"],
             self.motions.fps,
@@ -176,6 +178,15 @@ class TrackingEnv(VecEnv):
             d.qpos, d.xpos, d.xquat, self.body_lin_vel, self.body_ang_vel, self.com, c.cop, c.foot_contact,
             c.undesired_count, self.wp_actions, self.wp_last_actions, self.terminations.terminated,
         )  # fmt: skip
+        self.termination_inputs = TerminationInputs(
+            d.qpos,
+            d.qvel,
+            d.xpos,
+            d.xquat,
+            self.wp_motion_time,
+            self.wp_world_duration,
+            self.wp_episode_length,
+        )
         self.wp_obs_actor, self.wp_obs_critic = w(self.obs_actor), w(self.obs_critic)
         self.step_counter = make_counter(sim.device)  # env steps, on the device: the actor-noise stream
         t = wp.to_torch  # views of kernel outputs, made once (the step must not rebuild them)
@@ -223,6 +234,9 @@ class TrackingEnv(VecEnv):
 
     # ---------------------------------------------------------------------------- VecEnv
     def get_observations(self) -> TensorDict:
+        """Actor (``policy``) and critic observations, (num_envs, dim) each, cloned so the next step can't
+        alias them.
+        """
         # Copies: the kernels rewrite the buffers in place next step, while rsl-rl keeps this
         # step's observations until after env.step() (rollout storage).
         return TensorDict(
@@ -261,6 +275,11 @@ class TrackingEnv(VecEnv):
         return self.get_observations()
 
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Apply ``actions`` (num_envs, 29) and advance every world one policy step (resetting the done ones).
+
+        Returns:
+            (observations, rewards (num_envs,), dones (num_envs,), extras) in rsl-rl's ``VecEnv`` layout.
+        """
         if actions.shape != self.actions.shape:
             raise ValueError(
                 f"actions must have shape {tuple(self.actions.shape)}, got {tuple(actions.shape)}"
@@ -330,10 +349,7 @@ class TrackingEnv(VecEnv):
         self._episode_length += 1
         self.motion_time += self.dt
         self._measure()
-        t.compute(
-            d.qpos, d.qvel, d.xpos, d.xquat, self.ref, self.wp_episode_length, self.max_episode_length,
-            self.wp_motion_time, self.wp_world_duration, self.dt,
-        )  # fmt: skip
+        t.compute(self.termination_inputs, self.ref)
         torch.bitwise_or(self._nonfinite, self._bad_actions, out=self._nonfinite)
         self.rewards.compute(self.reward_inputs, self.ref)
         torch.abs(self._reward, out=self._abs_rewards)  # a non-finite reward (finite state) diverged too
@@ -443,10 +459,12 @@ class TrackingEnv(VecEnv):
         return {"time_outs": time_out, "log": log}
 
     def close(self) -> None:
+        """No-op: the Warp buffers are freed with the env (rsl-rl's ``VecEnv`` interface)."""
         pass
 
     # ------------------------------------------------------------------------------ helpers
     def motion_names(self) -> list[str]:
+        """Names of the loaded clips, in clip-id order."""
         return list(self.motions.names)
 
     def state_dict(self) -> dict:
@@ -456,6 +474,7 @@ class TrackingEnv(VecEnv):
                 "step_counter": wp.to_torch(self.step_counter).cpu().clone()}  # fmt: skip
 
     def load_state_dict(self, state: dict) -> None:
+        """Restore the sampler statistics and step counters saved by ``state_dict`` (exact resume)."""
         self.sampler.load_state_dict(state["sampler"])
         self.step_count = int(state["step_count"])
         wp.to_torch(self.step_counter).copy_(state["step_counter"])
