@@ -17,6 +17,7 @@ position actuator applies τ = kp·(q* − q) − kd·q̇ (kd implicit under imp
 
 from __future__ import annotations
 
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,7 +29,11 @@ from fast_warp import robot
 from fast_warp.npquat import quat_conj, quat_mul, quat_to_matrix, quat_to_rotvec, roll_pitch, rotate_inv
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
-EXTERNAL_DIR = PROJECT_ROOT.parent / "shared" / "external"
+EXTERNAL_ENV = (
+    "FAST_WARP_EXTERNAL"  # folder of the released baselines (twist2/, unitree_mimic_dance1_subject2/)
+)
+# $FAST_WARP_EXTERNAL, else ../shared/external beside the checkout.
+EXTERNAL_DIR = Path(os.environ.get(EXTERNAL_ENV) or PROJECT_ROOT.parent / "shared" / "external").expanduser()
 TWIST2_ONNX = EXTERNAL_DIR / "twist2" / "twist2_1017_20k.onnx"
 UNITREE_MIMIC_DIR = EXTERNAL_DIR / "unitree_mimic_dance1_subject2"
 ROOT, ANCHOR = robot.body_index(robot.ROOT_BODY), robot.body_index(robot.ANCHOR_BODY)
@@ -242,7 +247,10 @@ def external_available(which: str) -> str | None:
         "unitree_mimic": [UNITREE_MIMIC_DIR / f for f in ("policy.onnx", "deploy.yaml")],
     }
     missing = [str(p) for p in need[which] if not p.is_file()]
-    return f"external artefacts missing: {', '.join(missing)}" if missing else None
+    if not missing:
+        return None
+    hint = f"set ${EXTERNAL_ENV} to the folder that holds them"
+    return f"external artefacts missing: {', '.join(missing)} ({hint})"
 
 
 def make_external(name: str):
