@@ -17,12 +17,17 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the usual mode
+        ordinary_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
     return path
+
+
+def ordinary_mode(path: str | os.PathLike) -> None:
+    """Give a ``mkstemp`` file (mode 0600) the mode a plain ``open()`` would: 0666 less the umask."""
+    os.chmod(path, 0o666 & ~_umask())
 
 
 def _umask() -> int:

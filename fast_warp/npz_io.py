@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fast_warp.atomic import ordinary_mode
+
 
 def atomic_savez(path: str | os.PathLike, meta: dict, arrays: dict[str, np.ndarray]) -> Path:
     """Write ``arrays`` plus a JSON ``meta`` string as a compressed npz: a temp file in the same
@@ -17,9 +19,7 @@ def atomic_savez(path: str | os.PathLike, meta: dict, arrays: dict[str, np.ndarr
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file an ordinary file's mode
+        ordinary_mode(tmp)  # mkstemp creates 0600
         with os.fdopen(fd, "wb") as f:
             np.savez_compressed(f, meta=np.array(json.dumps(meta)), **arrays)
         os.replace(tmp, path)

@@ -17,6 +17,7 @@ from pathlib import Path
 import torch
 
 from fast_warp import robot
+from fast_warp.atomic import ordinary_mode
 
 FORMAT_VERSION = 1
 
@@ -42,9 +43,7 @@ def atomic_torch_save(obj: object, path: str | os.PathLike) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp creates 0600; give the file torch.save's usual mode
+        ordinary_mode(tmp)  # mkstemp creates 0600
         with os.fdopen(fd, "wb") as f:
             torch.save(obj, f)
             f.flush()
@@ -141,11 +140,10 @@ def load_checkpoint(
         raise CheckpointError(f"cannot read checkpoint {path}: {type(e).__name__}: {e}") from e
     if not isinstance(data, dict) or "format_version" not in data:
         raise CheckpointError(f"{path} is not a fast_warp checkpoint (no format_version)")
-    from fast_warp.training.safe_classes import check_classes, upgrade_class_names  # (imports this module)
+    from fast_warp.training.safe_classes import allowed_config  # (imports this module)
 
-    check_classes(data.get("config"), str(path))  # stored model configs name only the project's classes
-    if "config" in data:
-        data["config"] = upgrade_class_names(data["config"])  # earlier versions' class names -> today's
+    if "config" in data:  # stored model configs name only the project's classes (earlier names upgraded)
+        data["config"] = allowed_config(data["config"], str(path))
     if data["format_version"] != FORMAT_VERSION:
         raise CheckpointError(
             f"{path} has checkpoint format {data['format_version']}, this code reads format {FORMAT_VERSION}"

@@ -23,7 +23,7 @@ from fast_warp.training.config import (  # noqa: F401 (re-exported)
     TrainConfig,
     train_preset,
 )
-from fast_warp.training.safe_classes import check_classes, upgrade_class_names
+from fast_warp.training.safe_classes import allowed_config
 
 
 def _model_cfg(m: ModelConfig) -> dict:
@@ -273,8 +273,8 @@ class FastRunner(OnPolicyRunner):
         obs_layouts: dict | None = None,
         verbose: bool = False,
     ) -> None:
-        check_classes(train_cfg, "train_cfg")  # before rsl-rl imports and calls its class_name strings
-        train_cfg = upgrade_class_names(train_cfg)  # e.g. a train_cfg from an earlier version's checkpoint
+        # before rsl-rl imports and calls its class_name strings; earlier versions' names upgraded
+        train_cfg = allowed_config(train_cfg, "train_cfg")
         # rsl-rl prints both models' module trees (40-60 lines) while building them: only when asked.
         dump = io.StringIO()
         with contextlib.redirect_stdout(dump) if not verbose else contextlib.nullcontext():

@@ -44,12 +44,18 @@ def check_classes(cfg: object, where: str = "config") -> None:
             )
 
 
+def allowed_config(cfg: object, where: str = "config") -> object:
+    """``cfg`` checked against the allow-list (``check_classes``), as a copy with earlier versions'
+    class names replaced by today's (``upgrade_class_names``): what every consumer of a config uses."""
+    check_classes(cfg, where)
+    return upgrade_class_names(cfg)
+
+
 def resolve_allowed(cfg: dict, where: str = "config") -> tuple[Callable, dict]:
     """rsl-rl's ``resolve_class`` for an allow-listed ``cfg`` (nested configs checked too)."""
     from rsl_rl.utils import resolve_class
 
-    check_classes(cfg, where)
-    return resolve_class(upgrade_class_names(cfg))
+    return resolve_class(allowed_config(cfg, where))
 
 
 def upgrade_class_names(cfg: object) -> object:

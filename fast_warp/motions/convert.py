@@ -297,7 +297,7 @@ def _name_list(data, key: str) -> list[str] | None:
     return [str(n) for n in data[key].reshape(-1)] if key in data else None
 
 
-def read_npz(path: Path, fps: float | None = None) -> RawClip:
+def read_npz(path: Path, fps: float | None = None, cfg: ConvertConfig | None = None) -> RawClip:
     """mjlab/BeyondMimic npz: root from the pelvis body; joints remapped by ``joint_names`` if present."""
     where = str(path)
     try:
@@ -341,8 +341,9 @@ def read_npz(path: Path, fps: float | None = None) -> RawClip:
         joint_pos = joint_pos[:, [joint_names.index(n) for n in robot.JOINT_NAMES]]
     elif joint_pos.ndim != 2 or joint_pos.shape[1] != robot.NUM_JOINTS:
         raise MotionFormatError(f"{where}: field 'joint_pos' has shape {joint_pos.shape}, want (T, 29)")
-    fps = check_fps(where, fps or data["fps"], ConvertConfig())
-    check_frame_count(where, joint_pos.shape[0], fps, ConvertConfig())
+    cfg = cfg or ConvertConfig()
+    fps = check_fps(where, fps or data["fps"], cfg)
+    check_frame_count(where, joint_pos.shape[0], fps, cfg)
     if joint_pos.shape[0] != body_pos.shape[0]:
         raise MotionFormatError(
             f"{where}: joint_pos has {joint_pos.shape[0]} frames, body_pos_w {body_pos.shape[0]}"
@@ -376,7 +377,7 @@ def export_mjlab_npz(motion: Motion, path: str | Path) -> None:
 
 
 # ---------------------------------------------------------------------------- JSON
-def read_json(path: Path, fps: float | None = None) -> RawClip:
+def read_json(path: Path, fps: float | None = None, cfg: ConvertConfig | None = None) -> RawClip:
     """Read a JSON clip (root pose, joint angles, fps) into a ``RawClip``; ``fps`` overrides the file's."""
     where = str(path)
     try:
@@ -386,7 +387,7 @@ def read_json(path: Path, fps: float | None = None) -> RawClip:
     if not isinstance(data, dict):
         raise MotionFormatError(f"{where}: JSON holds a {type(data).__name__}, want an object")
     _require(where, data, ("joint_pos", "root_pos", "root_quat"))
-    cfg = ConvertConfig()
+    cfg = cfg or ConvertConfig()
     fps = check_fps(where, fps or data.get("fps", 50.0), cfg)
     lengths = {
         k: len(data[k]) if isinstance(data[k], list) else -1 for k in ("root_pos", "root_quat", "joint_pos")
@@ -518,9 +519,9 @@ def read_clip(
     elif fmt == "pkl":
         clip = read_pkl(path, fps, order, cfg)
     elif fmt == "npz":
-        clip = read_npz(path, fps)
+        clip = read_npz(path, fps, cfg)
     else:
-        clip = read_json(path, fps)
+        clip = read_json(path, fps, cfg)
     if fmt in ("lafan_csv", "pkl"):  # the two formats whose files do not name their quaternion order
         check_root_quaternions(where, clip.root_quat, order, cfg, require_unit=fmt == "lafan_csv")
     if preset is not None:

@@ -237,10 +237,3 @@ def load_corpus(spec: str, root: str | None = None, workers: int | None = None) 
             with ProcessPoolExecutor(workers) as pool:
                 results = list(pool.map(_load_one, jobs))
     return [m for group in results for m in group]
-
-
-def corpus_summary(motions: list[Motion]) -> str:
-    """One line: clip count, frames and minutes of ``motions``."""
-    frames = sum(m.num_frames for m in motions)
-    seconds = sum(m.duration for m in motions)
-    return f"{len(motions)} clips, {frames:,} frames, {seconds / 60:.1f} min at 50 fps"

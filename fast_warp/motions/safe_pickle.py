@@ -63,12 +63,16 @@ def _scalar(dtype, data: bytes):
     return np.frombuffer(data, dtype=dtype)[0]
 
 
+def _array(data: bytes, dtype: np.dtype, shape: tuple[int, ...], fortran: bool) -> np.ndarray:
+    """A writable copy of raw ``data`` as an array of ``shape`` (already checked), C or Fortran order."""
+    array = np.frombuffer(data, dtype=dtype).copy()
+    return array.reshape(shape[::-1]).transpose() if fortran else array.reshape(shape)
+
+
 def _frombuffer(buf, dtype, shape, order):
     dtype = _numeric(dtype)
     data = bytes(buf)
-    shape = _checked_shape(shape, dtype, len(data))
-    array = np.frombuffer(data, dtype=dtype).copy()
-    return array.reshape(shape[::-1]).transpose() if order == "F" else array.reshape(shape)
+    return _array(data, dtype, _checked_shape(shape, dtype, len(data)), order == "F")
 
 
 def _checked_shape(shape, dtype: np.dtype, nbytes: int | None) -> tuple[int, ...]:
@@ -126,10 +130,7 @@ class _ArrayWrapper:
         data = read(nbytes)
         if len(data) != nbytes:
             raise UnsafePickleError(f"joblib file ends inside an array ({len(data)} of {nbytes} bytes)")
-        array = np.frombuffer(data, dtype=dtype).copy()
-        if order == "F":
-            return array.reshape(shape[::-1]).transpose()
-        return array.reshape(shape)
+        return _array(data, dtype, shape, order == "F")
 
 
 class SafeUnpickler(pickle._Unpickler):  # type: ignore[name-defined]  (pure Python: BUILD is hookable)
@@ -169,23 +170,13 @@ class SafeUnpickler(pickle._Unpickler):  # type: ignore[name-defined]  (pure Pyt
                 data = bytes(data)
             if not isinstance(data, bytes):
                 raise UnsafePickleError("numpy array state holds no raw bytes (object arrays are refused)")
-            shape = _checked_shape(shape, dtype, len(data))
-            array = np.frombuffer(data, dtype=dtype).copy()
-            self.stack[-1] = array.reshape(shape[::-1]).transpose() if fortran else array.reshape(shape)
+            self.stack[-1] = _array(data, dtype, _checked_shape(shape, dtype, len(data)), bool(fortran))
             return
         super().load_build()
         if isinstance(self.stack[-1], _ArrayWrapper):
             self.stack[-1] = self.stack[-1].read(self.read)
 
     dispatch[pickle.BUILD[0]] = load_build
-
-
-RestrictedUnpickler = SafeUnpickler  # the name the motion readers have always used
-
-
-def is_joblib(raw: bytes) -> bool:
-    """True for a joblib dump: joblib names its array wrapper class near the start of the stream."""
-    return b"NumpyArrayWrapper" in raw[:4096] and b"joblib.numpy_pickle" in raw[:4096]
 
 
 def safe_load(path: Path, raw: bytes | None = None):

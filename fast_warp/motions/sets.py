@@ -9,6 +9,7 @@ nothing is converted into, or read back from, an output folder.
 from __future__ import annotations
 
 import functools
+import zipfile
 from pathlib import Path
 
 from fast_warp.motions.convert import clip_name, convert_file
@@ -54,14 +55,18 @@ def motion_files(spec: str) -> list[Path]:
 
 
 def _load_file(path: Path) -> Motion:
-    if path.name.lower().endswith(".npz"):
-        try:
-            return load_motion(path)
-        except MotionFormatError as e:
-            if "missing field 'meta'" not in str(e):
-                raise
-        # an mjlab/BeyondMimic npz (no fast_warp meta): convert it
+    """Our motion npz (it has a ``meta`` entry) loads as is; anything else, mjlab npz included, converts."""
+    if path.name.lower().endswith(".npz") and _has_meta(path):
+        return load_motion(path)
     return convert_file(path)
+
+
+def _has_meta(path: Path) -> bool:
+    try:
+        with zipfile.ZipFile(path) as z:  # the zip directory only: no array is read
+            return "meta.npy" in z.namelist()
+    except (OSError, zipfile.BadZipFile):
+        return True  # let load_motion name the problem
 
 
 @functools.lru_cache(maxsize=8)
@@ -75,8 +80,3 @@ def load_motions(spec: str, motion_root: str | None = None) -> list[Motion]:
         manifest = load_manifest(spec).manifest
         return list(_cached_corpus(spec, motion_root, manifest.stat().st_mtime))
     return [_load_file(p) for p in motion_files(spec)]
-
-
-def count_motions(spec: str, motion_root: str | None = None) -> int:
-    """Number of clips ``spec`` loads to."""
-    return len(load_motions(spec, motion_root))
