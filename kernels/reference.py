@@ -136,6 +136,8 @@ def reference_bodies_kernel(
     xpos: wp.array2d(dtype=wp.vec3),
     xquat: wp.array2d(dtype=wp.quat),
     anchor: int,
+    mask: wp.array(dtype=wp.bool),
+    masked: int,
     # out
     body_pos_w: wp.array2d(dtype=wp.vec3),
     body_quat_w: wp.array2d(dtype=wp.quat),
@@ -148,6 +150,8 @@ def reference_bodies_kernel(
     robot anchor.
     """
     w, b = wp.tid()
+    if masked != 0 and not mask[w]:
+        return
     c = clip_id[w]
     i0, i1, a = frame_blend(clip_start[c], clip_length[c], fps, time[w])
     o = origin[w]
@@ -185,6 +189,8 @@ def reference_world_kernel(
     xpos: wp.array2d(dtype=wp.vec3),
     xquat: wp.array2d(dtype=wp.quat),
     anchor: int,
+    mask: wp.array(dtype=wp.bool),
+    masked: int,
     # out
     joint_pos: wp.array2d(dtype=float),
     joint_vel: wp.array2d(dtype=float),
@@ -199,6 +205,8 @@ def reference_world_kernel(
     transform.
     """
     w = wp.tid()
+    if masked != 0 and not mask[w]:
+        return
     c = clip_id[w]
     i0, i1, a = frame_blend(clip_start[c], clip_length[c], fps, time[w])
     for j in range(m_joint_pos.shape[1]):
@@ -226,6 +234,7 @@ def lookup_reference(
     xpos: wp.array,
     xquat: wp.array,
     out: ReferenceState,
+    mask: wp.array | None = None,
 ) -> None:
     """Fill ``out`` with the reference of every world at its (clip, time) (two launches, no sync).
 
@@ -238,10 +247,12 @@ def lookup_reference(
             targets and anchor transforms.
         xquat: (N, 31) quat wxyz, the robot's body orientations.
         out: preallocated ``ReferenceState.zeros(N)``.
+        mask: (N,) bool, or None (every world): only these worlds' rows are written, the others are
+            left as they are (the reset path needs the reference of the reset worlds only).
     """
     m, o = motion, out
     head = [m.clip_start, m.clip_length, float(m.fps)]
-    tail = [clip_id, time, origin, xpos, xquat, ANCHOR]
+    tail = [clip_id, time, origin, xpos, xquat, ANCHOR, mask, int(mask is not None)]
     dev = clip_id.device
     n = clip_id.shape[0]
     wp.launch(

@@ -17,11 +17,15 @@ def test_bench_task_runs(capsys):
     (r,) = rows
     keys = {"worlds", "physics_ms", "kernels_ms", "twin_ms", "kernels_pct", "twin_pct", "speedup"}
     keys |= {f"{g}_{k}" for g in GROUPS for k in ("kernels_ms", "twin_ms", "speedup")}
+    keys |= {"rekinematics_ms", "kinematics_ms", "reset_fast_ms", "reset_old_ms"}  # both reset paths
     assert keys <= set(r) and r["worlds"] == 4
     assert all(r[k] > 0 for k in keys - {"worlds"})
     out = capsys.readouterr().out
     assert "| worlds | physics ms/step | kernels ms/step (% phys) | torch twin ms/step (% phys) |" in out
     assert all(f"{g} ×" in out for g in GROUPS) and "mjw re-kinematics" in out
+    assert (
+        "| reset (previous) | mjw re-kinematics | previous total | reset (fast) | fused kinematics |" in out
+    )
 
 
 def test_bench_env_runs(capsys):
@@ -30,11 +34,13 @@ def test_bench_env_runs(capsys):
     assert (
         "| worlds | TrackingEnv env-steps/s | BatchedSim env-steps/s |" in out and "tracking overhead" in out
     )
-    assert "| eager env ms/step | eager overhead | graph speed-up |" in out
+    assert "| eager env ms/step | eager overhead | graph speed-up | env/physics |" in out
+    assert "| previous reset env ms/step | previous reset env/physics |" in out
     assert "eager (no env graph on this device)" in out  # CPU: capture_graph is ignored
     (r,) = bench_env([4], steps=2, device="cpu")
     assert r["env_sps"] > 0 and r["physics_sps"] > 0 and r["overhead_pct"] > -100.0
     assert r["eager_env_sps"] > 0 and r["graph"] is False
+    assert r["old_reset_env_ms"] > 0 and r["env_over_physics"] > 0
 
 
 def test_graph_agreement_on_cpu_compares_identical_eager_runs():

@@ -7,12 +7,16 @@
 contacts/CoP, reference lookup, terminations, rewards, observations, and the push + reset path on
 ``RESET_FRACTION`` of the worlds: sampler record/sample, randomisation, reference-state init,
 re-measure) against ``fast_warp.bench.torch_twin.TorchTwin`` (the same computation in eager PyTorch), both
-relative to ``BatchedSim.step`` timed on the same state in the same process. mujoco-warp's
-re-kinematics of the reset path (``mjw.kinematics``/``com_pos``/``com_vel``, identical for both)
-is timed apart. ``env``: ``TrackingEnv.step`` with random actions beside ``BatchedSim.step`` alone,
+relative to ``BatchedSim.step`` timed on the same state in the same process. The kinematics refresh
+of every world after the reset (identical for both) is timed apart, and the reset path plus that
+refresh both ways (``EnvConfig.fast_reset``): the previous path (all-world reference lookup, torch
+masked fills, ``mjw.kinematics``/``com_pos``/``com_vel``) and the fast one (reset-world-only lookup
+and clears, the fused ``kernels.kinematics`` kernel). ``env``: ``TrackingEnv.step`` with random
+actions beside ``BatchedSim.step`` alone,
 with the whole env step captured as one CUDA graph (``EnvConfig.capture_graph=True``; off by
 default: 1 % faster on an H100) and eager (``capture_graph=False``: physics graph only, task kernels
-launched one by one), then a graph-vs-eager agreement check beside eager-vs-eager.
+launched one by one) and with the previous reset path (``fast_reset=False``, graph as the first),
+then a graph-vs-eager agreement check beside eager-vs-eager.
 Both print Markdown tables for BENCHMARKS.md.
 """
 
@@ -21,7 +25,6 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
-import mujoco_warp as mjw
 import numpy as np
 import torch
 import warp as wp
@@ -57,8 +60,11 @@ def _time_ms(fn: Callable[[], object], steps: int, device: wp.context.Device, wa
     return 1e3 * (time.perf_counter() - t0) / steps
 
 
-def _make_env(n: int, device: str | None, seed: int = 0, capture: bool = True) -> TrackingEnv:
-    env = TrackingEnv(EnvConfig(num_worlds=n, device=device, seed=seed, capture_graph=capture))
+def _make_env(
+    n: int, device: str | None, seed: int = 0, capture: bool = True, fast_reset: bool = True
+) -> TrackingEnv:
+    cfg = EnvConfig(num_worlds=n, device=device, seed=seed, capture_graph=capture, fast_reset=fast_reset)
+    env = TrackingEnv(cfg)
     gen = torch.Generator(device=env.device).manual_seed(seed)
     for _ in range(WARMUP_ENV_STEPS):
         env.step(torch.randn(n, env.num_actions, device=env.device, generator=gen))
@@ -84,8 +90,11 @@ def _reset_mask(n: int, device: torch.device, seed: int = 0) -> torch.Tensor:
     return mask.to(device)
 
 
-def kernel_groups(env: TrackingEnv, mask: torch.Tensor) -> dict[str, Callable[[], None]]:
-    """The task kernels of one TrackingEnv.step, by group (same launches and arguments as the env)."""
+def kernel_groups(
+    env: TrackingEnv, mask: torch.Tensor, fast: bool | None = None
+) -> dict[str, Callable[[], None]]:
+    """The task kernels of one TrackingEnv.step, by group (same launches and arguments as the env);
+    ``fast``: the reset path (None: the env's ``EnvConfig.fast_reset``)."""
     sim, d, ref = env.sim, env.sim.data, env.ref
     failed = mask.clone()
     t, c, rw = env.terminations, env.contacts, env.rewards
@@ -97,12 +106,12 @@ def kernel_groups(env: TrackingEnv, mask: torch.Tensor) -> dict[str, Callable[[]
         rw.compute(env.reward_inputs, ref)
 
     def reset():
-        # Pre-physics push, then TrackingEnv's reset of the masked worlds without mujoco-warp's
-        # re-kinematics (timed apart), then the sampler's step (the env runs it after the step's graph).
+        # Pre-physics push, then TrackingEnv's reset of the masked worlds without the kinematics
+        # refresh (timed apart), then the sampler's step (the env runs it after the step's graph).
         env.randomizer.push(d.qpos, d.qvel, env.dt)
         env.reset_mask.copy_(mask)
         env.failed.copy_(failed)
-        env._reinit_worlds(record=True, sample=True)
+        env._reinit_worlds(record=True, sample=True, fast=fast)
         env._measure_kinematic()
         env.sampler.step()
 
@@ -202,7 +211,7 @@ def _card(device: wp.context.Device) -> str:
 
 def _task_row(n: int, steps: int, device: str | None) -> dict:
     env = _make_env(n, device)
-    dev, mask, sim = env.wp_device, _reset_mask(n, env.device), env.sim
+    dev, mask = env.wp_device, _reset_mask(n, env.device)
     actions = 0.3 * torch.randn(n, env.num_actions, device=env.device)
     row = dict(worlds=n, physics_ms=_physics_ms(env, steps))
     tw = TorchTwin(env)
@@ -214,12 +223,12 @@ def _task_row(n: int, steps: int, device: str | None) -> dict:
     row["kernels_ms"] = _time_ms(_kernel_step(env, kg, actions), steps, dev)
     row["twin_ms"] = _time_ms(lambda: tw.step_task(actions, mask), steps, dev)
 
-    def rekinematics():
-        mjw.kinematics(sim.model, sim.data)
-        mjw.com_pos(sim.model, sim.data)
-        mjw.com_vel(sim.model, sim.data)
-
-    row["rekinematics_ms"] = _time_ms(rekinematics, steps, dev)
+    row["rekinematics_ms"] = _time_ms(lambda: env._refresh_kinematics(fast=False), steps, dev)  # mjw
+    row["kinematics_ms"] = _time_ms(lambda: env._refresh_kinematics(fast=True), steps, dev)  # fused
+    row["reset_fast_ms"] = _time_ms(kernel_groups(env, mask, fast=True)["reset"], steps, dev)
+    row["reset_old_ms"] = _time_ms(kernel_groups(env, mask, fast=False)["reset"], steps, dev)
+    row["reset_path_old_ms"] = row["reset_old_ms"] + row["rekinematics_ms"]
+    row["reset_path_fast_ms"] = row["reset_fast_ms"] + row["kinematics_ms"]
     for k in ("kernels", "twin"):
         row[f"{k}_pct"] = 100.0 * row[f"{k}_ms"] / row["physics_ms"]
     row["speedup"] = row["twin_ms"] / row["kernels_ms"]
@@ -248,14 +257,24 @@ def bench_task(worlds: list[int], steps: int = 100, device: str | None = None) -
         for r in rows
     ]  # fmt: skip
     print(_table(head, body))
-    print("\nper group, ms/step (kernels / twin); reset re-kinematics (mujoco-warp, both paths) apart")
-    head = ["worlds"] + list(GROUPS) + ["mjw re-kinematics"]
+    print("\nper group, ms/step (kernels / twin); the kinematics refresh after the reset apart")
+    head = ["worlds"] + list(GROUPS) + ["mjw re-kinematics", "fused kinematics"]
     body = [
         [f"{r['worlds']}"]
         + [f"{r[f'{g}_kernels_ms']:.3f} / {r[f'{g}_twin_ms']:.3f}" for g in GROUPS]
-        + [f"{r['rekinematics_ms']:.3f}"]
+        + [f"{r['rekinematics_ms']:.3f}", f"{r['kinematics_ms']:.3f}"]
         for r in rows
     ]
+    print(_table(head, body))
+    print("\nreset path + kinematics refresh, ms/step: previous (fast_reset=False) vs fast_reset")
+    head = ["worlds", "reset (previous)", "mjw re-kinematics", "previous total", "reset (fast)"]
+    head += ["fused kinematics", "fast total", "saving"]
+    body = [
+        [f"{r['worlds']}", f"{r['reset_old_ms']:.3f}", f"{r['rekinematics_ms']:.3f}",
+         f"{r['reset_path_old_ms']:.3f}", f"{r['reset_fast_ms']:.3f}", f"{r['kinematics_ms']:.3f}",
+         f"{r['reset_path_fast_ms']:.3f}", f"{r['reset_path_old_ms'] - r['reset_path_fast_ms']:.3f}"]
+        for r in rows
+    ]  # fmt: skip
     print(_table(head, body))
     return rows
 
@@ -273,11 +292,14 @@ def _env_row(n: int, steps: int, device: str | None) -> dict:
     graph = env.use_graph
     del env
     eager_ms = _env_ms(_make_env(n, device, capture=False), steps)
+    old_ms = _env_ms(_make_env(n, device, fast_reset=False), steps)  # the previous reset path
     return dict(
         worlds=n, env_ms=env_ms, eager_env_ms=eager_ms, physics_ms=phys_ms, env_sps=1e3 * n / env_ms,
         eager_env_sps=1e3 * n / eager_ms, physics_sps=1e3 * n / phys_ms,
         overhead_pct=100.0 * (env_ms - phys_ms) / phys_ms,
         eager_overhead_pct=100.0 * (eager_ms - phys_ms) / phys_ms, graph=graph,
+        old_reset_env_ms=old_ms, env_over_physics=phys_ms / env_ms,
+        old_reset_env_over_physics=phys_ms / old_ms,
     )  # fmt: skip
 
 
@@ -321,14 +343,18 @@ def bench_env(worlds: list[int], steps: int = 200, device: str | None = None) ->
     mode = "one CUDA graph per env step" if rows[0]["graph"] else "eager (no env graph on this device)"
     print(
         f"\nTrackingEnv.step vs BatchedSim.step on {dev} ({_card(dev)}), {steps} steps, random actions; "
-        f"TrackingEnv: {mode}, eager: capture_graph=False"
+        f"TrackingEnv: {mode}, eager: capture_graph=False; env/physics: env-steps/s over BatchedSim's; "
+        "previous reset: fast_reset=False (otherwise as TrackingEnv)"
     )
     head = ["worlds", "TrackingEnv env-steps/s", "BatchedSim env-steps/s", "env ms/step", "physics ms/step"]
-    head += ["tracking overhead", "eager env ms/step", "eager overhead", "graph speed-up"]
+    head += ["tracking overhead", "eager env ms/step", "eager overhead", "graph speed-up", "env/physics"]
+    head += ["previous reset env ms/step", "previous reset env/physics"]
     body = [
         [f"{r['worlds']}", f"{r['env_sps']:,.0f}", f"{r['physics_sps']:,.0f}", f"{r['env_ms']:.3f}",
          f"{r['physics_ms']:.3f}", f"{r['overhead_pct']:.1f} %", f"{r['eager_env_ms']:.3f}",
-         f"{r['eager_overhead_pct']:.1f} %", f"{r['eager_env_ms'] / r['env_ms']:.2f}×"]
+         f"{r['eager_overhead_pct']:.1f} %", f"{r['eager_env_ms'] / r['env_ms']:.2f}×",
+         f"{r['env_over_physics']:.3f}", f"{r['old_reset_env_ms']:.3f}",
+         f"{r['old_reset_env_over_physics']:.3f}"]
         for r in rows
     ]  # fmt: skip
     print(_table(head, body))

@@ -3,8 +3,9 @@
 One ``step(actions)`` = PD targets q* = q̂ + α·a → 4 physics substeps → task kernels (reference
 advance, body velocities, CoM, contacts/CoP, terminations, rewards with the CoM-aware weight) →
 automatic reset of finished worlds (adaptive sampler, reference-state initialisation with noise,
-per-world randomisation, pushes re-armed) → observations written straight into the policy's
-buffers. Every array lives on the device; torch tensors alias Warp memory
+per-world randomisation, pushes re-armed; kernels that exit early outside the reset mask) →
+kinematics of every world's new state (one fused kernel, ``kernels.kinematics``) → observations
+written straight into the policy's buffers. Every array lives on the device; torch tensors alias Warp memory
 (``wp.from_torch``/``wp.to_torch``); nothing in the step syncs with the host or loops over worlds
 in Python.
 
@@ -37,6 +38,7 @@ from fast_warp.env.config import EnvConfig
 from fast_warp.kernels.body_state import compute_body_velocities
 from fast_warp.kernels.com import compute_com
 from fast_warp.kernels.contacts import ContactSensor
+from fast_warp.kernels.kinematics import body_kinematics, check_supported
 from fast_warp.kernels.observations import (
     CRITIC_LAYOUT,
     ObservationWriter,
@@ -56,6 +58,31 @@ from fast_warp.sim.backend import make_sim
 from fast_warp.sim.scene import FOOT_GEOM_RE, geom_ids
 
 SUCCESS_DECAY = 0.99  # per step: the logged success rate averages the last ~100 steps' episodes
+
+
+@wp.kernel
+def reset_buffers_kernel(
+    mask: wp.array(dtype=wp.bool),
+    clip_durations: wp.array(dtype=float),
+    clip_id: wp.array(dtype=int),
+    # out
+    world_duration: wp.array(dtype=float),
+    episode_length: wp.array(dtype=wp.int32),
+    term_sums: wp.array2d(dtype=float),
+    actions: wp.array2d(dtype=float),
+    last_actions: wp.array2d(dtype=float),
+):
+    """Per world in mask: the new clip's duration, a zero episode length, episode sums and actions."""
+    w = wp.tid()
+    if not mask[w]:
+        return
+    world_duration[w] = clip_durations[clip_id[w]]
+    episode_length[w] = 0
+    for k in range(term_sums.shape[1]):
+        term_sums[w, k] = 0.0  # a store, not a multiply by a keep mask: NaN·0 would stay NaN
+    for k in range(actions.shape[1]):
+        actions[w, k] = 0.0
+        last_actions[w, k] = 0.0
 
 
 def _torch_allocations(device: torch.device) -> int:
@@ -114,6 +141,8 @@ class TrackingEnv(VecEnv):
         self._succ, self._eps = zeros(()), zeros(())
         self._ep_term_acc, self._ep_count = zeros(len(REWARD_TERMS)), zeros(())  # smoothed Episode_Reward/*
         self._reset_rows = self.reset_mask.unsqueeze(1)  # (N, 1) view for row-wise masked fills
+        if cfg.fast_reset:
+            check_supported(self.sim.mjm)  # the fused kinematics covers free/slide/hinge joints
 
         with wp.ScopedDevice(sim.device):
             self._build_kernels()
@@ -172,6 +201,7 @@ class TrackingEnv(VecEnv):
         self.wp_episode_length = w(self._episode_length)
         self.wp_world_duration = w(self.world_duration)
         self.wp_reset_mask, self.wp_failed = w(self.reset_mask), w(self.failed)
+        self.wp_term_sums, self.wp_clip_durations = w(self.term_sums), w(self.clip_durations)
         d, c = sim.data, self.contacts
         # Bound once: the step (and its CUDA graph) reads these persistent buffers.
         self.reward_inputs = RewardInputs(
@@ -387,33 +417,56 @@ class TrackingEnv(VecEnv):
         """Re-initialise the worlds of ``reset_mask`` (no host sync), then refresh the kinematics the
         observations read; ``sample=False`` keeps the (clip, time) in ``clip_id``/``motion_time``."""
         self._reinit_worlds(record, sample)
-        # Kinematics only (no collision or solve): poses and velocities of the new states for the
-        # observations; contact-derived critic inputs of reset worlds refresh at the next step.
-        sim = self.sim
-        mjw.kinematics(sim.model, sim.data)
-        mjw.com_pos(sim.model, sim.data)
-        mjw.com_vel(sim.model, sim.data)
+        self._refresh_kinematics()
         self._measure_kinematic()
 
-    def _reinit_worlds(self, record: bool, sample: bool) -> None:
-        """The reset of the masked worlds itself: sampler, buffers, randomisation, reference state."""
+    def _refresh_kinematics(self, fast: bool | None = None) -> None:
+        """Kinematics (no collision or solve) of every world's current qpos/qvel, for the observations.
+
+        Every world, not only the reset ones: after ``mjw.step`` Data holds the kinematics of the last
+        substep's start, one substep behind qpos/qvel (up to 5 mm and 2 m/s in cvel with random actions).
+        Contact-derived critic inputs of reset worlds refresh at the next step. ``fast``: None follows
+        ``EnvConfig.fast_reset`` (the benchmark times both paths on one env).
+        """
+        sim = self.sim
+        if self.cfg.fast_reset if fast is None else fast:
+            body_kinematics(sim.model, sim.data)  # one launch: only the fields the task reads
+        else:
+            mjw.kinematics(sim.model, sim.data)
+            mjw.com_pos(sim.model, sim.data)
+            mjw.com_vel(sim.model, sim.data)
+
+    def _reinit_worlds(self, record: bool, sample: bool, fast: bool | None = None) -> None:
+        """The reset of the masked worlds itself: sampler, buffers, randomisation, reference state.
+
+        ``fast``: None follows ``EnvConfig.fast_reset`` (the benchmark times both paths on one env)."""
         mask, sim, d = self.wp_reset_mask, self.sim, self.sim.data
         if record:
             self.sampler.record(mask, self.wp_failed, self.wp_clip_id, self.wp_motion_time)
         if sample:
             self.sampler.sample(mask, self.wp_clip_id, self.wp_motion_time)
-        torch.index_select(self.clip_durations, 0, self.clip_id, out=self.world_duration)
-        # masked_fill, not a multiply by the keep mask: NaN·0 would stay NaN
-        self._episode_length.masked_fill_(self.reset_mask, 0)
-        for buf in (self.term_sums, self.actions, self.last_actions):
-            buf.masked_fill_(self._reset_rows, 0.0)
+        fast = self.cfg.fast_reset if fast is None else fast
+        if fast:
+            ins = [mask, self.wp_clip_durations, self.wp_clip_id]
+            outs = [self.wp_world_duration, self.wp_episode_length, self.wp_term_sums]
+            outs += [self.wp_actions, self.wp_last_actions]
+            wp.launch(reset_buffers_kernel, self.num_envs, inputs=ins, outputs=outs, device=self.wp_device)
+        else:
+            torch.index_select(self.clip_durations, 0, self.clip_id, out=self.world_duration)
+            # masked_fill, not a multiply by the keep mask: NaN·0 would stay NaN
+            self._episode_length.masked_fill_(self.reset_mask, 0)
+            for buf in (self.term_sums, self.actions, self.last_actions):
+                buf.masked_fill_(self._reset_rows, 0.0)
         if self.cfg.randomize:
             self.randomizer.randomize_contacts(mask, sim.model.geom_friction, sim.model.geom_solref)
             self.randomizer.randomize_default_joint_pos(mask, self.wp_default_joint_pos)
             self.randomizer.arm_pushes(mask)
+        # The reset state needs the new reference of the reset worlds only; every world's is looked
+        # up again after the kinematics (_measure_kinematic).
         lookup_reference(
-            self.motions, self.wp_clip_id, self.wp_motion_time, self.origin, d.xpos, d.xquat, self.ref
-        )
+            self.motions, self.wp_clip_id, self.wp_motion_time, self.origin, d.xpos, d.xquat, self.ref,
+            mask=mask if fast else None,
+        )  # fmt: skip
         r = self.ref
         self.randomizer.reset_state(
             mask, r.body_pos_w, r.body_quat_w, r.body_lin_vel_w, r.body_ang_vel_w, r.joint_pos, r.joint_vel,

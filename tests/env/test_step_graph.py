@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import sys
 
+import mujoco_warp as mjw
 import numpy as np
 import pytest
 import torch
@@ -160,10 +161,15 @@ def test_capture_flag_is_cuda_only(motion_dir):  # noqa: F811
     assert env._graph is None and env.sim._graph is None
 
 
-def test_step_device_launches_are_fixed(motion_dir, traced):  # noqa: F811
+@pytest.mark.parametrize("fast_reset", [True, False])
+def test_step_device_launches_are_fixed(motion_dir, traced, monkeypatch, fast_reset):  # noqa: F811
     """Two calls launch the same kernels/ops with the same arguments, change no Python state and
-    allocate no torch tensors: replaying the first call's graph is the same as running the second."""
-    env = _make(motion_dir)
+    allocate no torch tensors: replaying the first call's graph is the same as running the second.
+    Both reset paths (EnvConfig.fast_reset); the fast one never calls mujoco-warp's kinematics."""
+    env = _make(motion_dir, fast_reset=fast_reset)
+    if fast_reset:
+        for name in ("kinematics", "com_pos", "com_vel"):
+            monkeypatch.setattr(mjw, name, lambda *a, _n=name, **k: pytest.fail(f"mjw.{_n} called"))
     gen = torch.Generator().manual_seed(0)
     env.action_in.copy_(torch.randn(NUM_WORLDS, env.num_actions, generator=gen))
     counters = (env.step_counter, env.randomizer.calls, env.sampler.draws)
@@ -177,8 +183,12 @@ def test_step_device_launches_are_fixed(motion_dir, traced):  # noqa: F811
     assert _python_state(env) == state1 == state0
     assert fresh1 == [] and fresh2 == [], f"torch ops that allocate or read back: {sorted(set(fresh1))}"
     kernels = {e[1] for e in trace1 if e[0] == "launch"}
-    for k in ("push_kernel", "reset_state_kernel", "sample_kernel", "actor_obs_kernel", "reward_kernel"):
+    expected = ["push_kernel", "reset_state_kernel", "sample_kernel", "actor_obs_kernel", "reward_kernel"]
+    fused = ["body_kinematics_kernel", "reset_buffers_kernel"]
+    for k in expected + fused * fast_reset:
         assert any(k in str(name) for name in kernels), k  # the trace sees the task kernels
+    if not fast_reset:
+        assert not any(k in str(name) for name in kernels for k in fused)
     assert any(e[0] == "torch" for e in trace1) and len(trace1) > 100  # ... torch ops and physics
     assert len(trace1) == len(trace2)
     for i, (a, b) in enumerate(zip(trace1, trace2, strict=True)):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import numpy as np
+import torch
 import warp as wp
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -145,3 +146,29 @@ def test_relative_targets_on_aligned_robot(rng):
     np.testing.assert_allclose(out.body_pos_relative_w.numpy(), xpos[:, 1:], atol=1e-4)
     _assert_same_rotation(out.body_quat_relative_w.numpy(), xquat[:, 1:], 1e-4, "body_quat_relative_w")
     _assert_same_rotation(out.yaw_delta.numpy(), qz, 1e-4, "yaw_delta")
+
+
+def test_masked_lookup_writes_only_masked_worlds(rng):
+    """With a mask, masked rows equal the unmasked lookup's and every other row keeps its bits."""
+    lengths = [4, 9]
+    lib, _, _ = _random_motion(rng, lengths)
+    n = 6
+    wa = lambda x, dt: wp.array(x, dtype=dt, device=DEV)  # noqa: E731
+    args = (
+        lib, wa(rng.integers(0, 2, size=n).astype(np.int32), wp.int32),
+        wa(rng.uniform(0.0, 0.1, size=n).astype(np.float32), float), wa(rng.normal(size=(n, 3)), wp.vec3),
+        wa(rng.normal(size=(n, 31, 3)), wp.vec3), wa(random_quats(rng, n * 31).reshape(n, 31, 4), wp.quat),
+    )  # fmt: skip
+    full, masked = ReferenceState.zeros(n, DEV), ReferenceState.zeros(n, DEV)
+    for a in full.torch().values():
+        a.copy_(torch.as_tensor(rng.normal(size=tuple(a.shape)), dtype=a.dtype))
+    before = {k: v.clone() for k, v in full.torch().items()}
+    for k, v in masked.torch().items():
+        v.copy_(before[k])
+    keep = np.array([1, 0, 0, 1, 0, 1], bool)
+    lookup_reference(*args, full)
+    lookup_reference(*args, masked, mask=wp.array(keep, dtype=wp.bool, device=DEV))
+    got, want = masked.torch(), full.torch()
+    for k in got:
+        assert torch.equal(got[k][keep], want[k][keep]), k
+        assert torch.equal(got[k][~keep], before[k][~keep]), k

@@ -151,6 +151,7 @@ ENV_TARGETS = {
     "env.obs_noise": lambda env: env.cfg.obs_noise,  # read at every observation (TrackingEnv._observe)
     "env.termination_protocol": lambda env: env.terminations.cfg,
     "env.capture_graph": lambda env: env.cfg.capture_graph,  # CUDA only (the CPU runs eagerly)
+    "env.fast_reset": lambda env: env.cfg.fast_reset,  # read at every reset (TrackingEnv._reset_masked)
     # the layout the observation kernel writes and the width of the buffer it writes into
     "env.actor_obs": lambda env: next(
         k
