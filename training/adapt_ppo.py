@@ -43,6 +43,8 @@ from fast_warp.training.residual import ResidualModel
 class AdaptPPO(FastPPO):
     """PPO with the FAST Parseval and KL-to-base terms. With both coefficients 0 it is plain PPO."""
 
+    supports_sync_free_update = False  # its own loop (host reads per minibatch); sync_free_update is ignored
+
     def __init__(
         self,
         *args,

@@ -57,6 +57,8 @@ class TrainConfig:
     init_noise_std: float = 1.0  # initial action std (state-independent, learnt)
     tf32: bool = True  # allow TF32 matmuls on CUDA (big speed-up for 12 experts)
     bf16: bool = False  # bf16 autocast for the PPO update (rsl-rl use_mixed_precision)
+    sync_free_update: bool = True  # FastPPO's update: no host sync in the minibatch loop (False: rsl-rl's)
+    fused_adam: bool = True  # Adam fused=True (one kernel); False: foreach (capturable if sync-free)
     torch_compile_mode: str | None = None  # e.g. "default"; None disables torch.compile
     init_at_random_ep_len: bool = False  # randomise episode_length_buf at start
     seed: int = 1  # torch seed for network init and sampling

@@ -9,8 +9,10 @@ import io
 import os
 import statistics
 import time
+import warnings
 
 import torch
+import torch.nn as nn
 from rsl_rl.algorithms import PPO
 from rsl_rl.runners import OnPolicyRunner
 from rsl_rl.utils.logger import Logger
@@ -81,28 +83,54 @@ def build_train_cfg(cfg: TrainConfig) -> dict:
             "max_lr": cfg.max_lr,
             "use_mixed_precision": cfg.bf16,
             "tf32": cfg.tf32,
+            "sync_free_update": cfg.sync_free_update,
+            "fused_adam": cfg.fused_adam,
         },
     }
 
 
 class FastPPO(PPO):
     """rsl-rl PPO plus: LR clamped to [min_lr, max_lr], TF32 on CUDA, observations copied at ``act()``
-    (safe with envs that refresh buffers in place) and ``last_stats`` (post-update KL, normaliser
-    update included, and gate statistics) after every ``update()``.
+    (safe with envs that refresh buffers in place), ``last_stats`` (post-update KL, normaliser update
+    included, and gate statistics) after every ``update()`` and, by default, a sync-free ``update()``.
 
     rsl-rl's adaptive schedule hard-codes its bounds to [1e-5, 1e-2] (the paper's values). Rather than
     fork ``update()``, ``learning_rate`` is a property whose setter clamps, so the value rsl-rl writes
     into the optimizer's param groups is already bounded; effective range = intersection of both.
+
+    ``sync_free_update`` (default): ``update()`` runs ``_sync_free_update``, rsl-rl 5.5.1's loop with the
+    same per-minibatch math but no host sync inside it (rsl-rl reads every loss with ``.item()`` and
+    branches on the KL in Python): losses are summed on the device and the adaptive learning rate is a
+    device tensor that Adam reads directly; both are read once, after the loop. RND, symmetry
+    augmentation, recurrent models and optimizers other than Adam fall back to rsl-rl's ``update()``
+    (with a warning). ``fused_adam``: Adam with ``fused=True`` (one kernel per step). A tensor learning
+    rate needs fused or capturable Adam, so a sync-free update on CUDA without ``fused_adam`` uses
+    ``capturable=True`` (foreach); on CPU, where capturable is unsupported, it is always fused.
     """
 
+    supports_sync_free_update = True  # False in subclasses that run their own update loop (AdaptPPO)
+
     def __init__(
-        self, *args, min_lr: float = 1e-5, max_lr: float = 1e-2, tf32: bool = True, **kwargs
+        self,
+        *args,
+        min_lr: float = 1e-5,
+        max_lr: float = 1e-2,
+        tf32: bool = True,
+        sync_free_update: bool = True,
+        fused_adam: bool = True,
+        **kwargs,
     ) -> None:
         self._lr_bounds = (min_lr, max_lr)
         super().__init__(*args, **kwargs)
         if tf32 and torch.device(self.device).type == "cuda":
             torch.set_float32_matmul_precision("high")
         self.last_stats: dict[str, float] = {}
+        self.fused_adam = fused_adam
+        self.sync_free_update = sync_free_update and self.supports_sync_free_update
+        if self.sync_free_update and (reason := self._sync_free_unsupported()):
+            warnings.warn(f"sync_free_update: {reason}; using rsl-rl's PPO.update", stacklevel=2)
+            self.sync_free_update = False
+        self._configure_optimizer()
 
     @property
     def learning_rate(self) -> float:
@@ -112,6 +140,45 @@ class FastPPO(PPO):
     @learning_rate.setter
     def learning_rate(self, value: float) -> None:
         self._learning_rate = min(max(float(value), self._lr_bounds[0]), self._lr_bounds[1])
+
+    def _sync_free_unsupported(self) -> str | None:
+        """Why ``_sync_free_update`` cannot replace rsl-rl's update here (None: it can)."""
+        if self.rnd is not None:
+            return "RND is not supported"
+        if self.symmetry is not None:
+            return "symmetry augmentation is not supported"
+        if self.actor.is_recurrent or self.critic.is_recurrent:
+            return "recurrent models are not supported"
+        if not isinstance(self.optimizer, torch.optim.Adam):
+            return f"optimizer {type(self.optimizer).__name__} is not supported (Adam only)"
+        return None
+
+    def _configure_optimizer(self) -> None:
+        """Set Adam's ``fused`` / ``capturable`` flags for this update path and put each ``step`` counter
+        where they want it (the device, or the CPU for plain Adam). Also run after ``load()``:
+        ``load_state_dict`` restores whatever flags the checkpoint was saved with."""
+        if not isinstance(self.optimizer, torch.optim.Adam):
+            return
+        cuda = torch.device(self.device).type == "cuda"
+        fused = self.fused_adam or (self.sync_free_update and not cuda)  # capturable is CUDA-only
+        capturable = self.sync_free_update and not fused
+        for group in self.optimizer.param_groups:
+            group["fused"], group["capturable"] = (True if fused else None), capturable
+            if fused:
+                group["foreach"] = None  # fused and foreach are exclusive
+            for p in group["params"]:
+                step = self.optimizer.state.get(p, {}).get("step")
+                want = p.device if (fused or capturable) else torch.device("cpu")
+                if torch.is_tensor(step) and step.device != want:
+                    self.optimizer.state[p]["step"] = step.to(device=want, dtype=torch.float32)
+        if capturable:  # intended: a tensor LR without graph capture (torch warns once otherwise)
+            self.optimizer._warned_capturable_if_run_uncaptured = True
+
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        """rsl-rl's ``load``, then this instance's Adam flags again (a checkpoint carries its own)."""
+        load_iteration = super().load(loaded_dict, load_cfg, strict)
+        self._configure_optimizer()
+        return load_iteration
 
     def act(self, obs):
         """Sample actions for ``obs`` and store a copy of ``obs`` (the env refreshes its buffers in place)."""
@@ -123,12 +190,136 @@ class FastPPO(PPO):
         return actions
 
     def update(self) -> dict[str, float]:
-        """One PPO update; returns the loss dict and refreshes ``last_stats`` (rollout KL / gate
-        statistics).
+        """One PPO update (sync-free, or rsl-rl's with ``sync_free_update=False``); returns the loss dict
+        and refreshes ``last_stats`` (rollout KL / gate statistics).
         """
-        loss_dict = super().update()
+        loss_dict = self._sync_free_update() if self.sync_free_update else super().update()
         self.last_stats = self.rollout_stats()
         return loss_dict
+
+    def _sync_free_update(self) -> dict[str, float]:
+        """rsl-rl 5.5.1 ``PPO.update`` (no RND / symmetry / recurrent models) without a host sync in the
+        minibatch loop: same minibatches, forward passes, adaptive learning rate, losses, gradient
+        clipping and Adam steps, in the same order. The loss sums (float64, like rsl-rl's Python sums of
+        ``.item()``) and the learning rate (float64, like rsl-rl's Python float) stay on the device and
+        are read together once at the end.
+        """
+        lr = torch.full((), self.learning_rate, dtype=torch.float64, device=self.device)
+        # What Adam reads: CUDA's fused / capturable kernels want float32; CPU Adam computes in double,
+        # so there the float64 tensor itself (bit-identical to rsl-rl's Python float).
+        lr_adam = lr if lr.device.type == "cpu" else lr.float()
+        sums = torch.zeros(3, dtype=torch.float64, device=self.device)  # value, surrogate, entropy
+        adaptive = self.desired_kl is not None and self.schedule == "adaptive"
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr_adam
+        try:
+            generator = self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
+            for batch in generator:
+                if self.normalize_advantage_per_mini_batch:
+                    with torch.no_grad():
+                        adv = batch.advantages
+                        batch.advantages = (adv - adv.mean()) / (adv.std() + 1e-8)  # type: ignore
+                with torch.amp.autocast(  # type: ignore
+                    device_type=torch.device(self.device).type,
+                    enabled=self.use_mixed_precision,
+                    dtype=torch.bfloat16,
+                ):
+                    self.actor(
+                        batch.observations,
+                        masks=batch.masks,
+                        hidden_state=batch.hidden_states[0],
+                        stochastic_output=True,
+                    )
+                    actions_log_prob = self.actor.get_output_log_prob(batch.actions)  # type: ignore
+                    values = self.critic(
+                        batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1]
+                    )
+                    distribution_params = self.actor.output_distribution_params
+                    entropy = self.actor.output_entropy
+
+                    if adaptive:
+                        self._adapt_learning_rate_on_device(
+                            batch.old_distribution_params, distribution_params, lr
+                        )
+                        if lr_adam is not lr:
+                            lr_adam.copy_(lr)
+
+                    # Surrogate loss
+                    ratio = torch.exp(actions_log_prob - torch.squeeze(batch.old_actions_log_prob))  # type: ignore
+                    surrogate = -torch.squeeze(batch.advantages) * ratio  # type: ignore
+                    surrogate_clipped = -torch.squeeze(batch.advantages) * torch.clamp(  # type: ignore
+                        ratio, 1.0 - self.clip_param, 1.0 + self.clip_param
+                    )
+                    surrogate_loss = torch.max(surrogate, surrogate_clipped).mean()
+
+                    # Value function loss
+                    if self.use_clipped_value_loss:
+                        value_clipped = batch.values + (values - batch.values).clamp(
+                            -self.clip_param, self.clip_param
+                        )
+                        value_losses = (values - batch.returns).pow(2)
+                        value_losses_clipped = (value_clipped - batch.returns).pow(2)
+                        value_loss = torch.max(value_losses, value_losses_clipped).mean()
+                    else:
+                        value_loss = (batch.returns - values).pow(2).mean()
+
+                    entropy_mean = entropy.mean()
+                    loss = (
+                        surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
+                    )
+
+                self.optimizer.zero_grad()
+                loss.backward()
+                if self.is_multi_gpu:
+                    self.reduce_parameters()
+                nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)  # no sync
+                nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+                self.optimizer.step()
+
+                for i, term in enumerate((value_loss, surrogate_loss, entropy_mean)):
+                    sums[i].add_(term.detach())
+
+            obs = self.storage.observations.flatten(0, 1)
+            self.actor.update_normalization(obs)  # type: ignore
+            self.critic.update_normalization(obs)  # type: ignore
+            value, surrogate, entropy_sum, lr_value = torch.cat([sums, lr.reshape(1)]).tolist()  # the read
+            self.learning_rate = lr_value
+        finally:
+            for group in self.optimizer.param_groups:
+                group["lr"] = self.learning_rate  # a float again: state_dict / checkpoints as before
+        self.storage.clear()
+        num_updates = self.num_learning_epochs * self.num_mini_batches
+        return {
+            "value": value / num_updates,
+            "surrogate": surrogate / num_updates,
+            "entropy": entropy_sum / num_updates,
+        }
+
+    def _adapt_learning_rate_on_device(
+        self, old_params: tuple[torch.Tensor, ...], params: tuple[torch.Tensor, ...], lr: torch.Tensor
+    ) -> None:
+        """rsl-rl's KL-adaptive step on the float64 device tensor ``lr``, in place: ÷1.5 (floor 1e-5) if
+        KL > 2·desired_kl, ×1.5 (cap 1e-2) if 0 < KL < desired_kl/2, each result clamped to
+        [min_lr, max_lr] as the ``learning_rate`` setter does. Multi-GPU: KL averaged over ranks, rank 0
+        decides and broadcasts (as float32, then clamped: what rsl-rl's ``lr_tensor.item()`` round trip does).
+        """
+        lo, hi = self._lr_bounds
+        with torch.inference_mode():
+            kl_mean = torch.mean(self.actor.get_kl_divergence(old_params, params))  # type: ignore
+            if self.is_multi_gpu:
+                torch.distributed.all_reduce(kl_mean, op=torch.distributed.ReduceOp.SUM)
+                kl_mean /= self.gpu_world_size
+            if self.gpu_global_rank == 0:
+                lower = (lr / 1.5).clamp_(min=1e-5).clamp_(lo, hi)
+                higher = (lr * 1.5).clamp_(max=1e-2).clamp_(lo, hi)
+                too_low = (kl_mean < self.desired_kl / 2.0) & (kl_mean > 0.0)
+                lr.copy_(
+                    torch.where(kl_mean > self.desired_kl * 2.0, lower, torch.where(too_low, higher, lr))
+                )
+            if self.is_multi_gpu:
+                lr32 = lr.float()
+                torch.distributed.broadcast(lr32, src=0)
+                lr.copy_(lr32.double().clamp_(lo, hi))
 
     @torch.no_grad()
     def rollout_stats(self, max_samples: int = 8192) -> dict[str, float]:

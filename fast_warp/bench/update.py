@@ -1,0 +1,201 @@
+"""PPO update benchmark (``python -m fast_warp.bench update``): ``FastPPO.update`` alone at a preset's
+sizes, on a rollout storage filled with synthetic data (no simulator), for each update path.
+
+Rows (``VARIANTS``): rsl-rl's ``PPO.update`` (``--train.sync_free_update false``) with plain Adam (torch's
+default: foreach on CUDA), and the sync-free update with fused Adam or foreach ``capturable`` Adam (which a
+device-tensor learning rate needs; on CPU always fused), in TF32 and in bf16 autocast. Every row builds a
+fresh algorithm from the same seed, fills the storage with the same synthetic rollout (``act()`` on random
+observations of the env's widths, random rewards and dones, ``compute_returns``), runs ``warmup`` untimed
+updates, then times ``updates`` updates with ``torch.cuda.synchronize`` before and after each; the table
+gives the median and the minimum. A timed update is what the runner's ``learn_time`` covers after
+``compute_returns``: the minibatch loop, the normaliser update and ``rollout_stats``. On CUDA one more,
+untimed, update runs under ``torch.cuda.set_sync_debug_mode("warn")``: the ``syncs`` column counts the
+synchronising CUDA calls of ``PPO.update`` / ``_sync_free_update`` (without ``rollout_stats``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import statistics
+import time
+import warnings
+from dataclasses import dataclass, replace
+from types import SimpleNamespace
+
+import torch
+from tensordict import TensorDict
+
+from fast_warp import robot
+from fast_warp.env.config import EnvConfig
+from fast_warp.kernels.observations import CRITIC_LAYOUT, actor_layout, layout_dim
+from fast_warp.training.config import TrainConfig, train_preset
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One row: which update, which Adam, which precision."""
+
+    name: str
+    sync_free_update: bool
+    fused_adam: bool
+    bf16: bool
+
+
+VARIANTS = (
+    Variant("rsl-rl", sync_free_update=False, fused_adam=False, bf16=False),  # today's default path
+    Variant("rsl-rl-bf16", sync_free_update=False, fused_adam=False, bf16=True),
+    Variant("sync-free", sync_free_update=True, fused_adam=False, bf16=False),
+    Variant("sync-free-fused", sync_free_update=True, fused_adam=True, bf16=False),
+    Variant("sync-free-bf16", sync_free_update=True, fused_adam=False, bf16=True),
+    Variant("sync-free-bf16-fused", sync_free_update=True, fused_adam=True, bf16=True),
+)
+
+
+def obs_dims(env: EnvConfig | None = None) -> tuple[int, int, int]:
+    """(actor obs, critic obs, actions) widths of the tracking env (no env is built)."""
+    env = env or EnvConfig()
+    return layout_dim(actor_layout(env.actor_obs)), layout_dim(CRITIC_LAYOUT), robot.NUM_JOINTS
+
+
+def build_algorithm(train: TrainConfig, num_envs: int, device: str, seed: int = 0):
+    """A ``FastPPO`` for ``train`` whose storage holds one synthetic rollout of ``num_envs`` worlds."""
+    from fast_warp.training.ppo import FastPPO, build_train_cfg
+
+    a_dim, c_dim, n_act = obs_dims()
+    gen = torch.Generator(device=device).manual_seed(seed)
+
+    def observations() -> TensorDict:
+        return TensorDict(
+            {
+                "policy": torch.randn(num_envs, a_dim, device=device, generator=gen),
+                "critic": torch.randn(num_envs, c_dim, device=device, generator=gen),
+            },
+            batch_size=[num_envs],
+            device=device,
+        )
+
+    torch.manual_seed(seed)
+    obs = observations()
+    env = SimpleNamespace(num_envs=num_envs, num_actions=n_act)
+    cfg = build_train_cfg(train)
+    cfg["multi_gpu"] = None
+    with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both module trees
+        alg = FastPPO.construct_algorithm(obs, env, cfg, device)
+    alg.train_mode()
+    with torch.inference_mode():
+        for _ in range(train.num_steps_per_env):
+            alg.act(obs)
+            obs = observations()
+            rewards = torch.rand(num_envs, device=device, generator=gen)
+            dones = torch.rand(num_envs, device=device, generator=gen) < 0.02
+            time_outs = dones & (torch.rand(num_envs, device=device, generator=gen) < 0.5)
+            alg.process_env_step(obs, rewards, dones, {"time_outs": time_outs})
+        alg.compute_returns(obs)
+    return alg
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def count_syncs(alg) -> int | None:
+    """Synchronising CUDA calls in one update without ``rollout_stats`` (None off CUDA)."""
+    from rsl_rl.algorithms import PPO
+
+    if torch.device(alg.device).type != "cuda":
+        return None
+    update = alg._sync_free_update if alg.sync_free_update else lambda: PPO.update(alg)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        torch.cuda.set_sync_debug_mode("warn")
+        try:
+            update()
+        finally:
+            torch.cuda.set_sync_debug_mode("default")
+    return sum("synchroniz" in str(w.message) for w in caught)
+
+
+def time_variant(
+    variant: Variant, train: TrainConfig, num_envs: int, device: str, updates: int, warmup: int
+) -> dict:
+    """Median / min seconds per ``alg.update()`` for one variant, and its sync count."""
+    tc = replace(
+        train, sync_free_update=variant.sync_free_update, fused_adam=variant.fused_adam, bf16=variant.bf16
+    )
+    alg = build_algorithm(tc, num_envs, device)
+    dev = torch.device(device)
+    for _ in range(warmup):
+        alg.update()
+    times = []
+    for _ in range(updates):
+        _sync(dev)
+        t0 = time.perf_counter()
+        alg.update()
+        _sync(dev)
+        times.append(time.perf_counter() - t0)
+    syncs = count_syncs(alg)
+    group = alg.optimizer.param_groups[0]
+    adam = "fused" if group.get("fused") else "capturable" if group.get("capturable") else "plain"
+    row = dict(
+        name=variant.name,
+        update="sync-free" if alg.sync_free_update else "rsl-rl PPO.update",
+        adam=adam,
+        precision=("bf16 autocast" if variant.bf16 else "TF32" if dev.type == "cuda" and tc.tf32 else "FP32"),
+        median_s=statistics.median(times),
+        min_s=min(times),
+        syncs=syncs,
+        lr=alg.learning_rate,
+    )
+    del alg
+    if dev.type == "cuda":
+        torch.cuda.empty_cache()
+    return row
+
+
+def bench_update(
+    worlds: list[int],
+    updates: int = 10,
+    device: str | None = None,
+    preset: str = "gpu",
+    warmup: int = 3,
+    variants: list[str] | None = None,
+    torch_compile_mode: str | None = None,
+) -> list[dict]:
+    """Time each variant's PPO update at ``preset``'s model and PPO sizes for every world count; print
+    one markdown table per count."""
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    train = replace(train_preset(preset), torch_compile_mode=torch_compile_mode, device=device)
+    chosen = [v for v in VARIANTS if variants is None or v.name in variants]
+    unknown = set(variants or ()) - {v.name for v in VARIANTS}
+    if unknown or not chosen:
+        raise ValueError(f"unknown variants {sorted(unknown)}; choose from {[v.name for v in VARIANTS]}")
+    card = torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
+    a_dim, c_dim, n_act = obs_dims()
+    m = train.actor
+    rows = []
+    for n in worlds:
+        samples = n * train.num_steps_per_env
+        print(
+            f"\nPPO update on {device} ({card}), torch {torch.__version__}: {n} worlds x "
+            f"{train.num_steps_per_env} steps = {samples} samples, {train.num_learning_epochs} epochs x "
+            f"{train.num_mini_batches} minibatches; actor/critic {m.kind} {m.num_experts} experts "
+            f"{list(m.hidden_dims)}, obs {a_dim}/{c_dim}, {n_act} actions; compile {torch_compile_mode}; "
+            f"{warmup} warm-up + {updates} timed updates\n"
+        )
+        print("| variant | update | Adam | precision | median s | min s | vs first row | syncs |")
+        print("|---|---|---|---|---|---|---|---|")
+        base = None
+        for v in chosen:
+            r = time_variant(v, train, n, device, updates, warmup)
+            base = base or r["median_s"]
+            r.update(worlds=n, speedup=base / r["median_s"])
+            rows.append(r)
+            syncs = "n/a" if r["syncs"] is None else str(r["syncs"])
+            print(
+                f"| {r['name']} | {r['update']} | {r['adam']} | {r['precision']} | {r['median_s']:.4f} | "
+                f"{r['min_s']:.4f} | {r['speedup']:.2f}x | {syncs} |",
+                flush=True,
+            )
+    return rows

@@ -1,0 +1,200 @@
+"""FastPPO's sync-free update is rsl-rl 5.5.1's ``PPO.update`` (same parameters, losses and learning rate
+from the same seed and storage) with a single device read, and ``sync_free_update`` selects it."""
+
+import contextlib
+import io
+from dataclasses import replace
+
+import pytest
+import torch
+from rsl_rl.algorithms import PPO
+
+from fast_warp.training.ppo import FastPPO, ModelConfig, TrainConfig, build_train_cfg
+
+from . import ToyEnv, ToyEnvConfig, one_torch_thread  # noqa: F401 (autouse fixture)
+
+TINY = ModelConfig(num_experts=3, hidden_dims=(16, 8))
+# 2 epochs x 2 minibatches of 16 samples (8 worlds x 4 steps)
+BASE = TrainConfig(actor=TINY, critic=TINY, num_steps_per_env=4, num_learning_epochs=2, num_mini_batches=2)
+
+
+def _filled(
+    sync_free: bool, changes: dict, algorithm: dict | None = None, multi_gpu: dict | None = None
+) -> FastPPO:
+    """An algorithm built from seed 0 whose storage holds one rollout of the toy env (returns computed)."""
+    torch.manual_seed(0)
+    env = ToyEnv(ToyEnvConfig(num_worlds=8))
+    cfg = build_train_cfg(replace(BASE, sync_free_update=sync_free, **changes))
+    cfg["algorithm"].update(algorithm or {})
+    cfg["multi_gpu"] = multi_gpu
+    with contextlib.redirect_stdout(io.StringIO()):
+        alg = FastPPO.construct_algorithm(env.get_observations(), env, cfg, "cpu")
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(BASE.num_steps_per_env):
+            obs, r, d, ex = env.step(alg.act(obs))
+            alg.process_env_step(obs, r, d, ex)
+        alg.compute_returns(obs)
+    return alg
+
+
+def _state(alg: FastPPO) -> dict[str, torch.Tensor]:
+    out = {f"actor.{k}": v for k, v in alg.actor.state_dict().items()}
+    out.update({f"critic.{k}": v for k, v in alg.critic.state_dict().items()})
+    for i, p in enumerate(alg.optimizer.param_groups[0]["params"]):
+        for k, v in alg.optimizer.state[p].items():
+            out[f"adam.{i}.{k}"] = v
+    return out
+
+
+CASES = {  # name: (TrainConfig changes, extra rsl-rl algorithm kwargs, expected LR after the update)
+    # KL always < desired_kl / 2: x1.5 on each minibatch after the first (whose KL is exactly 0)
+    "raises": (dict(desired_kl=10.0), {}, 1e-3 * 1.5**3),
+    # KL > 2 desired_kl from the second minibatch on: / 1.5 three times
+    "lowers": (dict(desired_kl=1e-6), {}, 1e-3 / 1.5**3),
+    "raises_to_max_lr": (dict(desired_kl=10.0, max_lr=2e-3), {}, 2e-3),
+    "lowers_to_min_lr": (dict(desired_kl=1e-6, min_lr=5e-4), {}, 5e-4),
+    "fixed_schedule": (dict(schedule="fixed"), {}, 1e-3),
+    "bf16_unclipped_value_loss": (dict(bf16=True, use_clipped_value_loss=False, desired_kl=1e-6), {}, None),
+    "advantages_per_minibatch": (dict(entropy_coef=0.0), {"normalize_advantage_per_mini_batch": True}, None),
+}
+
+
+@pytest.mark.parametrize("case", list(CASES))
+def test_sync_free_update_equals_rsl_rl_update(case):
+    changes, algorithm, want_lr = CASES[case]
+    # today's path: rsl-rl's PPO.update with plain Adam and a float LR
+    ref = _filled(False, {**changes, "fused_adam": False}, algorithm)
+    new = _filled(True, changes, algorithm)
+    assert not ref.sync_free_update and new.sync_free_update
+    for a, b in zip(_state(ref).values(), _state(new).values(), strict=True):
+        torch.testing.assert_close(a, b, rtol=0, atol=0)  # same start: seed, network, storage
+    torch.testing.assert_close(ref.storage.advantages, new.storage.advantages, rtol=0, atol=0)
+
+    torch.manual_seed(1)
+    ref_losses = ref.update()
+    torch.manual_seed(1)
+    new_losses = new.update()
+
+    assert new_losses.keys() == ref_losses.keys() == {"value", "surrogate", "entropy"}
+    for k, v in ref_losses.items():
+        assert new_losses[k] == pytest.approx(v, rel=1e-6, abs=1e-9), k
+    assert new.learning_rate == pytest.approx(ref.learning_rate, rel=1e-12)
+    if want_lr is not None:
+        assert ref.learning_rate == pytest.approx(want_lr, rel=1e-12)  # the case does what it says
+    ref_state, new_state = _state(ref), _state(new)
+    assert ref_state.keys() == new_state.keys()
+    for k, a in ref_state.items():
+        torch.testing.assert_close(new_state[k], a, rtol=1e-6, atol=1e-9, msg=k)
+    assert new.last_stats == pytest.approx(ref.last_stats, rel=1e-6, abs=1e-9)
+    # the optimizer's LR is a float again (checkpoints unchanged), equal to the property
+    assert all(type(g["lr"]) is float and g["lr"] == new.learning_rate for g in new.optimizer.param_groups)
+
+
+def test_multi_gpu_path_equals_rsl_rl_update(tmp_path):
+    """The distributed branches (KL all-reduce, rank 0's float32 LR broadcast) on a 1-process gloo group."""
+    import torch.distributed as dist
+
+    dist.init_process_group("gloo", init_method=f"file://{tmp_path / 'pg'}", rank=0, world_size=1)
+    try:
+        multi = {"global_rank": 0, "local_rank": 0, "world_size": 1}
+        for changes in (dict(desired_kl=1e-6), dict(desired_kl=10.0, max_lr=2e-3)):
+            ref = _filled(False, {**changes, "fused_adam": False}, multi_gpu=multi)
+            new = _filled(True, changes, multi_gpu=multi)
+            assert ref.is_multi_gpu and new.is_multi_gpu
+            torch.manual_seed(1)
+            ref_losses = ref.update()
+            torch.manual_seed(1)
+            assert new.update() == pytest.approx(ref_losses, rel=1e-6, abs=1e-9)
+            assert new.learning_rate == ref.learning_rate != 1e-3
+            for k, a in _state(ref).items():
+                torch.testing.assert_close(_state(new)[k], a, rtol=1e-6, atol=1e-9, msg=k)
+    finally:
+        dist.destroy_process_group()
+
+
+def test_sync_free_update_reads_the_device_once(monkeypatch):
+    """Every tensor -> Python conversion is counted: one ``tolist`` at the end, vs several per minibatch
+    in rsl-rl's loop (each is a host sync on CUDA)."""
+    names = ("item", "tolist", "__bool__", "__float__", "__int__", "__index__", "numpy", "cpu")
+    calls: list[str] = []
+
+    def spy(name):
+        orig = getattr(torch.Tensor, name)
+
+        def wrapped(self, *args, **kwargs):
+            calls.append(name)
+            return orig(self, *args, **kwargs)
+
+        return wrapped
+
+    new, ref = _filled(True, {}), _filled(False, {})
+    with monkeypatch.context() as m:
+        for name in names:
+            m.setattr(torch.Tensor, name, spy(name))
+        new._sync_free_update()
+        new_calls = list(calls)
+        calls.clear()
+        PPO.update(ref)
+    assert new_calls == ["tolist"]
+    assert (
+        len(calls) >= 3 * BASE.num_learning_epochs * BASE.num_mini_batches
+    )  # 3 loss .item() + the KL branch
+
+
+@pytest.mark.parametrize("sync_free", [True, False])
+def test_flag_selects_the_update(sync_free, monkeypatch):
+    alg = _filled(sync_free, {})
+    seen = []
+    monkeypatch.setattr(PPO, "update", lambda self: seen.append("rsl-rl") or {})
+    monkeypatch.setattr(FastPPO, "_sync_free_update", lambda self: seen.append("sync-free") or {})
+    alg.update()
+    assert seen == ["sync-free" if sync_free else "rsl-rl"]
+    assert (
+        build_train_cfg(replace(BASE, sync_free_update=sync_free))["algorithm"]["sync_free_update"]
+        is sync_free
+    )
+
+
+@pytest.mark.parametrize("fused", [True, False])
+def test_adam_flags_per_path_and_after_loading_the_other_paths_checkpoint(fused):
+    """CPU: the sync-free update always uses fused Adam (capturable is CUDA-only); rsl-rl's path plain or
+    fused Adam as configured. Loading a checkpoint written by the other path keeps this instance's flags."""
+    new, ref = _filled(True, {"fused_adam": fused}), _filled(False, {"fused_adam": fused})
+    assert new.optimizer.param_groups[0]["fused"] is True and not new.optimizer.param_groups[0]["capturable"]
+    assert ref.optimizer.param_groups[0]["fused"] is (True if fused else None)
+    new.update()
+    ref.update()
+    saved_new, saved_ref = new.save(), ref.save()
+    new.load(saved_ref, None, strict=True)
+    ref.load(saved_new, None, strict=True)
+    assert new.optimizer.param_groups[0]["fused"] is True
+    assert ref.optimizer.param_groups[0]["fused"] is (True if fused else None)
+    assert new.learning_rate == saved_ref["optimizer_state_dict"]["param_groups"][0]["lr"]
+    for alg in (new, ref):  # and both go on training (on the rollout still in the storage)
+        assert all(v == v for v in alg.update().values())
+
+
+def test_unsupported_option_falls_back_to_rsl_rl_with_a_warning():
+    with pytest.warns(UserWarning, match="sync_free_update: optimizer SGD is not supported"):
+        alg = _filled(True, {}, {"optimizer": "sgd"})
+    assert not alg.sync_free_update
+
+
+def test_adapt_ppo_keeps_its_own_loop():
+    from fast_warp.training.adapt_ppo import AdaptPPO
+
+    assert not AdaptPPO.supports_sync_free_update and FastPPO.supports_sync_free_update
+
+
+def test_update_bench_runs_on_cpu(capsys):
+    from fast_warp.bench.__main__ import main
+
+    main(["update", "--device", "cpu", "--preset", "cpu", "--num_worlds", "8", "--updates", "1",
+          "--warmup", "0", "--variants", "rsl-rl,sync-free"])  # fmt: skip
+    out = capsys.readouterr().out
+    assert "| variant | update | Adam | precision | median s | min s | vs first row | syncs |" in out
+    assert "| rsl-rl | rsl-rl PPO.update | plain | FP32 |" in out
+    assert "| sync-free | sync-free | fused | FP32 |" in out
+    with pytest.raises(SystemExit):
+        main(["update", "--device", "cpu", "--variants", "nope"])
