@@ -384,6 +384,7 @@ def from_dict(cls: type[T], data: dict, strict: bool = True, _prefix: str = "") 
     (``strict``) with close matches."""
     hints = _hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    data = _upgrade_legacy(cls, data, _prefix)
     kwargs = {}
     for key, value in data.items():
         if key not in fields:
@@ -396,6 +397,26 @@ def from_dict(cls: type[T], data: dict, strict: bool = True, _prefix: str = "") 
         else:
             kwargs[key] = convert(value, tp, _prefix + key)
     return cls(**kwargs)
+
+
+def _upgrade_legacy(cls: type, data: dict, prefix: str) -> dict:
+    """``data`` with the keys earlier versions stored replaced by today's fields: a dataclass may map an
+    old key to a function of its value returning ``{field: value}`` (``LEGACY_FIELDS``). Read-side only
+    (stored configs keep loading, strict or not); a legacy key that contradicts its new field is refused."""
+    legacy = getattr(cls, "LEGACY_FIELDS", {})
+    if not any(k in data for k in legacy):
+        return data
+    out = {k: v for k, v in data.items() if k not in legacy}
+    for old, upgrade in legacy.items():
+        if old not in data:
+            continue
+        for key, value in upgrade(data[old]).items():
+            if key in out and convert(out[key], _hints(cls)[key], prefix + key) != value:
+                raise ConfigError(
+                    f"{prefix}{old}={data[old]!r} (an earlier name) contradicts {prefix}{key}={out[key]!r}"
+                )
+            out.setdefault(key, value)
+    return out
 
 
 def save_json(obj: Any, path: str | Path) -> Path:

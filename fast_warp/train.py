@@ -74,6 +74,7 @@ def make_env(cfg: EnvConfig) -> TrackingEnv:
 def check_args(cfg: RunConfig) -> None:
     """Refuse values that would fail late (after the env is built) or train nothing."""
     from fast_warp.motions.corpus import is_corpus_spec
+    from fast_warp.sim.scene import CONTACT_PAIRS_YAML
 
     iters = cfg.train.max_iterations if cfg.max_iterations is None else cfg.max_iterations
     bad = [f"--max_iterations {iters}: must be >= 1"] if iters < 1 else []
@@ -88,6 +89,10 @@ def check_args(cfg: RunConfig) -> None:
         bad.append(f"--env.num_worlds {cfg.env.num_worlds}: must be >= 1")
     if cfg.env.motion_root is not None and not is_corpus_spec(cfg.env.motions):
         bad.append(f"--env.motion_root is only read for a corpus, not --env.motions {cfg.env.motions}")
+    scene = cfg.env.sim.scene
+    if scene.collisions != "corpus" and Path(scene.contact_pairs).resolve() != CONTACT_PAIRS_YAML.resolve():
+        bad.append(f"--env.sim.scene.contact_pairs is only read with --env.sim.scene.collisions corpus, "
+                   f"not {scene.collisions}")  # fmt: skip
     if bad:
         fail(PROG, "; ".join(bad))
     if cfg.resume:

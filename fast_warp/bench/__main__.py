@@ -1,6 +1,8 @@
 """Throughput benchmarks; each prints a table. Run on a GPU (results: BENCHMARKS.md).
 
     python -m fast_warp.bench physics [--num_worlds 1024,4096,8192] [--steps 200]
+        [--collisions full,floor,corpus] [--iterations 10,5] [--ls_iterations 20,10] [--substeps 4,2]
+        [--grid] [--pose default|random]   # the faithful scene first, then each setting changed alone
     python -m fast_warp.bench contacts [--num_worlds 1024] [--steps 500]
     python -m fast_warp.bench task [--num_worlds 4096,8192] [--steps 100]  # task kernels vs PyTorch twin
     python -m fast_warp.bench env [--num_worlds 4096,8192] [--steps 200]   # TrackingEnv.step vs raw physics
@@ -29,6 +31,25 @@ def world_counts(text: str) -> list[int]:
     return worlds
 
 
+def int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        values = []
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated integers >= 1")
+    return values
+
+
+def mode_list(text: str) -> list[str]:
+    from fast_warp.sim.scene import COLLISION_MODES
+
+    modes = [m.strip() for m in text.split(",") if m.strip()]
+    if not modes or any(m not in COLLISION_MODES for m in modes):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated {', '.join(COLLISION_MODES)}")
+    return modes
+
+
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(
         prog=PROG, description=__doc__.replace("``", ""), formatter_class=argparse.RawDescriptionHelpFormatter
@@ -49,15 +70,34 @@ def main(argv: list[str] | None = None) -> None:
     )
     ap.add_argument("--steps", type=int, default=200, help="policy steps timed per size")
     ap.add_argument("--device", default=None, help="warp device (default: cuda if available)")
+    g = ap.add_argument_group("physics settings (physics only; the faithful scene is always the first row)")
+    g.add_argument(
+        "--collisions", type=mode_list, default=["full"], help="collision modes, e.g. full,floor,corpus"
+    )
+    g.add_argument("--iterations", type=int_list, default=[10], help="Newton solver iterations, e.g. 10,5,3")
+    g.add_argument("--ls_iterations", type=int_list, default=[20], help="line-search iterations, e.g. 20,10")
+    g.add_argument("--substeps", type=int_list, default=[4], help="substeps per 0.02 s policy step, e.g. 4,2")
+    g.add_argument("--grid", action="store_true", help="every combination instead of one change at a time")
+    g.add_argument(
+        "--pose", choices=("default", "random"), default="default",
+        help="default: hold the default pose; random: fixed random PD targets (falls, limb contacts)",
+    )  # fmt: skip
     args = ap.parse_args(argv)
+    varied = [k for k in ("collisions", "iterations", "ls_iterations", "substeps", "grid", "pose")
+              if getattr(args, k) != ap.get_default(k)]  # fmt: skip
+    if varied and args.what != "physics":
+        ap.error(f"--{', --'.join(varied)}: only for the physics benchmark")
     worlds, steps = args.num_worlds, args.steps
     if steps < 1:
         ap.error(f"--steps {steps}: must be >= 1")
     if args.what in ("physics", "contacts"):
-        from fast_warp.bench.physics import bench_contacts, bench_physics
+        from fast_warp.bench.physics import bench_contacts, bench_physics, physics_variants
 
         if args.what == "physics":
-            bench_physics(worlds, steps, args.device)
+            variants = physics_variants(
+                args.collisions, args.iterations, args.ls_iterations, args.substeps, args.grid
+            )
+            bench_physics(worlds, steps, args.device, variants, args.pose)
         else:
             bench_contacts(worlds[0], steps, args.device)  # the first count
     elif args.what in ("task", "env"):

@@ -2,7 +2,7 @@
 
     python -m fast_warp.eval --policy CKPT_OR_ONNX|twist2|unitree_mimic --motions bundled:stable|DIR|FILE
         --protocol base_comparison [--num_worlds N] [--segment-s S] [--out DIR] [--export-usd PATH]
-        [--device cpu|cuda:0] [--name LABEL]
+        [--device cpu|cuda:0] [--name LABEL] [--sim scene.collisions=floor --sim scene.iterations=5 ...]
     python -m fast_warp.eval --policy POLICY.onnx --backend mujoco [--physics-hz 200|1000] [--privileged]
         [--obs-noise X] [--action-delay-ms MS] [--gain-scale S] [--friction MU] [--seed N]
 
@@ -80,6 +80,15 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         choices=(*BACKENDS, CPU_BACKEND),
         help="physics backend (default: the checkpoint's); mujoco: plain CPU MuJoCo sim2sim (ONNX export)",
     )
+    p.add_argument(
+        "--sim",
+        action="append",
+        default=[],
+        metavar="FIELD=VALUE",
+        help="physics setting over the checkpoint's env config, repeatable (ours, batched env): "
+        "scene.collisions=floor|corpus|full, scene.iterations=N, scene.ls_iterations=N, substeps=N with "
+        "scene.timestep=0.02/N (the policy step must stay the checkpoint's)",
+    )
     g = p.add_argument_group("sim2sim conditions (CPU MuJoCo: --backend mujoco, twist2, unitree_mimic)")
     g.add_argument("--physics-hz", type=int, default=None, help=f"one of {PHYSICS_HZ} (default 200)")
     g.add_argument("--action-delay-ms", type=float, default=None, help="0-20, a multiple of the physics step")
@@ -99,6 +108,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     )
     args = p.parse_args(argv)
     check_cpu_args(p, args)
+    args.sim_overrides = sim_overrides(p, args.sim)
     if args.num_worlds is not None and args.num_worlds < 1:
         p.error(f"--num_worlds {args.num_worlds}: must be >= 1")
     if args.motion_root is not None and not is_corpus_spec(args.motions):
@@ -126,6 +136,17 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     return args
 
 
+def sim_overrides(p: argparse.ArgumentParser, items: list[str]) -> dict[str, str]:
+    """``--sim FIELD=VALUE`` items as ``{"sim.FIELD": VALUE}`` (checked against SimConfig when applied)."""
+    out = {}
+    for item in items:
+        key, eq, value = item.partition("=")
+        if not (eq and key.strip() and value.strip()):
+            p.error(f"--sim {item!r}: expected FIELD=VALUE, e.g. scene.collisions=floor")
+        out[f"sim.{key.strip().removeprefix('sim.')}"] = value.strip()
+    return out
+
+
 def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
     """Evaluate a checkpoint or ONNX export of ours in the batched env; writes under ``out``."""
     from fast_warp.env.tracking import TrackingEnv
@@ -151,7 +172,9 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
         make_policy=lambda e: load_policy(args.policy, e.get_observations(), e.num_actions, e.device),
         progress="evaluating",
     )
-    name = args.name or Path(args.policy).stem
+    name = args.name or Path(args.policy).stem + "".join(
+        f" · {k.removeprefix('sim.')}={v}" for k, v in args.sim_overrides.items()
+    )
     summary = summarize(
         res.per_motion, res.names, res.frames_total, name, motion_set_label(args.motions), args.protocol
     )
@@ -184,7 +207,20 @@ def env_config_of(args) -> EnvConfig:
         said = "stores no env config" if stored is None else "was trained with com_aware=True"
         fail(PROG, f"--no-com-aware: {args.policy} {said}; the env setting comes from the checkpoint")
     base = stored or EnvConfig(actor_obs=_onnx_actor_obs(args.policy))
-    return dataclasses.replace(base, backend=args.backend or base.backend)
+    cfg = dataclasses.replace(base, backend=args.backend or base.backend)
+    overrides = getattr(args, "sim_overrides", {})
+    if not overrides:
+        return cfg
+    from fast_warp.config_cli import apply_overrides
+
+    with user_errors(PROG):  # unknown fields, bad values, derived ones (sim.num_worlds): one line
+        new = apply_overrides(cfg, overrides).resolved()
+    policy_dt, dt = base.sim.scene.timestep * base.sim.substeps, new.sim.scene.timestep * new.sim.substeps
+    if abs(dt - policy_dt) > 1e-9:  # the policy acts at the rate it was trained at; only physics may change
+        fail(PROG, f"--sim: scene.timestep x substeps = {dt:g} s, the policy step is {policy_dt:g} s; "
+             f"set both (e.g. substeps=2 scene.timestep={policy_dt / 2:g})")  # fmt: skip
+    print("physics override: " + ", ".join(f"{k}={v}" for k, v in overrides.items()))
+    return new
 
 
 def _onnx_actor_obs(path: str) -> str:

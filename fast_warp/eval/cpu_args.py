@@ -42,7 +42,8 @@ def check_cpu_args(p: argparse.ArgumentParser, args: argparse.Namespace) -> None
             f"(python -m fast_warp.export onnx {args.policy} --out policy.onnx)"
         )
     batched_only = {"--segment-s": args.segment_s is not None, "--num_worlds": args.num_worlds is not None,
-                    "--device": args.device is not None, "--no-com-aware": args.no_com_aware}  # fmt: skip
+                    "--device": args.device is not None, "--no-com-aware": args.no_com_aware,
+                    "--sim": bool(getattr(args, "sim", None))}  # fmt: skip
     if cpu and any(batched_only.values()):
         named = ", ".join(k for k, v in batched_only.items() if v)
         p.error(f"{named}: only for the batched env; CPU MuJoCo runs play whole clips on one world")

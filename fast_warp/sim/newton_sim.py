@@ -45,6 +45,13 @@ class NewtonSim:
         self.cfg = cfg = cfg or SimConfig()
         if cfg.num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
+        if cfg.scene.collisions != "full":
+            # add_mjcf(enable_self_collisions=True) sets its own filtering; only full is checked against
+            # BatchedSim's pair list (tests/sim/test_newton_backend.py)
+            raise ValueError(
+                f"sim.scene.collisions {cfg.scene.collisions!r}: the newton backend runs only 'full'; "
+                "use env.backend mujoco_warp for floor or corpus"
+            )
         self.device = wp.get_device(cfg.device or default_device())
         self.torch_device = (
             torch.device("cuda", self.device.ordinal) if self.device.is_cuda else torch.device("cpu")

@@ -4,13 +4,21 @@ Adds what mjlab adds at load time: a floor, 29 position actuators with per-motor
 stiffness, damping and effort limits (``fast_warp.robot``), the collision setup of mjlab's
 ``FULL_COLLISION`` (self-collisions on with condim 1, foot capsules condim 3, priority 1,
 friction 0.6) and the tracking task's solver options.
+
+``SceneConfig.collisions`` picks which geom pairs may touch (docs/backends.md, "Collision modes"):
+``full`` (the default, mjlab's FULL_COLLISION), ``floor`` (robot vs floor only) or ``corpus`` (floor
+plus the self-collision body pairs that come close in the reference motions, listed by
+``python -m fast_warp.sim.contact_pairs``). Contact parameters are the same in every mode; only the
+set of pairs differs.
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, ClassVar, Literal
 
 import mujoco
 import numpy as np
@@ -20,6 +28,9 @@ from fast_warp.assets import G1_XML
 
 FOOT_GEOM_RE = re.compile(r"^(left|right)_foot[1-7]_collision$")
 FLOOR_NAME = "floor"
+COLLISION_MODES = ("full", "floor", "corpus")
+# The self-collision list ``collisions=corpus`` reads (derived from the base's training corpus).
+CONTACT_PAIRS_YAML = Path(__file__).resolve().parent.parent / "data" / "contact_pairs_g1moves.yaml"
 
 
 @dataclass
@@ -29,8 +40,17 @@ class SceneConfig:
     ls_iterations: int = 20  # line-search iterations
     foot_friction: float = 0.6
     floor_friction: float = 1.0
-    self_collisions: bool = True
+    # full: every robot geom pair MuJoCo does not filter (mjlab FULL_COLLISION); floor: robot vs floor
+    # only; corpus: floor + the self-collision body pairs listed in contact_pairs
+    collisions: Literal["full", "floor", "corpus"] = "full"
+    contact_pairs: Path = CONTACT_PAIRS_YAML  # self-collision list of collisions=corpus
     xml: Path = G1_XML
+
+    # Keys earlier versions stored (checkpoints, config.json) -> today's fields (config_cli.from_dict):
+    # self_collisions=True was today's full, False today's floor (robot contype 0, conaffinity 1).
+    LEGACY_FIELDS: ClassVar[dict[str, Callable[[Any], dict[str, Any]]]] = {
+        "self_collisions": lambda on: {"collisions": "full" if _as_bool(on, "self_collisions") else "floor"},
+    }
 
     def __post_init__(self) -> None:
         bad = []
@@ -40,8 +60,18 @@ class SceneConfig:
                 if not getattr(self, k) >= 1]  # fmt: skip
         bad += [f"sim.scene.{k} {getattr(self, k)!r} must be > 0" for k in ("foot_friction", "floor_friction")
                 if not getattr(self, k) > 0]  # fmt: skip
+        if self.collisions not in COLLISION_MODES:
+            bad.append(
+                f"sim.scene.collisions {self.collisions!r} must be one of {', '.join(COLLISION_MODES)}"
+            )
         if bad:
             raise ValueError("; ".join(bad))
+
+
+def _as_bool(value: Any, name: str) -> bool:
+    from fast_warp.config_cli import convert
+
+    return convert(value, bool, name)
 
 
 def build_spec(cfg: SceneConfig | None = None) -> mujoco.MjSpec:
@@ -62,8 +92,12 @@ def build_spec(cfg: SceneConfig | None = None) -> mujoco.MjSpec:
             geom.friction[0] = cfg.foot_friction
         else:
             geom.condim, geom.priority = 1, 0
-        geom.contype = 1 if cfg.self_collisions else 0
+        # A pair collides if contype of one & conaffinity of the other: contype 0 on every robot geom
+        # leaves robot-robot pairs out while the floor (contype 1) still meets every robot geom.
+        geom.contype = 0 if cfg.collisions == "floor" else 1
         geom.conaffinity = 1
+    if cfg.collisions == "corpus":
+        _exclude_unlisted(spec, cfg.contact_pairs)
 
     floor = spec.worldbody.add_geom(
         name=FLOOR_NAME, type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05], rgba=[0.3, 0.35, 0.4, 1]
@@ -89,6 +123,30 @@ def build_spec(cfg: SceneConfig | None = None) -> mujoco.MjSpec:
     key.qpos = qpos.tolist()
     key.ctrl = robot.DEFAULT_JOINT_POS.tolist()
     return spec
+
+
+def _exclude_unlisted(spec: mujoco.MjSpec, pairs_file: Path) -> None:
+    """``<exclude>`` every robot body pair that has collision geoms and no geom pair in ``pairs_file``.
+
+    Excludes work on body pairs, so a listed geom pair keeps every geom pair of its two bodies (a foot
+    has 7 capsules): a superset of the list, with the same contact parameters as ``full``. mujoco-warp
+    applies excludes when it builds its static broadphase pair list (``put_model``), so an excluded
+    pair costs nothing per step.
+    """
+    from fast_warp.sim.contact_pairs import load_pairs  # the list's reader, beside its writer
+
+    geom_body = {g.name: g.parent.name for g in spec.geoms if g.name.endswith("_collision")}
+    listed = load_pairs(pairs_file).geom_pairs
+    unknown = sorted({g for pair in listed for g in pair} - set(geom_body))
+    if unknown:
+        raise ValueError(f"{pairs_file}: no collision geom named {', '.join(unknown)} in the scene")
+    keep = {frozenset((geom_body[a], geom_body[b])) for a, b in listed}
+    bodies = sorted(set(geom_body.values()), key=list(geom_body.values()).index)
+    already = {frozenset((e.bodyname1, e.bodyname2)) for e in spec.excludes}
+    for i, b1 in enumerate(bodies):
+        for b2 in bodies[i + 1 :]:
+            if frozenset((b1, b2)) not in keep | already:
+                spec.add_exclude(bodyname1=b1, bodyname2=b2)
 
 
 def build_model(cfg: SceneConfig | None = None) -> mujoco.MjModel:

@@ -41,3 +41,47 @@ def test_world_count_spellings(capsys):
         parse(["--policy", "x.pt", "--num_worlds", "0"])
     with pytest.raises(SystemExit):
         parse(["--policy", "x.pt", "--motion-root", "/data"])  # bundled motions read no root
+
+
+def test_sim_overrides_reach_the_env_config(tmp_path, capsys):
+    path = _checkpoint(tmp_path)
+    args = parse(["--policy", path, "--sim", "scene.collisions=corpus", "--sim", "scene.iterations=5",
+                  "--sim", "substeps=2", "--sim", "scene.timestep=0.01"])  # fmt: skip
+    cfg = env_config_of(args)
+    assert (cfg.sim.scene.collisions, cfg.sim.scene.iterations, cfg.sim.substeps) == ("corpus", 5, 2)
+    assert cfg.rewards.dt == pytest.approx(0.02)  # derived fields follow
+    assert env_config_of(parse(["--policy", path])).sim.scene.collisions == "full"  # the checkpoint's
+
+
+def test_old_checkpoint_self_collisions_is_read(tmp_path):
+    state = {"actor_state_dict": {}, "critic_state_dict": {}, "optimizer_state_dict": {}}
+    env = to_dict(EnvConfig())
+    scene = env["sim"]["scene"]
+    del scene["collisions"], scene["contact_pairs"]
+    scene["self_collisions"] = False  # as earlier versions stored it
+    path = save_checkpoint(tmp_path / "old.pt", state, config={"env": env}, obs_layouts=None, obs_dims={})
+    assert env_config_of(parse(["--policy", str(path)])).sim.scene.collisions == "floor"
+
+
+@pytest.mark.parametrize(
+    "argv, msg",
+    [
+        (["--sim", "substeps=2"], "policy step"),  # a different control rate, not a physics setting
+        (["--sim", "scene.collisons=floor"], "did you mean"),
+        (["--sim", "scene.collisions=some"], "not one of"),
+        (["--sim", "num_worlds=3"], "not settable"),  # derived: --num_worlds
+    ],
+)
+def test_bad_sim_overrides_are_refused(tmp_path, capsys, argv, msg):
+    with pytest.raises(SystemExit) as e:
+        env_config_of(parse(["--policy", _checkpoint(tmp_path), *argv]))
+    assert e.value.code == 2 and msg in capsys.readouterr().err
+
+
+def test_sim_override_syntax_and_cpu_backend(capsys):
+    with pytest.raises(SystemExit):
+        parse(["--policy", "x.pt", "--sim", "scene.collisions"])
+    assert "FIELD=VALUE" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        parse(["--policy", "x.onnx", "--backend", "mujoco", "--sim", "scene.collisions=floor"])
+    assert "--sim" in capsys.readouterr().err

@@ -52,7 +52,7 @@ def test_joint_limits_from_mjcf(model):
     np.testing.assert_allclose(knee.range, [-0.087267, 2.8798])
 
 
-def test_no_self_collision_option():
-    m = build_model(SceneConfig(self_collisions=False))
+def test_no_self_collision_option():  # collisions=floor is what self_collisions=False was
+    m = build_model(SceneConfig(collisions="floor"))
     robot_geoms = [i for i in range(m.ngeom) if m.geom(i).name.endswith("_collision")]
     assert all(m.geom_contype[i] == 0 for i in robot_geoms)

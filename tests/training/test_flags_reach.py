@@ -18,6 +18,7 @@ from fast_warp import config_cli as cc
 from fast_warp import train
 from fast_warp.assets import G1_XML
 from fast_warp.kernels.observations import ACTOR_LAYOUTS, layout_dim
+from fast_warp.sim.scene import CONTACT_PAIRS_YAML
 from fast_warp.training.ppo import build_train_cfg
 
 DEFAULT = train.default_config("cpu")
@@ -31,6 +32,7 @@ STR_VALUES = {
     "env.rewards.balance_shape": "exp",
     "env.randomization.friction_mode": "static",
     "env.sim.scene.xml": os.path.relpath(G1_XML),  # the same model, a different (relative) path
+    "env.sim.scene.contact_pairs": os.path.relpath(CONTACT_PAIRS_YAML),  # the same list, relative
     "env.device": "cpu",
     "train.device": "cpu",
     "train.torch_compile_mode": "default",
@@ -199,6 +201,17 @@ def test_motion_root_without_a_corpus_is_refused(capsys):
         train.check_args(parse_one("env.motion_root", "/data"))
     assert "--env.motion_root is only read for a corpus" in capsys.readouterr().err
     train.check_args(train.parse(["--env.motions", "corpus:g1moves_train", "--env.motion_root", "/data"]))
+
+
+def test_contact_pairs_without_corpus_collisions_is_refused(tmp_path, capsys):
+    other = str(tmp_path / "pairs.yaml")
+    with pytest.raises(SystemExit):
+        train.check_args(parse_one("env.sim.scene.contact_pairs", other))
+    assert "--env.sim.scene.contact_pairs is only read with" in capsys.readouterr().err
+    train.check_args(
+        train.parse(["--env.sim.scene.collisions", "corpus", "--env.sim.scene.contact_pairs", other])
+    )
+    train.check_args(parse_one("env.sim.scene.contact_pairs", STR_VALUES["env.sim.scene.contact_pairs"]))
 
 
 @pytest.mark.slow
