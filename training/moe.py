@@ -103,14 +103,21 @@ class MixtureOfExperts(nn.Module):
         return torch.einsum("be,ebo->bo", g, y)
 
     @torch.no_grad()
+    def gate_stat_tensors(self, x: torch.Tensor) -> dict[str, torch.Tensor]:
+        """``gate_stats`` as 0-dim tensors on the device (no host read)."""
+        g = self.gate_weights(x)
+        load = g.mean(0)
+        stats = {
+            "gate_entropy": -(g * torch.log(g.clamp_min(1e-12))).sum(-1).mean(),
+            "expert_load_max": load.max(),
+        }
+        stats.update({f"expert_load_{e}": v for e, v in enumerate(load.unbind())})
+        return stats
+
     def gate_stats(self, x: torch.Tensor) -> dict[str, float]:
         """Mean gate entropy (nats; log E = uniform) and expert load (mean weight per expert) for logging."""
-        g = self.gate_weights(x)
-        entropy = -(g * torch.log(g.clamp_min(1e-12))).sum(-1).mean()
-        load = g.mean(0)
-        stats = {"gate_entropy": entropy.item(), "expert_load_max": load.max().item()}
-        stats.update({f"expert_load_{e}": v for e, v in enumerate(load.tolist())})
-        return stats
+        stats = self.gate_stat_tensors(x)
+        return dict(zip(stats, torch.stack(list(stats.values())).tolist(), strict=True))
 
 
 class MoEModel(MLPModel):
@@ -150,6 +157,10 @@ class MoEModel(MLPModel):
     def gate_stats(self, obs: TensorDict) -> dict[str, float]:
         """Gate entropy / expert load on a batch of observations (normalised like the forward pass)."""
         return self.mlp.gate_stats(self.get_latent(obs))
+
+    def gate_stat_tensors(self, obs: TensorDict) -> dict[str, torch.Tensor]:
+        """``gate_stats`` as 0-dim tensors on the device (no host read)."""
+        return self.mlp.gate_stat_tensors(self.get_latent(obs))
 
 
 class TrackingMLPModel(MLPModel):

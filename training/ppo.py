@@ -106,9 +106,13 @@ class FastPPO(PPO):
     (with a warning). ``fused_adam``: Adam with ``fused=True`` (one kernel per step). A tensor learning
     rate needs fused or capturable Adam, so a sync-free update on CUDA without ``fused_adam`` uses
     ``capturable=True`` (foreach); on CPU, where capturable is unsupported, it is always fused.
+
+    Subclasses add loss terms through ``_extra_losses`` (AdaptPPO's Parseval and KL terms). One whose loss
+    only the sync-free loop has sets ``requires_sync_free_update``: the flag is then always on and a
+    configuration the loop cannot run is refused (ValueError) instead of falling back to rsl-rl's update.
     """
 
-    supports_sync_free_update = True  # False in subclasses that run their own update loop (AdaptPPO)
+    requires_sync_free_update = False  # True in subclasses with ``_extra_losses`` (AdaptPPO)
 
     def __init__(
         self,
@@ -126,8 +130,10 @@ class FastPPO(PPO):
             torch.set_float32_matmul_precision("high")
         self.last_stats: dict[str, float] = {}
         self.fused_adam = fused_adam
-        self.sync_free_update = sync_free_update and self.supports_sync_free_update
+        self.sync_free_update = sync_free_update or self.requires_sync_free_update
         if self.sync_free_update and (reason := self._sync_free_unsupported()):
+            if self.requires_sync_free_update:
+                raise ValueError(f"{type(self).__name__}: {reason}")
             warnings.warn(f"sync_free_update: {reason}; using rsl-rl's PPO.update", stacklevel=2)
             self.sync_free_update = False
         self._configure_optimizer()
@@ -200,21 +206,22 @@ class FastPPO(PPO):
     def _sync_free_update(self) -> dict[str, float]:
         """rsl-rl 5.5.1 ``PPO.update`` (no RND / symmetry / recurrent models) without a host sync in the
         minibatch loop: same minibatches, forward passes, adaptive learning rate, losses, gradient
-        clipping and Adam steps, in the same order. The loss sums (float64, like rsl-rl's Python sums of
-        ``.item()``) and the learning rate (float64, like rsl-rl's Python float) stay on the device and
-        are read together once at the end.
+        clipping and Adam steps, in the same order, plus the ``_extra_losses`` of a subclass. The loss
+        sums (float64, like rsl-rl's Python sums of ``.item()``) and the learning rate (float64, like
+        rsl-rl's Python float) stay on the device and are read together once at the end.
         """
         lr = torch.full((), self.learning_rate, dtype=torch.float64, device=self.device)
         # What Adam reads: CUDA's fused / capturable kernels want float32; CPU Adam computes in double,
         # so there the float64 tensor itself (bit-identical to rsl-rl's Python float).
         lr_adam = lr if lr.device.type == "cpu" else lr.float()
-        sums = torch.zeros(3, dtype=torch.float64, device=self.device)  # value, surrogate, entropy
+        sums: dict[str, torch.Tensor] = {}  # float64 sums over the minibatches of the logged means
+        once: dict[str, torch.Tensor] = {}  # logged as given (``_extra_losses``' third dict)
         adaptive = self.desired_kl is not None and self.schedule == "adaptive"
         for group in self.optimizer.param_groups:
             group["lr"] = lr_adam
         try:
             generator = self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
-            for batch in generator:
+            for minibatch, batch in enumerate(generator):
                 if self.normalize_advantage_per_mini_batch:
                     with torch.no_grad():
                         adv = batch.advantages
@@ -267,6 +274,10 @@ class FastPPO(PPO):
                     loss = (
                         surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
                     )
+                    logged = {"value": value_loss, "surrogate": surrogate_loss, "entropy": entropy_mean}
+                    extra_loss, extra_means, extra_once = self._extra_losses(minibatch, logged)
+                    if extra_loss is not None:
+                        loss = loss + extra_loss
 
                 self.optimizer.zero_grad()
                 loss.backward()
@@ -276,24 +287,38 @@ class FastPPO(PPO):
                 nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
                 self.optimizer.step()
 
-                for i, term in enumerate((value_loss, surrogate_loss, entropy_mean)):
-                    sums[i].add_(term.detach())
+                for key, term in {**logged, **extra_means}.items():
+                    term = term.detach().to(torch.float64)  # exact, as float() of rsl-rl's .item()
+                    sums[key] = sums[key] + term if key in sums else term
+                once.update({key: term.detach().to(torch.float64) for key, term in extra_once.items()})
 
             obs = self.storage.observations.flatten(0, 1)
             self.actor.update_normalization(obs)  # type: ignore
             self.critic.update_normalization(obs)  # type: ignore
-            value, surrogate, entropy_sum, lr_value = torch.cat([sums, lr.reshape(1)]).tolist()  # the read
-            self.learning_rate = lr_value
+            read = torch.stack([*sums.values(), *once.values(), lr]).tolist()  # the read
+            self.learning_rate = read.pop()
         finally:
             for group in self.optimizer.param_groups:
                 group["lr"] = self.learning_rate  # a float again: state_dict / checkpoints as before
         self.storage.clear()
         num_updates = self.num_learning_epochs * self.num_mini_batches
-        return {
-            "value": value / num_updates,
-            "surrogate": surrogate / num_updates,
-            "entropy": entropy_sum / num_updates,
-        }
+        means = [val / num_updates for val in read[: len(sums)]]
+        return dict(zip([*sums, *once], means + read[len(sums) :], strict=True))
+
+    def _extra_losses(
+        self, minibatch: int, ppo_losses: dict[str, torch.Tensor]
+    ) -> tuple[torch.Tensor | None, dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """Hook of ``_sync_free_update`` for subclasses' loss terms; PPO has none.
+
+        Called for every minibatch (``minibatch``: 0, 1, ... over all epochs) inside the autocast region,
+        after the actor's and critic's forward passes and the PPO losses and before the backward pass;
+        ``ppo_losses`` holds that minibatch's "value", "surrogate" and "entropy" (mean) tensors, graphs
+        attached. Returns (a term added to the loss or None; 0-dim tensors logged in the loss dict as their
+        mean over the update's minibatches, same keys every minibatch; 0-dim tensors logged as given,
+        a later minibatch's value replacing an earlier one's). Everything stays on the device and is read
+        in ``_sync_free_update``'s one read after the loop, so return tensors, never Python numbers.
+        """
+        return None, {}, {}
 
     def _adapt_learning_rate_on_device(
         self, old_params: tuple[torch.Tensor, ...], params: tuple[torch.Tensor, ...], lr: torch.Tensor
@@ -323,7 +348,8 @@ class FastPPO(PPO):
 
     @torch.no_grad()
     def rollout_stats(self, max_samples: int = 8192) -> dict[str, float]:
-        """KL(old || new) of the policy over (a sample of) the rollout just learnt from, and gate stats.
+        """KL(old || new) of the policy over (a sample of) the rollout just learnt from, and gate stats
+        (``gate_stat_tensors`` of a MoE actor / critic), read from the device together, once.
 
         ``storage.clear()`` only rewinds the cursor, so the rollout is still there after ``update()``.
         """
@@ -333,11 +359,12 @@ class FastPPO(PPO):
         obs = st.observations.flatten(0, 1)[idx]
         old = tuple(p.flatten(0, 1)[idx] for p in st.distribution_params)
         actor(obs, stochastic_output=True)
-        stats = {"kl": actor.get_kl_divergence(old, actor.output_distribution_params).mean().item()}
+        stats = {"kl": actor.get_kl_divergence(old, actor.output_distribution_params).mean()}
         for name, model in (("actor", actor), ("critic", self._raw_critic)):
-            if hasattr(model, "gate_stats"):
-                stats.update({f"{name}_{k}": v for k, v in model.gate_stats(obs).items()})
-        return stats
+            if hasattr(model, "gate_stat_tensors"):
+                stats.update({f"{name}_{k}": v for k, v in model.gate_stat_tensors(obs).items()})
+        values = torch.stack([v.float() for v in stats.values()]).tolist()  # the one read
+        return dict(zip(stats, values, strict=True))
 
 
 class ProgressLogger(Logger):

@@ -23,6 +23,25 @@ def one_torch_thread():
     torch.set_num_threads(n)
 
 
+def spy_reads(monkeypatch) -> list[str]:
+    """Record every tensor -> Python conversion (each is a host sync on CUDA) while ``monkeypatch`` (a
+    ``monkeypatch.context()``) is active; returns the list the names are appended to."""
+    calls: list[str] = []
+
+    def spy(name):
+        orig = getattr(torch.Tensor, name)
+
+        def wrapped(self, *args, **kwargs):
+            calls.append(name)
+            return orig(self, *args, **kwargs)
+
+        return wrapped
+
+    for name in ("item", "tolist", "__bool__", "__float__", "__int__", "__index__", "numpy", "cpu"):
+        monkeypatch.setattr(torch.Tensor, name, spy(name))
+    return calls
+
+
 @dataclass
 class ToyEnvConfig:
     num_worlds: int = 16

@@ -11,7 +11,7 @@ from rsl_rl.algorithms import PPO
 
 from fast_warp.training.ppo import FastPPO, ModelConfig, TrainConfig, build_train_cfg
 
-from . import ToyEnv, ToyEnvConfig, one_torch_thread  # noqa: F401 (autouse fixture)
+from . import ToyEnv, ToyEnvConfig, one_torch_thread, spy_reads  # noqa: F401 (autouse fixture)
 
 TINY = ModelConfig(num_experts=3, hidden_dims=(16, 8))
 # 2 epochs x 2 minibatches of 16 samples (8 worlds x 4 steps)
@@ -116,22 +116,9 @@ def test_multi_gpu_path_equals_rsl_rl_update(tmp_path):
 def test_sync_free_update_reads_the_device_once(monkeypatch):
     """Every tensor -> Python conversion is counted: one ``tolist`` at the end, vs several per minibatch
     in rsl-rl's loop (each is a host sync on CUDA)."""
-    names = ("item", "tolist", "__bool__", "__float__", "__int__", "__index__", "numpy", "cpu")
-    calls: list[str] = []
-
-    def spy(name):
-        orig = getattr(torch.Tensor, name)
-
-        def wrapped(self, *args, **kwargs):
-            calls.append(name)
-            return orig(self, *args, **kwargs)
-
-        return wrapped
-
     new, ref = _filled(True, {}), _filled(False, {})
     with monkeypatch.context() as m:
-        for name in names:
-            m.setattr(torch.Tensor, name, spy(name))
+        calls = spy_reads(m)
         new._sync_free_update()
         new_calls = list(calls)
         calls.clear()
@@ -140,6 +127,47 @@ def test_sync_free_update_reads_the_device_once(monkeypatch):
     assert (
         len(calls) >= 3 * BASE.num_learning_epochs * BASE.num_mini_batches
     )  # 3 loss .item() + the KL branch
+
+
+@torch.no_grad()
+def _rollout_stats_before(alg: FastPPO, max_samples: int = 8192) -> dict[str, float]:
+    """``FastPPO.rollout_stats`` and ``MixtureOfExperts.gate_stats`` as they were (one read per value)."""
+    st, actor = alg.storage, alg._raw_actor
+    idx = torch.randperm(st.num_envs * st.num_transitions_per_env, device=alg.device)[:max_samples]
+    obs = st.observations.flatten(0, 1)[idx]
+    old = tuple(p.flatten(0, 1)[idx] for p in st.distribution_params)
+    actor(obs, stochastic_output=True)
+    stats = {"kl": actor.get_kl_divergence(old, actor.output_distribution_params).mean().item()}
+    for name, model in (("actor", actor), ("critic", alg._raw_critic)):
+        stats.update({f"{name}_{k}": v for k, v in _gate_stats_before(model, obs).items()})
+    return stats
+
+
+def _gate_stats_before(model, obs) -> dict[str, float]:
+    g = model.mlp.gate_weights(model.get_latent(obs))
+    entropy = -(g * torch.log(g.clamp_min(1e-12))).sum(-1).mean()
+    load = g.mean(0)
+    stats = {"gate_entropy": entropy.item(), "expert_load_max": load.max().item()}
+    stats.update({f"expert_load_{e}": v for e, v in enumerate(load.tolist())})
+    return stats
+
+
+def test_rollout_stats_read_the_device_once_with_the_same_values(monkeypatch):
+    alg = _filled(True, {})
+    alg.update()  # the statistics are taken after an update, on the rollout still in the storage
+    torch.manual_seed(5)
+    before = _rollout_stats_before(alg)
+    torch.manual_seed(5)
+    with monkeypatch.context() as m:
+        calls = spy_reads(m)
+        stats = alg.rollout_stats()
+    assert calls == ["tolist"]
+    assert list(stats) == list(before) and len(stats) == 1 + 2 * (2 + TINY.num_experts)
+    assert stats == before  # exact
+    assert all(type(v) is float for v in stats.values())
+    obs = alg.storage.observations.flatten(0, 1)
+    for model in (alg._raw_actor, alg._raw_critic):  # the public per-model dict is unchanged too
+        assert model.gate_stats(obs) == _gate_stats_before(model, obs)
 
 
 @pytest.mark.parametrize("sync_free", [True, False])
@@ -181,10 +209,12 @@ def test_unsupported_option_falls_back_to_rsl_rl_with_a_warning():
     assert not alg.sync_free_update
 
 
-def test_adapt_ppo_keeps_its_own_loop():
+def test_adapt_ppo_requires_the_sync_free_loop():
+    """AdaptPPO adds its terms through ``_extra_losses`` (tests/training/test_adapt_sync_free_update.py)."""
     from fast_warp.training.adapt_ppo import AdaptPPO
 
-    assert not AdaptPPO.supports_sync_free_update and FastPPO.supports_sync_free_update
+    assert AdaptPPO.requires_sync_free_update and not FastPPO.requires_sync_free_update
+    assert "update" not in AdaptPPO.__dict__ and "_sync_free_update" not in AdaptPPO.__dict__
 
 
 def test_update_bench_runs_on_cpu(capsys):
