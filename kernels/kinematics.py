@@ -32,6 +32,8 @@ import mujoco
 import numpy as np
 import warp as wp
 
+from fast_warp.kernels.quat import quat_mul
+
 FREE = wp.constant(int(mujoco.mjtJoint.mjJNT_FREE))
 SLIDE = wp.constant(int(mujoco.mjtJoint.mjJNT_SLIDE))
 HINGE = wp.constant(int(mujoco.mjtJoint.mjJNT_HINGE))
@@ -43,17 +45,8 @@ SUPPORTED_JOINTS = (
 
 
 # The arithmetic of mujoco_warp._src.math (same operation order, so results agree to the last bit
-# wherever the compiler contracts alike): private there, hence copied.
-@wp.func
-def _mul_quat(u: wp.quat, v: wp.quat) -> wp.quat:
-    return wp.quat(
-        u[0] * v[0] - u[1] * v[1] - u[2] * v[2] - u[3] * v[3],
-        u[0] * v[1] + u[1] * v[0] + u[2] * v[3] - u[3] * v[2],
-        u[0] * v[2] - u[1] * v[3] + u[2] * v[0] + u[3] * v[1],
-        u[0] * v[3] + u[1] * v[2] - u[2] * v[1] + u[3] * v[0],
-    )
-
-
+# wherever the compiler contracts alike): private there, hence copied. (Its quaternion product is
+# term for term our quat_mul.)
 @wp.func
 def _rot_vec_quat(vec: wp.vec3, quat: wp.quat) -> wp.vec3:
     s, u = quat[0], wp.vec3(quat[1], quat[2], quat[3])
@@ -158,7 +151,7 @@ def body_kinematics_kernel(
             xpos = body_pos[w % body_pos.shape[0], b]
             xquat = body_quat[w % body_quat.shape[0], b]
             xpos = _rot_vec_quat(xpos, xquat_out[w, pid]) + xpos_out[w, pid]
-            xquat = _mul_quat(xquat_out[w, pid], xquat)
+            xquat = quat_mul(xquat_out[w, pid], xquat)
             for j in range(jntadr, jntadr + jntnum):
                 qadr = jnt_qposadr[j]
                 axis = jnt_axis[arow, j]
@@ -168,7 +161,7 @@ def body_kinematics_kernel(
                     xpos += xaxis * (qpos_in[w, qadr] - qpos0[w % qpos0.shape[0], qadr])
                 elif jnt_type[j] == HINGE:
                     qloc = _axis_angle_to_quat(axis, qpos_in[w, qadr] - qpos0[w % qpos0.shape[0], qadr])
-                    xquat = _mul_quat(xquat, qloc)
+                    xquat = quat_mul(xquat, qloc)
                     xpos = xanchor - _rot_vec_quat(jnt_pos[jrow, j], xquat)  # rotate about the anchor
                 xanchor_out[w, j] = xanchor
                 xaxis_out[w, j] = xaxis

@@ -25,24 +25,18 @@ BENCHMARKS = ("physics", "contacts", "task", "env", "newton", "update")
 DEFAULT_WORLDS = {"contacts": "1024", "update": "4096"}  # others: 1024,4096,8192
 
 
-def world_counts(text: str) -> list[int]:
-    try:
-        worlds = [int(w) for w in text.split(",") if w.strip()]
-    except ValueError:
-        worlds = []
-    if not worlds or min(worlds) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated world counts >= 1")
-    return worlds
-
-
-def int_list(text: str) -> list[int]:
+def int_list(text: str, what: str = "integers") -> list[int]:
     try:
         values = [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
         values = []
     if not values or min(values) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated integers >= 1")
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated {what} >= 1")
     return values
+
+
+def world_counts(text: str) -> list[int]:
+    return int_list(text, "world counts")
 
 
 def mode_list(text: str) -> list[str]:
