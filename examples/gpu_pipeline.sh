@@ -31,10 +31,12 @@ export PYTHONUNBUFFERED=1 GIT_PYTHON_REFRESH=quiet
 bench() {
   run() { "$@" || echo "FAILED ($?): $*"; }
   {
-    run "$PYTHON" -m fast_warp.bench physics --worlds 4096,8192 --steps 200
-    run "$PYTHON" -m fast_warp.bench env --worlds 4096,8192 --steps 200
-    run "$PYTHON" -m fast_warp.bench task --worlds 4096,8192 --steps 100
-    run "$PYTHON" -m fast_warp.bench newton --worlds 4096 --steps 200
+    run "$PYTHON" -m fast_warp.bench physics --num_worlds 4096,8192 --steps 200 \
+      --collisions full,floor,corpus --iterations 5,3 --ls_iterations 10 --substeps 2 --pose random
+    run "$PYTHON" -m fast_warp.bench env --num_worlds 4096,8192 --steps 200  # fast_reset and the old path
+    run "$PYTHON" -m fast_warp.bench task --num_worlds 4096,8192 --steps 100
+    run "$PYTHON" -m fast_warp.bench update --num_worlds 4096 --updates 20  # rsl-rl vs sync-free update
+    run "$PYTHON" -m fast_warp.bench newton --num_worlds 4096 --steps 200
     # smoke test of the training stack on this device (2 iterations), before the long run
     run "$PYTHON" -m fast_warp.train --preset gpu --env.num_worlds 512 --max_iterations 2 --out "$RUNS/smoke" \
       --export_onnx false
