@@ -19,7 +19,8 @@ before anything reads it): ``xmat``, ``ximat``, geom/site/camera frames, ``ciner
 hinges); ``check_supported`` refuses others.
 
 Why: the env needs the kinematics of the post-step state for every world every step (after
-``mjw.step`` Data holds the kinematics of the last substep's *start*), but mujoco-warp's three
+``mjw.step`` Data holds the kinematics of the last substep's *start*), and again for the worlds a
+reset moved (``mask``: the others exit at once and keep their rows), but mujoco-warp's three
 calls are 23 launches for the G1 (over world × body, geom, site, tree level) writing many fields
 the task never reads. One thread per world walks the tree serially (MuJoCo numbers parents before children):
 forward for poses, backward for the subtree CoMs, forward for velocities. Sums run in a fixed
@@ -115,6 +116,9 @@ def body_kinematics_kernel(
     # Data in:
     qpos_in: wp.array2d(dtype=float),
     qvel_in: wp.array2d(dtype=float),
+    # Worlds to refresh (masked != 0), else every world:
+    mask: wp.array(dtype=wp.bool),
+    masked: int,
     # Data out:
     xpos_out: wp.array2d(dtype=wp.vec3),
     xquat_out: wp.array2d(dtype=wp.quat),
@@ -124,8 +128,12 @@ def body_kinematics_kernel(
     subtree_com_out: wp.array2d(dtype=wp.vec3),
     cvel_out: wp.array2d(dtype=wp.spatial_vector),
 ):
-    """Per world: body/joint frames, body CoMs, subtree CoMs and spatial velocities (module docstring)."""
+    """Per world: body/joint frames, body CoMs, subtree CoMs and spatial velocities (module docstring).
+
+    A world outside ``mask`` (when ``masked``) returns at once: its Data rows are not written."""
     w = wp.tid()
+    if masked != 0 and not mask[w]:
+        return
     nbody = body_parentid.shape[0]
     # Batched model arrays are (1, ·) or (nworld, ·): row w % rows, as mujoco-warp reads them.
     jrow = w % jnt_pos.shape[0]
@@ -228,13 +236,16 @@ def check_supported(mjm: mujoco.MjModel) -> None:
         raise ValueError("body_kinematics: mocap bodies unsupported")
 
 
-def body_kinematics(m, d) -> None:
+def body_kinematics(m, d, mask: wp.array | None = None) -> None:
     """Poses, body/subtree CoMs and ``cvel`` of every world from ``d.qpos``/``d.qvel`` (one launch).
 
     Args:
         m: ``mujoco_warp.Model`` (free/slide/hinge joints, no mocap: ``check_supported``).
         d: ``mujoco_warp.Data``; writes ``xpos``, ``xquat``, ``xipos``, ``xanchor``, ``xaxis``,
             ``subtree_com``, ``cvel`` (module docstring), as ``mjw.kinematics`` + ``com_pos`` + ``com_vel``.
+        mask: (nworld,) bool, or None (every world): only these worlds' rows are written, the
+            others stay bit-identical. The launch covers every world either way (early exit), so
+            its arguments are the same at every call: fine inside a captured graph.
     """
     wp.launch(
         body_kinematics_kernel,
@@ -242,7 +253,7 @@ def body_kinematics(m, d) -> None:
         inputs=[
             m.qpos0, m.body_parentid, m.body_rootid, m.body_jntnum, m.body_jntadr, m.body_dofadr, m.body_pos,
             m.body_quat, m.body_ipos, m.body_mass, m.body_subtreemass, m.jnt_type, m.jnt_qposadr, m.jnt_pos,
-            m.jnt_axis, d.qpos, d.qvel,
+            m.jnt_axis, d.qpos, d.qvel, mask, int(mask is not None),
         ],
         outputs=[d.xpos, d.xquat, d.xipos, d.xanchor, d.xaxis, d.subtree_com, d.cvel],
         device=d.qpos.device,

@@ -18,14 +18,15 @@ def test_bench_task_runs(capsys):
     keys = {"worlds", "physics_ms", "kernels_ms", "twin_ms", "kernels_pct", "twin_pct", "speedup"}
     keys |= {f"{g}_{k}" for g in GROUPS for k in ("kernels_ms", "twin_ms", "speedup")}
     keys |= {"rekinematics_ms", "kinematics_ms", "reset_fast_ms", "reset_old_ms"}  # both reset paths
+    keys |= {"kinematics_reset_ms"}  # the fast path's masked refresh of the reset worlds
     assert keys <= set(r) and r["worlds"] == 4
     assert all(r[k] > 0 for k in keys - {"worlds"})
     out = capsys.readouterr().out
     assert "| worlds | physics ms/step | kernels ms/step (% phys) | torch twin ms/step (% phys) |" in out
     assert all(f"{g} ×" in out for g in GROUPS) and "mjw re-kinematics" in out
-    assert (
-        "| reset (previous) | mjw re-kinematics | previous total | reset (fast) | fused kinematics |" in out
-    )
+    head = "| reset (previous) | mjw re-kinematics | previous total | reset (fast) | "
+    head += "fused kinematics (reset worlds) |"
+    assert head in out
 
 
 def test_bench_env_runs(capsys):

@@ -8,10 +8,11 @@ contacts/CoP, reference lookup, terminations, rewards, observations, and the pus
 ``RESET_FRACTION`` of the worlds: sampler record/sample, randomisation, reference-state init,
 re-measure) against ``fast_warp.bench.torch_twin.TorchTwin`` (the same computation in eager PyTorch), both
 relative to ``BatchedSim.step`` timed on the same state in the same process. The kinematics refresh
-of every world after the reset (identical for both) is timed apart, and the reset path plus that
-refresh both ways (``EnvConfig.fast_reset``): the previous path (all-world reference lookup, torch
-masked fills, ``mjw.kinematics``/``com_pos``/``com_vel``) and the fast one (reset-world-only lookup
-and clears, the fused ``kernels.kinematics`` kernel). ``env``: ``TrackingEnv.step`` with random
+of every world after the physics (identical for both) is timed apart both ways, and the reset path
+plus its own refresh both ways (``EnvConfig.fast_reset``): the previous path (all-world reference
+lookup, torch masked fills, ``mjw.kinematics``/``com_pos``/``com_vel`` of every world) and the fast
+one (reset-world-only lookup and clears, the fused ``kernels.kinematics`` kernel masked to the reset
+worlds). ``env``: ``TrackingEnv.step`` with random
 actions beside ``BatchedSim.step`` alone,
 with the whole env step captured as one CUDA graph (``EnvConfig.capture_graph=True``; off by
 default: 1 % faster on an H100) and eager (``capture_graph=False``: physics graph only, task kernels
@@ -98,6 +99,7 @@ def kernel_groups(
     sim, d, ref = env.sim, env.sim.data, env.ref
     failed = mask.clone()
     t, c, rw = env.terminations, env.contacts, env.rewards
+    reset_fast = env.cfg.fast_reset if fast is None else fast
 
     def terminations():
         t.compute(env.termination_inputs, ref)
@@ -112,7 +114,7 @@ def kernel_groups(
         env.reset_mask.copy_(mask)
         env.failed.copy_(failed)
         env._reinit_worlds(record=True, sample=True, fast=fast)
-        env._measure_kinematic()
+        env._measure_kinematic(mask=env.wp_reset_mask if reset_fast else None)
         env.sampler.step()
 
     return {
@@ -225,10 +227,14 @@ def _task_row(n: int, steps: int, device: str | None) -> dict:
 
     row["rekinematics_ms"] = _time_ms(lambda: env._refresh_kinematics(fast=False), steps, dev)  # mjw
     row["kinematics_ms"] = _time_ms(lambda: env._refresh_kinematics(fast=True), steps, dev)  # fused
+    env.reset_mask.copy_(mask)  # the reset's refresh: the fused kernel on the reset worlds only
+    row["kinematics_reset_ms"] = _time_ms(
+        lambda: env._refresh_kinematics(fast=True, mask=env.wp_reset_mask), steps, dev
+    )
     row["reset_fast_ms"] = _time_ms(kernel_groups(env, mask, fast=True)["reset"], steps, dev)
     row["reset_old_ms"] = _time_ms(kernel_groups(env, mask, fast=False)["reset"], steps, dev)
     row["reset_path_old_ms"] = row["reset_old_ms"] + row["rekinematics_ms"]
-    row["reset_path_fast_ms"] = row["reset_fast_ms"] + row["kinematics_ms"]
+    row["reset_path_fast_ms"] = row["reset_fast_ms"] + row["kinematics_reset_ms"]
     for k in ("kernels", "twin"):
         row[f"{k}_pct"] = 100.0 * row[f"{k}_ms"] / row["physics_ms"]
     row["speedup"] = row["twin_ms"] / row["kernels_ms"]
@@ -257,7 +263,7 @@ def bench_task(worlds: list[int], steps: int = 100, device: str | None = None) -
         for r in rows
     ]  # fmt: skip
     print(_table(head, body))
-    print("\nper group, ms/step (kernels / twin); the kinematics refresh after the reset apart")
+    print("\nper group, ms/step (kernels / twin); the kinematics refresh after the physics apart")
     head = ["worlds"] + list(GROUPS) + ["mjw re-kinematics", "fused kinematics"]
     body = [
         [f"{r['worlds']}"]
@@ -268,10 +274,10 @@ def bench_task(worlds: list[int], steps: int = 100, device: str | None = None) -
     print(_table(head, body))
     print("\nreset path + kinematics refresh, ms/step: previous (fast_reset=False) vs fast_reset")
     head = ["worlds", "reset (previous)", "mjw re-kinematics", "previous total", "reset (fast)"]
-    head += ["fused kinematics", "fast total", "saving"]
+    head += ["fused kinematics (reset worlds)", "fast total", "saving"]
     body = [
         [f"{r['worlds']}", f"{r['reset_old_ms']:.3f}", f"{r['rekinematics_ms']:.3f}",
-         f"{r['reset_path_old_ms']:.3f}", f"{r['reset_fast_ms']:.3f}", f"{r['kinematics_ms']:.3f}",
+         f"{r['reset_path_old_ms']:.3f}", f"{r['reset_fast_ms']:.3f}", f"{r['kinematics_reset_ms']:.3f}",
          f"{r['reset_path_fast_ms']:.3f}", f"{r['reset_path_old_ms'] - r['reset_path_fast_ms']:.3f}"]
         for r in rows
     ]  # fmt: skip

@@ -48,11 +48,13 @@ class EnvConfig:
     # after a warm-up step (TrackingEnv._step_device). Ignored on the CPU, which always runs eagerly.
     # Off: on an H100 it ran correctly but only 1 % faster (BENCHMARKS.md); the physics is always a graph.
     capture_graph: bool = False
-    # Reset path and post-step kinematics (TrackingEnv._reset_masked): True runs the reset's
-    # reference lookup and buffer clears on the reset worlds only (mask early-exit, one kernel for
-    # the clears) and refreshes the kinematics with one fused kernel (kernels.kinematics: the fields
-    # the task reads); False is the previous path (all-world lookup, torch masked fills, mujoco-warp
-    # kinematics + com_pos + com_vel), kept for comparison (python -m fast_warp.bench env / task).
+    # Reset path and kinematics refreshes (TrackingEnv._step_device / _reset_masked): True runs the
+    # reset's reference lookup and buffer clears on the reset worlds only (mask early-exit, one kernel
+    # for the clears) and refreshes the kinematics with one fused kernel (kernels.kinematics: the
+    # fields the task reads), every world after the physics and the reset worlds after the reset;
+    # False is the previous path (all-world lookup, torch masked fills, mujoco-warp kinematics +
+    # com_pos + com_vel of every world at both points), kept for comparison (python -m
+    # fast_warp.bench env / task). Either way rewards and observations read the post-step state.
     fast_reset: bool = True
     sim: SimConfig = field(default_factory=SimConfig)
     rewards: RewardConfig = field(default_factory=RewardConfig)

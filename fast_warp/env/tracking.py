@@ -1,13 +1,15 @@
 """The FAST motion-tracking environment: N G1 worlds on MuJoCo-Warp as an rsl-rl ``VecEnv``.
 
-One ``step(actions)`` = PD targets q* = q̂ + α·a → 4 physics substeps → task kernels (reference
-advance, body velocities, CoM, contacts/CoP, terminations, rewards with the CoM-aware weight) →
-automatic reset of finished worlds (adaptive sampler, reference-state initialisation with noise,
-per-world randomisation, pushes re-armed; kernels that exit early outside the reset mask) →
-kinematics of every world's new state (one fused kernel, ``kernels.kinematics``) → observations
-written straight into the policy's buffers. Every array lives on the device; torch tensors alias Warp memory
-(``wp.from_torch``/``wp.to_torch``); nothing in the step syncs with the host or loops over worlds
-in Python.
+One ``step(actions)`` = PD targets q* = q̂ + α·a → 4 physics substeps → kinematics of every
+world's post-step qpos/qvel (one fused kernel, ``kernels.kinematics``: after ``mjw.step`` Data holds
+the kinematics of the last substep's start) → task kernels on that state (reference advance, body
+velocities, CoM, contacts/CoP, terminations, rewards with the CoM-aware weight) → automatic reset
+of finished worlds (adaptive sampler, reference-state initialisation with noise, per-world
+randomisation, pushes re-armed; kernels that exit early outside the reset mask) → kinematics of
+the reset worlds only (same kernel, masked) → observations written straight into the policy's
+buffers. Rewards, terminations and observations of a step thus read one kinematic state. Every
+array lives on the device; torch tensors alias Warp memory (``wp.from_torch``/``wp.to_torch``);
+nothing in the step syncs with the host or loops over worlds in Python.
 
 The step is split in two (issue 5): ``_step_device`` is everything that touches only persistent
 device buffers, with launch arguments that never change (random streams read device counters,
@@ -375,6 +377,9 @@ class TrackingEnv(VecEnv):
             sim.step(graph=not self.use_graph)  # inside the env's graph: no nested capture
         else:
             sim.step()
+        # Data's kinematics are the last substep's start: bring every world to its post-step
+        # qpos/qvel before anything reads them (rewards, terminations and observations: one state).
+        self._refresh_kinematics()
         advance_counter(self.step_counter)
         self._episode_length += 1
         self.motion_time += self.dt
@@ -402,10 +407,16 @@ class TrackingEnv(VecEnv):
 
     # --------------------------------------------------------------------------- internals
     def _measure(self) -> None:
-        """Robot-side quantities and the reference at the current motion time."""
+        """Robot-side quantities and the reference at the current motion time (kinematics refreshed)."""
         sim, d = self.sim, self.sim.data
         compute_body_velocities(d.xpos, d.subtree_com, d.cvel, self.body_lin_vel, self.body_ang_vel)
         compute_com(sim.model.body_mass, d.xipos, self.com)
+        # Contacts are the last substep's: its collision (contact.pos, at that substep's start) and
+        # its constraint forces (efc.force), which are what acted over it; no kinematics refresh
+        # changes them. Mixed with the post-step state: the CoP of a world in contact is the mean of
+        # those contact points (≤ one substep of foot motion old) next to the post-step CoM (balance
+        # reward, critic com/cop); foot_slip is the post-step foot speed while those forces say
+        # "in contact"; a world without foot force gets the post-step CoM's ground projection as CoP.
         self.contacts.compute(d, self.com, self.body_lin_vel)
         for out in self._contact_outputs:  # a diverged world's contacts are NaN until its reset
             torch.nan_to_num_(out, nan=0.0, posinf=0.0, neginf=0.0)
@@ -414,23 +425,30 @@ class TrackingEnv(VecEnv):
         )
 
     def _reset_masked(self, record: bool, sample: bool = True) -> None:
-        """Re-initialise the worlds of ``reset_mask`` (no host sync), then refresh the kinematics the
-        observations read; ``sample=False`` keeps the (clip, time) in ``clip_id``/``motion_time``."""
+        """Re-initialise the worlds of ``reset_mask`` (no host sync), then refresh their kinematics
+        for the observations; ``sample=False`` keeps the (clip, time) in ``clip_id``/``motion_time``.
+
+        The other worlds' kinematics are already the post-step ones (``_step_device`` refreshed every
+        world before measuring) and the reset does not touch them."""
+        fast = self.cfg.fast_reset
         self._reinit_worlds(record, sample)
-        self._refresh_kinematics()
-        self._measure_kinematic()
+        self._refresh_kinematics(mask=self.wp_reset_mask if fast else None)
+        self._measure_kinematic(mask=self.wp_reset_mask if fast else None)
 
-    def _refresh_kinematics(self, fast: bool | None = None) -> None:
-        """Kinematics (no collision or solve) of every world's current qpos/qvel, for the observations.
+    def _refresh_kinematics(self, fast: bool | None = None, mask: wp.array | None = None) -> None:
+        """Kinematics (no collision or solve) of the current qpos/qvel: every world, or ``mask``'s.
 
-        Every world, not only the reset ones: after ``mjw.step`` Data holds the kinematics of the last
-        substep's start, one substep behind qpos/qvel (up to 5 mm and 2 m/s in cvel with random actions).
-        Contact-derived critic inputs of reset worlds refresh at the next step. ``fast``: None follows
-        ``EnvConfig.fast_reset`` (the benchmark times both paths on one env).
+        After ``mjw.step`` Data holds the kinematics of the last substep's start, one substep behind
+        qpos/qvel (up to 5 mm and 2 m/s in cvel with random actions): the step refreshes every world
+        before measuring, the reset only the reset worlds (``mask``; the fused kernel's other worlds
+        exit early and keep their rows bit-identical). Contact-derived quantities are not recomputed
+        (``_measure``); those of reset worlds refresh at the next step. ``fast``: None follows
+        ``EnvConfig.fast_reset`` (the benchmark times both paths on one env); the previous path
+        (mujoco-warp's kinematics + com_pos + com_vel) has no mask and refreshes every world.
         """
         sim = self.sim
         if self.cfg.fast_reset if fast is None else fast:
-            body_kinematics(sim.model, sim.data)  # one launch: only the fields the task reads
+            body_kinematics(sim.model, sim.data, mask)  # one launch: only the fields the task reads
         else:
             mjw.kinematics(sim.model, sim.data)
             mjw.com_pos(sim.model, sim.data)
@@ -461,8 +479,8 @@ class TrackingEnv(VecEnv):
             self.randomizer.randomize_contacts(mask, sim.model.geom_friction, sim.model.geom_solref)
             self.randomizer.randomize_default_joint_pos(mask, self.wp_default_joint_pos)
             self.randomizer.arm_pushes(mask)
-        # The reset state needs the new reference of the reset worlds only; every world's is looked
-        # up again after the kinematics (_measure_kinematic).
+        # The reset state needs the new reference of the reset worlds only; it is looked up again
+        # from their refreshed kinematics (_measure_kinematic), as the relative targets need.
         lookup_reference(
             self.motions, self.wp_clip_id, self.wp_motion_time, self.origin, d.xpos, d.xquat, self.ref,
             mask=mask if fast else None,
@@ -473,13 +491,19 @@ class TrackingEnv(VecEnv):
             d.qpos, d.qvel, noise=self.cfg.randomize,
         )  # fmt: skip
 
-    def _measure_kinematic(self) -> None:
+    def _measure_kinematic(self, mask: wp.array | None = None) -> None:
+        """Body velocities, CoM and reference of the refreshed kinematics (after a reset).
+
+        ``mask``: the reference of these worlds only (the others' was looked up by ``_measure`` on
+        the same state and time); body velocities and CoM are cheap and rewritten for every world
+        (unchanged inputs: the same values)."""
         d = self.sim.data
         compute_body_velocities(d.xpos, d.subtree_com, d.cvel, self.body_lin_vel, self.body_ang_vel)
         compute_com(self.sim.model.body_mass, d.xipos, self.com)
         lookup_reference(
-            self.motions, self.wp_clip_id, self.wp_motion_time, self.origin, d.xpos, d.xquat, self.ref
-        )
+            self.motions, self.wp_clip_id, self.wp_motion_time, self.origin, d.xpos, d.xquat, self.ref,
+            mask=mask,
+        )  # fmt: skip
 
     def _observe(self) -> None:
         self.observer.write_actor(self.wp_obs_actor, self.step_counter, noise=self.cfg.obs_noise)

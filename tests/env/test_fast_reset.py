@@ -1,5 +1,6 @@
-"""EnvConfig.fast_reset: the reset path on reset worlds only and the fused kinematics, against the previous
-path (all-world lookup, torch masked fills, mujoco-warp kinematics + com_pos + com_vel), on the CPU."""
+"""EnvConfig.fast_reset: the reset path on reset worlds only and the fused kinematics (every world after the
+physics, the reset worlds after the reset), against the previous path (all-world lookup, torch masked
+fills, mujoco-warp kinematics + com_pos + com_vel of every world at both points), on the CPU."""
 
 from __future__ import annotations
 
@@ -30,8 +31,9 @@ def _state(env: TrackingEnv) -> dict[str, torch.Tensor]:
 
 
 def test_same_trajectories_as_the_previous_path(motion_dir):  # noqa: F811
-    """Same seed and actions: rewards, dones and the physics state agree bit for bit (the kinematics refresh
-    feeds only observations), observations to float32 rounding."""
+    """Same seed and actions: dones and the physics state agree bit for bit (the kinematics refresh feeds
+    no physics), rewards, episode sums and observations to float32 rounding (both paths refresh the
+    kinematics before the rewards: the fused kernel and mujoco-warp's passes sum in other orders)."""
     fast, old = _make(motion_dir), _make(motion_dir, fast_reset=False)
     assert fast.cfg.fast_reset and not old.cfg.fast_reset
     gen = torch.Generator().manual_seed(1)
@@ -39,10 +41,12 @@ def test_same_trajectories_as_the_previous_path(motion_dir):  # noqa: F811
     for step in range(40):
         act = 2.0 * torch.randn(NUM_WORLDS, fast.num_actions, generator=gen)
         (obs_f, rew_f, done_f, _), (obs_o, rew_o, done_o, _) = fast.step(act), old.step(act)
-        assert torch.equal(rew_f, rew_o) and torch.equal(done_f, done_o), step
+        assert torch.equal(done_f, done_o), step
+        torch.testing.assert_close(rew_f, rew_o, atol=1e-5, rtol=1e-5, msg=f"reward at step {step}")
         sf, so = _state(fast), _state(old)
-        for k in ("qpos", "qvel", "clip", "time", "duration", "length", "term_sums", "actions", "friction"):
+        for k in ("qpos", "qvel", "clip", "time", "duration", "length", "actions", "friction"):
             assert torch.equal(sf[k], so[k]), (step, k)
+        torch.testing.assert_close(sf["term_sums"], so["term_sums"], atol=1e-5, rtol=1e-5, msg=f"step {step}")
         for k in ("policy", "critic"):
             torch.testing.assert_close(obs_f[k], obs_o[k], atol=1e-5, rtol=1e-5, msg=f"{k} at step {step}")
         for f in ("xpos", "xquat", "xipos", "subtree_com", "cvel"):

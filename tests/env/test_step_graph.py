@@ -189,6 +189,15 @@ def test_step_device_launches_are_fixed(motion_dir, traced, monkeypatch, fast_re
         assert any(k in str(name) for name in kernels), k  # the trace sees the task kernels
     if not fast_reset:
         assert not any(k in str(name) for name in kernels for k in fused)
+    # The kinematics refresh: every world after the physics, then the reset worlds (mask, early exit:
+    # one launch over every world with the same arguments at each call, whatever the mask holds).
+    kin = [e for e in trace1 if e[0] == "launch" and "body_kinematics_kernel" in str(e[1])]
+    assert len(kin) == 2 * fast_reset
+    if fast_reset:
+        first, second = (dict(e[3])["inputs"] for e in kin)
+        assert first[-2:] == (None, 0)  # every world
+        assert second[-2:] == (_sig(env.wp_reset_mask), 1)  # the reset worlds
+        assert dict(kin[0][3])["dim"] == dict(kin[1][3])["dim"] == NUM_WORLDS
     assert any(e[0] == "torch" for e in trace1) and len(trace1) > 100  # ... torch ops and physics
     assert len(trace1) == len(trace2)
     for i, (a, b) in enumerate(zip(trace1, trace2, strict=True)):

@@ -103,6 +103,57 @@ def test_leaves_other_worlds_alone(sim, rng):
         assert not np.array_equal(again[f][1:], once[f][1:]), f
 
 
+def _mujoco_f64(sim: BatchedSim, ipos: np.ndarray, w: int) -> mujoco.MjData:
+    """Float64 CPU MuJoCo kinematics of world w's qpos/qvel with its body CoM offsets."""
+    mjm, mjd = sim.mjm, mujoco.MjData(sim.mjm)
+    nominal = mjm.body_ipos.copy()
+    try:
+        mjm.body_ipos[:] = ipos[w]
+        mjd.qpos[:] = sim.qpos[w].double().numpy()
+        mjd.qvel[:] = sim.qvel[w].double().numpy()
+        mujoco.mj_kinematics(mjm, mjd)
+        mujoco.mj_comPos(mjm, mjd)
+        mujoco.mj_comVel(mjm, mjd)
+    finally:
+        mjm.body_ipos[:] = nominal
+    return mjd
+
+
+def test_mask_refreshes_only_masked_worlds(sim, rng):
+    """With a mask (the env's reset worlds) the other worlds' rows stay bit-identical, even though their
+    qpos/qvel changed; the masked worlds match float64 MuJoCo of their new state."""
+    ipos = _randomise(sim, rng)
+    with wp.ScopedDevice("cpu"):
+        body_kinematics(sim.model, sim.data)
+        before = _outputs(sim)
+        # a new state for every world (not _randomise: its reset_to_default runs mjw.forward)
+        sim.qpos[:, 7:] += torch.as_tensor(rng.uniform(-0.3, 0.3, size=(NW, 29)), dtype=torch.float32)
+        sim.qpos[:, :3] += 0.1
+        sim.qvel[:] += torch.as_tensor(rng.normal(size=(NW, sim.mjm.nv)), dtype=torch.float32)
+        mask_np = np.array([True, False, True, False, False])
+        body_kinematics(sim.model, sim.data, wp.array(mask_np, dtype=wp.bool))
+    got = _outputs(sim)
+    for f in FIELDS:
+        np.testing.assert_array_equal(got[f][~mask_np], before[f][~mask_np], err_msg=f)
+        assert not np.array_equal(got[f][mask_np], before[f][mask_np]), f
+    for w in np.flatnonzero(mask_np):
+        mjd = _mujoco_f64(sim, ipos, w)
+        for f in ("xpos", "xipos", "xanchor", "subtree_com", "xquat", "xaxis"):
+            # xipos[0]: the world body's static frame, not written (an earlier test's mjw.kinematics
+            # placed it at the randomised world-body ipos, MuJoCo keeps 0)
+            a, b = (got[f][w], getattr(mjd, f)) if f != "xipos" else (got[f][w][1:], mjd.xipos[1:])
+            np.testing.assert_allclose(a, b, atol=5e-6, err_msg=f"{f} world {w}")
+        np.testing.assert_allclose(got["cvel"][w], mjd.cvel, atol=3e-5, rtol=1e-6, err_msg=f"cvel {w}")
+    with wp.ScopedDevice("cpu"):  # an all-true mask is the unmasked launch, bit for bit
+        body_kinematics(sim.model, sim.data, wp.array(np.ones(NW, bool), dtype=wp.bool))
+        masked = _outputs(sim)
+        _clear(sim)
+        body_kinematics(sim.model, sim.data)
+    full = _outputs(sim)
+    for f in FIELDS:
+        np.testing.assert_array_equal(masked[f], full[f], err_msg=f)
+
+
 def test_refuses_ball_joints_and_mocap():
     ball = mujoco.MjModel.from_xml_string(
         "<mujoco><worldbody><body><joint type='ball'/><geom size='.1'/></body></worldbody></mujoco>"
