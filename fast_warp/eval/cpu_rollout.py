@@ -100,6 +100,12 @@ class CpuWorld:
         for i in range(self.substeps):
             self.data.ctrl[:] = self._prev_target if i < self.delay_substeps else target
             mujoco.mj_step(self.model, self.data)
+        # mj_step leaves poses and CoMs at the last substep's start; refresh them from the new qpos/qvel
+        # so that metrics and failure checks read the post-step state, as TrackingEnv's do. Contacts
+        # stay those of the last substep (as in TrackingEnv).
+        mujoco.mj_kinematics(self.model, self.data)
+        mujoco.mj_comPos(self.model, self.data)
+        mujoco.mj_comVel(self.model, self.data)
         self._prev_target = np.array(target, dtype=np.float64)
 
     def state(self) -> WorldState:

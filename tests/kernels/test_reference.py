@@ -120,7 +120,10 @@ def test_lookup_matches_numpy(rng):
         if "quat" in k or k == "yaw_delta":
             _assert_same_rotation(got, v, 2e-5, k)
         else:
-            np.testing.assert_allclose(got, v, atol=5e-5, err_msg=k)
+            # body_pos_relative_w rotates lever arms of up to ~10 m (random poses) by the float32 yaw
+            # delta, whose own tolerance is 2e-5: 5e-5 alone failed at 8e-5 (seed 1473287258).
+            atol = 2e-4 if k == "body_pos_relative_w" else 5e-5
+            np.testing.assert_allclose(got, v, atol=atol, err_msg=k)
 
 
 def test_relative_targets_on_aligned_robot(rng):
