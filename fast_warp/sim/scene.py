@@ -53,6 +53,10 @@ class SceneConfig:
     }
 
     def __post_init__(self) -> None:
+        # A checkpoint stores these paths as absolute paths of the checkout that trained it; on another
+        # machine they point nowhere, so a missing path to a bundled file means this install's copy.
+        self.xml = _this_install(self.xml, G1_XML)
+        self.contact_pairs = _this_install(self.contact_pairs, CONTACT_PAIRS_YAML)
         bad = []
         if not (self.timestep > 0 and self.timestep <= 0.05):  # NaN fails too
             bad.append(f"sim.scene.timestep {self.timestep!r} must be in (0, 0.05] s")
@@ -66,6 +70,15 @@ class SceneConfig:
             )
         if bad:
             raise ValueError("; ".join(bad))
+
+
+def _this_install(path: Path | str, bundled: Path) -> Path:
+    """``path``, or ``bundled`` where ``path`` does not exist and names the same bundled file (same last
+    three path parts, e.g. ``assets/unitree_g1/g1.xml``) in another checkout or install."""
+    path = Path(path)
+    if path != bundled and not path.exists() and path.parts[-3:] == bundled.parts[-3:]:
+        return bundled
+    return path
 
 
 def _as_bool(value: Any, name: str) -> bool:

@@ -1,5 +1,7 @@
 """The compiled G1 scene: joints, actuators, gains and options as fast_warp.robot says."""
 
+from pathlib import Path
+
 import mujoco
 import numpy as np
 import pytest
@@ -56,3 +58,19 @@ def test_no_self_collision_option():  # collisions=floor is what self_collisions
     m = build_model(SceneConfig(collisions="floor"))
     robot_geoms = [i for i in range(m.ngeom) if m.geom(i).name.endswith("_collision")]
     assert all(m.geom_contype[i] == 0 for i in robot_geoms)
+
+
+def test_bundled_paths_of_another_checkout_resolve_to_this_install():
+    """A checkpoint stores the scene's file paths as absolute paths of the checkout that trained it (the
+    shipped base: the training machine's); on another machine they must still find the bundled files."""
+    from fast_warp.config_cli import from_dict, to_dict
+    from fast_warp.sim.scene import CONTACT_PAIRS_YAML, G1_XML
+
+    stored = to_dict(SceneConfig())
+    stored["xml"] = "/some/other/checkout/assets/unitree_g1/g1.xml"
+    stored["contact_pairs"] = "/opt/site-packages/fast_warp/data/contact_pairs_g1moves.yaml"
+    cfg = from_dict(SceneConfig, stored)
+    assert cfg.xml == G1_XML and cfg.contact_pairs == CONTACT_PAIRS_YAML
+    # a user's own file is never swapped, even when it is missing (the scene build then names it)
+    assert SceneConfig(xml=Path("/missing/my_robot.xml")).xml == Path("/missing/my_robot.xml")
+    assert SceneConfig(xml=Path("/missing/unitree_g1/g1.xml")).xml == Path("/missing/unitree_g1/g1.xml")
