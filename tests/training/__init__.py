@@ -42,6 +42,26 @@ def spy_reads(monkeypatch) -> list[str]:
     return calls
 
 
+def collect_rollout(alg, env, steps: int) -> None:
+    """Fill ``alg``'s storage with ``steps`` env steps from ``env`` and compute the returns."""
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(steps):
+            obs, r, d, ex = env.step(alg.act(obs))
+            alg.process_env_step(obs, r, d, ex)
+        alg.compute_returns(obs)
+
+
+def algorithm_state(alg) -> dict[str, torch.Tensor]:
+    """Actor, critic and Adam state of a PPO algorithm, flat: what two update paths must agree on."""
+    out = {f"actor.{k}": v for k, v in alg.actor.state_dict().items()}
+    out.update({f"critic.{k}": v for k, v in alg.critic.state_dict().items()})
+    for i, p in enumerate(alg.optimizer.param_groups[0]["params"]):
+        for k, v in alg.optimizer.state[p].items():
+            out[f"adam.{i}.{k}"] = v
+    return out
+
+
 @dataclass
 class ToyEnvConfig:
     num_worlds: int = 16

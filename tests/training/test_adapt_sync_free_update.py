@@ -16,7 +16,14 @@ from fast_warp.training.adapt_ppo import EXTRA_VARIANTS, VARIANTS, AdaptConfig, 
 from fast_warp.training.checkpoint import save_checkpoint
 from fast_warp.training.ppo import FastPPO, ModelConfig, TrainConfig, build_train_cfg
 
-from . import ToyEnv, ToyEnvConfig, one_torch_thread, spy_reads  # noqa: F401 (autouse fixture)
+from . import (  # noqa: F401 (one_torch_thread: autouse fixture)
+    ToyEnv,
+    ToyEnvConfig,
+    algorithm_state,
+    collect_rollout,
+    one_torch_thread,
+    spy_reads,
+)
 
 
 class OldAdaptPPO(AdaptPPO):
@@ -179,29 +186,11 @@ def _build(cls: type, base: str, variant: str, adapt_changes: dict, train_change
     return alg, env
 
 
-def _collect(alg, env) -> None:
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(TRAIN.num_steps_per_env):
-            obs, r, d, ex = env.step(alg.act(obs))
-            alg.process_env_step(obs, r, d, ex)
-        alg.compute_returns(obs)
-
-
-def _state(alg) -> dict[str, torch.Tensor]:
-    out = {f"actor.{k}": v for k, v in alg.actor.state_dict().items()}
-    out.update({f"critic.{k}": v for k, v in alg.critic.state_dict().items()})
-    for i, p in enumerate(alg.optimizer.param_groups[0]["params"]):
-        for k, v in alg.optimizer.state[p].items():
-            out[f"adam.{i}.{k}"] = v
-    return out
-
-
 def _train(alg, env, iterations: int = 2) -> list[dict[str, float]]:
     losses = []
     for it in range(iterations):
         torch.manual_seed(10 + it)  # the same action samples and minibatch permutations for both
-        _collect(alg, env)
+        collect_rollout(alg, env, TRAIN.num_steps_per_env)
         losses.append(alg.update())
     return losses
 
@@ -213,8 +202,8 @@ def test_adapt_update_equals_its_previous_loop(base_path, case):
     new, new_env = _build(AdaptPPO, base_path, variant, adapt_changes, train_changes)
     assert new.sync_free_update and not ref.sync_free_update
     assert all(g["fused"] for alg in (ref, new) for g in alg.optimizer.param_groups)  # the CLI's default
-    for k, a in _state(ref).items():
-        torch.testing.assert_close(_state(new)[k], a, rtol=0, atol=0, msg=k)  # same start
+    for k, a in algorithm_state(ref).items():
+        torch.testing.assert_close(algorithm_state(new)[k], a, rtol=0, atol=0, msg=k)  # same start
 
     ref_losses, new_losses = _train(ref, ref_env), _train(new, new_env)
 
@@ -226,7 +215,7 @@ def test_adapt_update_equals_its_previous_loop(base_path, case):
     assert new.learning_rate == ref.learning_rate
     if "desired_kl" in train_changes or "schedule" in train_changes:
         assert (new.learning_rate == TRAIN.learning_rate) == (train_changes.get("schedule") == "fixed")
-    ref_state, new_state = _state(ref), _state(new)
+    ref_state, new_state = algorithm_state(ref), algorithm_state(new)
     assert ref_state.keys() == new_state.keys()
     for k, a in ref_state.items():
         torch.testing.assert_close(new_state[k], a, rtol=0, atol=0, msg=k)
@@ -249,8 +238,8 @@ def test_plain_adam_matches_to_rounding(base_path):
     for ref_l, new_l in zip(ref_losses, new_losses, strict=True):
         assert new_l == pytest.approx(ref_l, rel=1e-5, abs=1e-8)
     assert new.learning_rate == pytest.approx(ref.learning_rate, rel=1e-12)
-    for k, a in _state(ref).items():
-        torch.testing.assert_close(_state(new)[k], a, rtol=1e-5, atol=1e-7, msg=k)
+    for k, a in algorithm_state(ref).items():
+        torch.testing.assert_close(algorithm_state(new)[k], a, rtol=1e-5, atol=1e-7, msg=k)
 
 
 def test_regularisers_change_the_update(base_path):
@@ -269,7 +258,7 @@ def test_adapt_update_reads_the_device_once(base_path, monkeypatch):
     ref, ref_env = _build(OldAdaptPPO, base_path, "fast", {}, {})
     for alg, env in ((new, new_env), (ref, ref_env)):
         torch.manual_seed(10)
-        _collect(alg, env)
+        collect_rollout(alg, env, TRAIN.num_steps_per_env)
     with monkeypatch.context() as m:
         calls = spy_reads(m)
         new._sync_free_update()

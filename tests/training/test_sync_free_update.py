@@ -11,7 +11,14 @@ from rsl_rl.algorithms import PPO
 
 from fast_warp.training.ppo import FastPPO, ModelConfig, TrainConfig, build_train_cfg
 
-from . import ToyEnv, ToyEnvConfig, one_torch_thread, spy_reads  # noqa: F401 (autouse fixture)
+from . import (  # noqa: F401 (one_torch_thread: autouse fixture)
+    ToyEnv,
+    ToyEnvConfig,
+    algorithm_state,
+    collect_rollout,
+    one_torch_thread,
+    spy_reads,
+)
 
 TINY = ModelConfig(num_experts=3, hidden_dims=(16, 8))
 # 2 epochs x 2 minibatches of 16 samples (8 worlds x 4 steps)
@@ -29,22 +36,8 @@ def _filled(
     cfg["multi_gpu"] = multi_gpu
     with contextlib.redirect_stdout(io.StringIO()):
         alg = FastPPO.construct_algorithm(env.get_observations(), env, cfg, "cpu")
-    obs = env.get_observations()
-    with torch.inference_mode():
-        for _ in range(BASE.num_steps_per_env):
-            obs, r, d, ex = env.step(alg.act(obs))
-            alg.process_env_step(obs, r, d, ex)
-        alg.compute_returns(obs)
+    collect_rollout(alg, env, BASE.num_steps_per_env)
     return alg
-
-
-def _state(alg: FastPPO) -> dict[str, torch.Tensor]:
-    out = {f"actor.{k}": v for k, v in alg.actor.state_dict().items()}
-    out.update({f"critic.{k}": v for k, v in alg.critic.state_dict().items()})
-    for i, p in enumerate(alg.optimizer.param_groups[0]["params"]):
-        for k, v in alg.optimizer.state[p].items():
-            out[f"adam.{i}.{k}"] = v
-    return out
 
 
 CASES = {  # name: (TrainConfig changes, extra rsl-rl algorithm kwargs, expected LR after the update)
@@ -67,7 +60,7 @@ def test_sync_free_update_equals_rsl_rl_update(case):
     ref = _filled(False, {**changes, "fused_adam": False}, algorithm)
     new = _filled(True, changes, algorithm)
     assert not ref.sync_free_update and new.sync_free_update
-    for a, b in zip(_state(ref).values(), _state(new).values(), strict=True):
+    for a, b in zip(algorithm_state(ref).values(), algorithm_state(new).values(), strict=True):
         torch.testing.assert_close(a, b, rtol=0, atol=0)  # same start: seed, network, storage
     torch.testing.assert_close(ref.storage.advantages, new.storage.advantages, rtol=0, atol=0)
 
@@ -82,7 +75,7 @@ def test_sync_free_update_equals_rsl_rl_update(case):
     assert new.learning_rate == pytest.approx(ref.learning_rate, rel=1e-12)
     if want_lr is not None:
         assert ref.learning_rate == pytest.approx(want_lr, rel=1e-12)  # the case does what it says
-    ref_state, new_state = _state(ref), _state(new)
+    ref_state, new_state = algorithm_state(ref), algorithm_state(new)
     assert ref_state.keys() == new_state.keys()
     for k, a in ref_state.items():
         torch.testing.assert_close(new_state[k], a, rtol=1e-6, atol=1e-9, msg=k)
@@ -107,8 +100,8 @@ def test_multi_gpu_path_equals_rsl_rl_update(tmp_path):
             torch.manual_seed(1)
             assert new.update() == pytest.approx(ref_losses, rel=1e-6, abs=1e-9)
             assert new.learning_rate == ref.learning_rate != 1e-3
-            for k, a in _state(ref).items():
-                torch.testing.assert_close(_state(new)[k], a, rtol=1e-6, atol=1e-9, msg=k)
+            for k, a in algorithm_state(ref).items():
+                torch.testing.assert_close(algorithm_state(new)[k], a, rtol=1e-6, atol=1e-9, msg=k)
     finally:
         dist.destroy_process_group()
 
