@@ -61,6 +61,10 @@ def session(small_policy):
     try:
         first = _publish(ep, 150, FAULTS)
         assert _wait_for(lambda: tracker.state is State.SAFE_STAND, 3.0)
+        # The loop thread flips the state before it composes that tick's reference: read it a few
+        # 50 Hz ticks later (nothing is published meanwhile, so the tracker stays in SAFE_STAND).
+        time.sleep(0.08)
+        assert tracker.state is State.SAFE_STAND
         at_stand = tracker.composer.current
         stand_counts = tracker.stats.summary()
         second = _publish(ep, 50)
