@@ -123,6 +123,8 @@ class NewtonSim:
             "geom_conaffinity",
             "geom_condim",
             "geom_priority",
+            "jnt_type",  # the env's fused kinematics checks ours (kernels/kinematics.check_supported)
+            "nmocap",
         ):
             if not np.allclose(getattr(got, f), getattr(mjm, f), rtol=1e-5, atol=1e-7):
                 raise RuntimeError(f"Newton's MuJoCo model differs from ours in {f}")
