@@ -126,6 +126,10 @@ class FastPPO(PPO):
     ) -> None:
         self._lr_bounds = (min_lr, max_lr)
         super().__init__(*args, **kwargs)
+        # rsl-rl builds Adam with the raw learning rate and only then sets self.learning_rate (clamped):
+        # start Adam at the clamped value too, so both update paths train at the same rate from step 1
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate
         if tf32 and torch.device(self.device).type == "cuda":
             torch.set_float32_matmul_precision("high")
         self.last_stats: dict[str, float] = {}

@@ -216,7 +216,11 @@ def env_config_of(args) -> EnvConfig:
     with user_errors(PROG):  # unknown fields, bad values, derived ones (sim.num_worlds): one line
         new = apply_overrides(cfg, overrides).resolved()
     policy_dt, dt = base.sim.scene.timestep * base.sim.substeps, new.sim.scene.timestep * new.sim.substeps
-    if abs(dt - policy_dt) > 1e-9:  # the policy acts at the rate it was trained at; only physics may change
+    if new.backend == "newton" and new.sim.scene.collisions != "full":
+        fail(PROG, f"--sim scene.collisions={new.sim.scene.collisions}: the newton backend runs only 'full'")
+    # the policy acts at the rate it was trained at; only physics may change (relative tolerance: a
+    # timestep typed to 6 digits, 0.00666667 for 3 substeps, is that rate)
+    if abs(dt - policy_dt) > 1e-6 * policy_dt:
         fail(PROG, f"--sim: scene.timestep x substeps = {dt:g} s, the policy step is {policy_dt:g} s; "
              f"set both (e.g. substeps=2 scene.timestep={policy_dt / 2:g})")  # fmt: skip
     print("physics override: " + ", ".join(f"{k}={v}" for k, v in overrides.items()))

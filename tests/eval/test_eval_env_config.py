@@ -53,6 +53,14 @@ def test_sim_overrides_reach_the_env_config(tmp_path, capsys):
     assert env_config_of(parse(["--policy", path])).sim.scene.collisions == "full"  # the checkpoint's
 
 
+def test_a_timestep_typed_to_six_digits_keeps_the_policy_step(tmp_path, capsys):
+    """3 substeps of 0.00666667 s (what the refusal message prints for 0.02/3) are the 50 Hz policy step."""
+    args = parse(
+        ["--policy", _checkpoint(tmp_path), "--sim", "substeps=3", "--sim", "scene.timestep=0.00666667"]
+    )
+    assert env_config_of(args).sim.substeps == 3
+
+
 def test_old_checkpoint_self_collisions_is_read(tmp_path):
     state = {"actor_state_dict": {}, "critic_state_dict": {}, "optimizer_state_dict": {}}
     env = to_dict(EnvConfig())
@@ -70,6 +78,7 @@ def test_old_checkpoint_self_collisions_is_read(tmp_path):
         (["--sim", "scene.collisons=floor"], "did you mean"),
         (["--sim", "scene.collisions=some"], "not one of"),
         (["--sim", "num_worlds=3"], "not settable"),  # derived: --num_worlds
+        (["--backend", "newton", "--sim", "scene.collisions=floor"], "runs only 'full'"),  # one line
     ],
 )
 def test_bad_sim_overrides_are_refused(tmp_path, capsys, argv, msg):

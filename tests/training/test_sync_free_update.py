@@ -221,3 +221,13 @@ def test_update_bench_runs_on_cpu(capsys):
     assert "| sync-free | sync-free | fused | FP32 |" in out
     with pytest.raises(SystemExit):
         main(["update", "--device", "cpu", "--variants", "nope"])
+
+
+@pytest.mark.parametrize("sync_free", [False, True])
+def test_both_paths_start_at_the_clamped_learning_rate(sync_free):
+    """rsl-rl builds Adam with the raw rate, then clamps ``learning_rate``: Adam must start clamped too."""
+    alg = _filled(sync_free, dict(learning_rate=5e-2, max_lr=1e-2, schedule="fixed"))
+    assert alg.learning_rate == 1e-2
+    assert all(g["lr"] == 1e-2 for g in alg.optimizer.param_groups)
+    alg.update()
+    assert all(g["lr"] == 1e-2 for g in alg.optimizer.param_groups)
