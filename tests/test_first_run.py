@@ -20,26 +20,31 @@ def _python(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
 
 
-def test_train_help_imports_no_heavy_module():
-    # --help used to import torch, rsl-rl, tensordict and mujoco-warp first (7 s idle, 36 s loaded)
+def _help_loads(module: str, call: str) -> subprocess.CompletedProcess:
+    """Run ``call`` (a --help) after importing ``fast_warp.<module>``; stdout ends with the heavy modules
+    that got imported."""
     out = _python(
-        "import sys\nfrom fast_warp import train\n"
-        "try:\n    train.parse(['--help'])\nexcept SystemExit:\n    pass\n"
+        f"import sys\nfrom fast_warp import {module}\n"
+        f"try:\n    {call}\nexcept SystemExit:\n    pass\n"
         f"print([m for m in {HEAVY!r} if m in sys.modules])"
     )
+    return out
+
+
+def test_train_help_imports_no_heavy_module():
+    # --help used to import torch, rsl-rl, tensordict and mujoco-warp first (7 s idle, 36 s loaded)
+    out = _help_loads("train", "train.parse(['--help'])")
+    stdout = out.stdout
     assert out.returncode == 0, out.stderr
-    assert "--env.sim.nconmax" in out.stdout and out.stdout.strip().endswith("[]"), out.stdout[-300:]
+    assert "--env.sim.nconmax" in stdout and stdout.strip().endswith("[]"), stdout[-300:]
 
 
 def test_adapt_help_imports_no_heavy_module():
     # --help used to import torch, rsl-rl, warp and the env first (7.5 s idle)
-    out = _python(
-        "import sys\nfrom fast_warp import adapt\n"
-        "try:\n    adapt.main(['--help'])\nexcept SystemExit:\n    pass\n"
-        f"print([m for m in {HEAVY!r} if m in sys.modules])"
-    )
+    out = _help_loads("adapt", "adapt.main(['--help'])")
+    stdout = out.stdout
     assert out.returncode == 0, out.stderr
-    assert "--residual_init" in out.stdout and out.stdout.strip().endswith("[]"), out.stdout[-300:]
+    assert "--residual_init" in stdout and stdout.strip().endswith("[]"), stdout[-300:]
 
 
 def test_adapt_announces_compile_before_its_first_env(tmp_path, monkeypatch):

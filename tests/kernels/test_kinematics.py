@@ -53,23 +53,13 @@ def test_matches_float64_mujoco(sim, rng):
     with wp.ScopedDevice("cpu"):
         body_kinematics(sim.model, sim.data)
     got = _outputs(sim)
-    mjm, mjd = sim.mjm, mujoco.MjData(sim.mjm)
-    nominal = mjm.body_ipos.copy()
-    try:
-        for w in range(NW):
-            mjm.body_ipos[:] = ipos[w]
-            mjd.qpos[:] = sim.qpos[w].double().numpy()
-            mjd.qvel[:] = sim.qvel[w].double().numpy()
-            mujoco.mj_kinematics(mjm, mjd)
-            mujoco.mj_comPos(mjm, mjd)
-            mujoco.mj_comVel(mjm, mjd)
-            for f, atol in (("xpos", 5e-6), ("xipos", 5e-6), ("xanchor", 5e-6), ("subtree_com", 5e-6)):
-                np.testing.assert_allclose(got[f][w], getattr(mjd, f), atol=atol, err_msg=f"{f} world {w}")
-            for f in ("xquat", "xaxis"):
-                np.testing.assert_allclose(got[f][w], getattr(mjd, f), atol=2e-6, err_msg=f"{f} world {w}")
-            np.testing.assert_allclose(got["cvel"][w], mjd.cvel, atol=3e-5, rtol=1e-6, err_msg=f"cvel {w}")
-    finally:
-        mjm.body_ipos[:] = nominal
+    for w in range(NW):
+        mjd = _mujoco_f64(sim, ipos, w)
+        for f, atol in (("xpos", 5e-6), ("xipos", 5e-6), ("xanchor", 5e-6), ("subtree_com", 5e-6)):
+            np.testing.assert_allclose(got[f][w], getattr(mjd, f), atol=atol, err_msg=f"{f} world {w}")
+        for f in ("xquat", "xaxis"):
+            np.testing.assert_allclose(got[f][w], getattr(mjd, f), atol=2e-6, err_msg=f"{f} world {w}")
+        np.testing.assert_allclose(got["cvel"][w], mjd.cvel, atol=3e-5, rtol=1e-6, err_msg=f"cvel {w}")
     assert np.abs(got["cvel"]).max() > 1.0  # a real velocity state, not zeros
 
 
