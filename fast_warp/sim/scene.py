@@ -73,10 +73,14 @@ class SceneConfig:
 
 
 def _this_install(path: Path | str, bundled: Path) -> Path:
-    """``path``, or ``bundled`` where ``path`` does not exist and names the same bundled file (same last
-    three path parts, e.g. ``assets/unitree_g1/g1.xml``) in another checkout or install."""
+    """``path``, or ``bundled`` where ``path`` names the same bundled file (same last three path parts,
+    e.g. ``assets/unitree_g1/g1.xml``) in another checkout or install that is not on this machine.
+
+    The root of that checkout must be gone too: a missing file inside a folder that exists is a user's
+    own file, and the scene build then names it instead of silently loading ours."""
     path = Path(path)
-    if path != bundled and not path.exists() and path.parts[-3:] == bundled.parts[-3:]:
+    same_file = len(path.parts) > 3 and path.parts[-3:] == bundled.parts[-3:]
+    if path != bundled and same_file and not path.exists() and not path.parents[2].exists():
         return bundled
     return path
 
@@ -89,6 +93,8 @@ def _as_bool(value: Any, name: str) -> bool:
 
 def build_spec(cfg: SceneConfig | None = None) -> mujoco.MjSpec:
     cfg = cfg or SceneConfig()
+    if not Path(cfg.xml).is_file():
+        raise FileNotFoundError(f"sim.scene.xml: no MJCF file at {cfg.xml}")
     spec = mujoco.MjSpec.from_file(str(cfg.xml))
     spec.option.timestep = cfg.timestep
     spec.option.iterations = cfg.iterations

@@ -74,3 +74,11 @@ def test_bundled_paths_of_another_checkout_resolve_to_this_install():
     # a user's own file is never swapped, even when it is missing (the scene build then names it)
     assert SceneConfig(xml=Path("/missing/my_robot.xml")).xml == Path("/missing/my_robot.xml")
     assert SceneConfig(xml=Path("/missing/unitree_g1/g1.xml")).xml == Path("/missing/unitree_g1/g1.xml")
+
+
+def test_a_missing_user_file_named_like_the_bundled_one_is_not_swapped(tmp_path):
+    # a user's own checkout exists but lacks the file: the build must fail naming it, not load ours
+    own = tmp_path / "assets" / "unitree_g1" / "g1.xml"
+    assert SceneConfig(xml=own).xml == own
+    with pytest.raises(FileNotFoundError, match="sim.scene.xml: no MJCF file at .*g1.xml"):
+        build_model(SceneConfig(xml=own))
