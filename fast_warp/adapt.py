@@ -88,8 +88,10 @@ class AdaptRun(AdaptConfig):
     sweep: str | None = None
     budget: int | None = None  # PPO iterations per variant; none: the preset's
     base: str | None = None  # pretraining checkpoint; none: the bundled base.pt
-    motions: str = "bundled:lowq"  # target motions: file, folder or bundled:NAME
+    motions: str = "bundled:lowq"  # target motions: file, folder, bundled:NAME, corpus:NAME or a corpus .yaml
     source: str = "bundled:stable"  # source motions, for retention
+    # where a corpus's (corpus:NAME, .yaml) relative paths start; none: the base run's or $FAST_WARP_MOTIONS
+    motion_root: str | None = None
     preset: Literal["cpu", "gpu"] = "cpu"  # sizes below default to the preset's
     num_worlds: int | None = None  # training worlds
     eval_worlds: int | None = None  # evaluation worlds per batch (at most one per clip)
@@ -175,6 +177,17 @@ def base_policy(env: TrackingEnv, train: TrainConfig, data: dict) -> torch.nn.Mo
     actor = actor_class(env.get_observations(), OBS_GROUPS, "actor", env.num_actions, **actor_cfg)
     actor.load_state_dict(data["actor_state_dict"])
     return actor.to(env.device).eval()
+
+
+def adapt_env_config(base: EnvConfig, args: AdaptRun) -> EnvConfig:
+    """The base run's env settings with this command's device, seed and motion root (a corpus stored
+    with the base names the training machine's folder; --motion_root points it at this machine's)."""
+    return dataclasses.replace(
+        base,
+        device=args.device or base.device,
+        seed=args.seed,
+        motion_root=args.motion_root or base.motion_root,
+    )
 
 
 def variant_train_cfg(train: TrainConfig, adapt: AdaptConfig, base_path: str) -> dict:
@@ -547,7 +560,7 @@ def run(args: AdaptRun) -> list[dict]:
     # knock a zero-initialised residual far from the base before the adaptive schedule reacts.
     lr = args.learning_rate or data["optimizer_state_dict"]["param_groups"][0]["lr"]
     train = dataclasses.replace(train, learning_rate=lr)
-    env_cfg = dataclasses.replace(env_cfg, device=args.device or env_cfg.device, seed=args.seed)
+    env_cfg = adapt_env_config(env_cfg, args)
     if args.preset == "cpu":
         torch.set_num_threads(1)  # fastest for small models on a shared CPU (as fast_warp.train)
     train_cfg = dataclasses.replace(

@@ -84,3 +84,13 @@ def test_physics_settings_are_checked_when_parsed(tmp_path, capsys, flag, value,
         train_cli.main(["--out", str(tmp_path / "runs"), flag, value])
     assert e.value.code == 2 and match in capsys.readouterr().err
     assert not (tmp_path / "runs").exists()
+
+
+def test_adapt_motion_root_replaces_the_base_runs():
+    from fast_warp.adapt import AdaptRun, adapt_env_config
+    from fast_warp.env import EnvConfig
+
+    base = EnvConfig(motion_root="/training/machine/motions", device="cuda:0", seed=3)
+    cfg = adapt_env_config(base, AdaptRun(motion_root="/here/motions", device="cpu", seed=1))
+    assert (cfg.motion_root, cfg.device, cfg.seed) == ("/here/motions", "cpu", 1)
+    assert adapt_env_config(base, AdaptRun()).motion_root == "/training/machine/motions"
