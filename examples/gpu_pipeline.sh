@@ -11,6 +11,7 @@
 #   examples/gpu_pipeline.sh export  # FAST's rollouts (both sets) to USD; needs usd-core
 #   MOTIONS=~/motions examples/gpu_pipeline.sh pretrain  # the general base on the real corpus (resumable)
 #   MOTIONS=~/motions examples/gpu_pipeline.sh evalreal  # that base on the train split and three OOD sets
+#   MOTIONS=~/motions examples/gpu_pipeline.sh adaptreal # adaptation from it to ASAP's videos and performer M
 #   examples/gpu_pipeline.sh all     # the four in a row
 #
 # Results go to $RESULTS (default ./gpu_results): small files (logs, tables, slim checkpoints, plots),
@@ -122,6 +123,24 @@ evalreal() {
   (cd "$RUNS" && tar cf "$out_abs/eval_real.tar" eval_*.log eval_*/results.json eval_*/per_motion.csv 2>/dev/null) || true
 }
 
+adaptreal() {
+  # Adaptation on the real shifts: every target of $ADAPT_TARGETS (ASAP's video clips, performer M) from
+  # the real-data base, retention on its train split. Resumes $RUNS/adapt_<target> in place, so variants
+  # and seeds can be split over several runs (ADAPT_VARIANTS=fast,residual ADAPT_SEEDS=0,1,2 ...).
+  base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real/model_*.pt 2>/dev/null | head -1 || true)}
+  base=${base:-$RESULTS/base_real.pt}
+  for target in ${ADAPT_TARGETS:-asap_video g1moves_m}; do
+    dir="$RUNS/adapt_$target"
+    "$PYTHON" -m fast_warp.adapt --preset gpu --base "$base" --motions "corpus:$target" \
+      --source corpus:g1moves_bj --motion_root "${MOTIONS:?set MOTIONS}" --variant "$ADAPT_VARIANTS" \
+      --budget "$ADAPT_ITERS" --seeds "${ADAPT_SEEDS:-0}" --resume true --out "$dir" ${ADAPT_ARGS:-} 2>&1 \
+      | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/adaptreal.log"
+    cp "$dir/comparison.md" "$RESULTS/adapt_$target.md"
+    cp "$dir/results.json" "$RESULTS/adapt_$target.json"
+    cp "$dir/curves_success.png" "$RESULTS/curves_$target.png" 2>/dev/null || true
+  done
+}
+
 export_rollouts() {
   # FAST on both sets under the paper's protocol, each rollout to USD (needs usd-core; where the GPU host
   # has none, run this stage on any machine with the results copied there: EXPORT_FROM=that folder)
@@ -144,8 +163,9 @@ case "${1:-all}" in
   export) export_rollouts ;;
   pretrain) pretrain ;;
   evalreal) evalreal ;;
+  adaptreal) adaptreal ;;
   all) bench; train; adapt
     if "$PYTHON" -c "import pxr" 2>/dev/null; then export_rollouts
     else echo "export skipped: no usd-core here; run the export stage where it is (EXPORT_FROM=$RESULTS)"; fi ;;
-  *) echo "usage: $0 bench|train|adapt|export|pretrain|evalreal|all" >&2; exit 2 ;;
+  *) echo "usage: $0 bench|train|adapt|export|pretrain|evalreal|adaptreal|all" >&2; exit 2 ;;
 esac
