@@ -99,7 +99,6 @@ def kernel_groups(
     sim, d, ref = env.sim, env.sim.data, env.ref
     failed = mask.clone()
     t, c, rw = env.terminations, env.contacts, env.rewards
-    reset_fast = env.cfg.fast_reset if fast is None else fast
 
     def terminations():
         t.compute(env.termination_inputs, ref)
@@ -114,7 +113,7 @@ def kernel_groups(
         env.reset_mask.copy_(mask)
         env.failed.copy_(failed)
         env._reinit_worlds(record=True, sample=True, fast=fast)
-        env._measure_kinematic(mask=env.wp_reset_mask if reset_fast else None)
+        env._measure_kinematic(mask=env._reset_refresh_mask(fast))
         env.sampler.step()
 
     return {

@@ -430,10 +430,15 @@ class TrackingEnv(VecEnv):
 
         The other worlds' kinematics are already the post-step ones (``_step_device`` refreshed every
         world before measuring) and the reset does not touch them."""
-        fast = self.cfg.fast_reset
         self._reinit_worlds(record, sample)
-        self._refresh_kinematics(mask=self.wp_reset_mask if fast else None)
-        self._measure_kinematic(mask=self.wp_reset_mask if fast else None)
+        mask = self._reset_refresh_mask()
+        self._refresh_kinematics(mask=mask)
+        self._measure_kinematic(mask=mask)
+
+    def _reset_refresh_mask(self, fast: bool | None = None) -> wp.array | None:
+        """What the reset's refresh covers: the reset worlds on the fast path, None (every world) on the
+        previous one. ``fast``: None follows ``EnvConfig.fast_reset``."""
+        return self.wp_reset_mask if (self.cfg.fast_reset if fast is None else fast) else None
 
     def _refresh_kinematics(self, fast: bool | None = None, mask: wp.array | None = None) -> None:
         """Kinematics (no collision or solve) of the current qpos/qvel: every world, or ``mask``'s.
