@@ -1,4 +1,4 @@
-"""Procedural clips: determinism, balance, planted feet, limits, bit-for-bit shipped data."""
+"""Procedural clips: determinism, balance, planted feet, limits, shipped data regenerated."""
 
 from __future__ import annotations
 
@@ -80,13 +80,18 @@ def test_limits_smoothness_and_default_start(kin):
     assert np.abs(accel).max() < 200.0  # rad/s², no jumps
 
 
-def test_shipped_clip_regenerates_bit_for_bit(tmp_path):
+def test_shipped_clip_regenerates(tmp_path):
+    # Bit for bit on the CPU that made the files; on another, numpy's SIMD sin/cos/exp may differ in the
+    # last bit (seen, AMD against Intel), which can flip one float32 rounding of a stored array: hence a
+    # tolerance of one float32 ulp (rtol 1e-6) above 1e-9, far below any motion signal.
     main(["--out", str(tmp_path), "--only", CLIP])
     for kind, name in (("stable", CLIP), ("lowq", f"{CLIP}_lowq")):
         shipped = load_motion(bundled_motion_dir(kind) / f"{name}.npz")
         fresh = load_motion(tmp_path / kind / f"{name}.npz")
         for field in ARRAY_FIELDS:
-            np.testing.assert_array_equal(getattr(fresh, field), getattr(shipped, field), err_msg=field)
+            a, b = getattr(fresh, field), getattr(shipped, field)
+            assert a.shape == b.shape and a.dtype == b.dtype, field
+            np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-9, err_msg=field)
         assert fresh.meta() == shipped.meta()
 
 
