@@ -82,7 +82,7 @@ def test_limits_smoothness_and_default_start(kin):
 
 def test_shipped_clip_regenerates(tmp_path):
     # Bit for bit on the CPU that made the files; on another, numpy's SIMD sin/cos/exp may differ in the
-    # last bit (seen, AMD against Intel), which can flip one float32 rounding of a stored array: hence a
+    # last bit (seen on an AMD EPYC), which can flip one float32 rounding of a stored array: hence a
     # tolerance of one float32 ulp (rtol 1e-6) above 1e-9, far below any motion signal.
     main(["--out", str(tmp_path), "--only", CLIP])
     for kind, name in (("stable", CLIP), ("lowq", f"{CLIP}_lowq")):

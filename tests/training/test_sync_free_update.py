@@ -20,6 +20,10 @@ from . import (  # noqa: F401 (one_torch_thread: autouse fixture)
     spy_reads,
 )
 
+# Loss means and stats: rsl-rl sums per-minibatch floats on the host, FastPPO float32 on the device, so
+# their last bits depend on summation order and the CPU's SIMD (seen: 2.6e-6 relative on an AMD EPYC).
+LOSS_RTOL = 1e-5
+
 TINY = ModelConfig(num_experts=3, hidden_dims=(16, 8))
 # 2 epochs x 2 minibatches of 16 samples (8 worlds x 4 steps)
 BASE = TrainConfig(actor=TINY, critic=TINY, num_steps_per_env=4, num_learning_epochs=2, num_mini_batches=2)
@@ -70,10 +74,8 @@ def test_sync_free_update_equals_rsl_rl_update(case):
     new_losses = new.update()
 
     assert new_losses.keys() == ref_losses.keys() == {"value", "surrogate", "entropy"}
-    # Loss means and stats: rsl-rl sums per-minibatch floats on the host, FastPPO float32 on the device,
-    # so the last bits depend on summation order and the CPU's SIMD (seen: 2.6e-6 relative on AMD EPYC).
     for k, v in ref_losses.items():
-        assert new_losses[k] == pytest.approx(v, rel=1e-5, abs=1e-9), k
+        assert new_losses[k] == pytest.approx(v, rel=LOSS_RTOL, abs=1e-9), k
     assert new.learning_rate == pytest.approx(ref.learning_rate, rel=1e-12)
     if want_lr is not None:
         assert ref.learning_rate == pytest.approx(want_lr, rel=1e-12)  # the case does what it says
@@ -81,7 +83,7 @@ def test_sync_free_update_equals_rsl_rl_update(case):
     assert ref_state.keys() == new_state.keys()
     for k, a in ref_state.items():
         torch.testing.assert_close(new_state[k], a, rtol=1e-6, atol=1e-9, msg=k)
-    assert new.last_stats == pytest.approx(ref.last_stats, rel=1e-5, abs=1e-9)
+    assert new.last_stats == pytest.approx(ref.last_stats, rel=LOSS_RTOL, abs=1e-9)
     # the optimizer's LR is a float again (checkpoints unchanged), equal to the property
     assert all(type(g["lr"]) is float and g["lr"] == new.learning_rate for g in new.optimizer.param_groups)
 
@@ -100,7 +102,7 @@ def test_multi_gpu_path_equals_rsl_rl_update(tmp_path):
             torch.manual_seed(1)
             ref_losses = ref.update()
             torch.manual_seed(1)
-            assert new.update() == pytest.approx(ref_losses, rel=1e-5, abs=1e-9)  # see above
+            assert new.update() == pytest.approx(ref_losses, rel=LOSS_RTOL, abs=1e-9)
             assert new.learning_rate == ref.learning_rate != 1e-3
             for k, a in algorithm_state(ref).items():
                 torch.testing.assert_close(algorithm_state(new)[k], a, rtol=1e-6, atol=1e-9, msg=k)
