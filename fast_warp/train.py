@@ -165,7 +165,7 @@ def train(cfg: RunConfig) -> Path:
     runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len, max_seconds=max_s)
     if cfg.export_onnx and main_rank:
         meta = {"run": run_dir.name, "checkpoint": Path(runner.last_checkpoint or "").name,
-                "actor_obs": cfg.env.actor_obs}  # fmt: skip
+                "actor_obs": cfg.env.actor_obs, "com_obs": str(cfg.env.com_aware).lower()}  # fmt: skip
         path = export_policy_onnx(
             runner.alg.get_policy(),
             run_dir / "policy.onnx",

@@ -73,14 +73,23 @@ ESTIMATED_TERMS: tuple[str, ...] = ("base_lin_vel", "anchor_pos")
 ROBOT_ACTOR_LAYOUT: tuple[ObsTerm, ...] = tuple(t for t in ACTOR_LAYOUT if t.name not in ESTIMATED_TERMS)
 ACTOR_LAYOUTS: dict[str, tuple[ObsTerm, ...]] = {"full": ACTOR_LAYOUT, "robot": ROBOT_ACTOR_LAYOUT}
 
+# The CoM-aware observations: the reference CoM/CoP (actor) and the robot's CoM/CoP (critic). The
+# "w.o. CoM" ablation (EnvConfig.com_aware=False) drops them along with the CoM-aware rewards, as the
+# paper's variant "without CoM-related observations and objectives" does.
+COM_TERMS: tuple[str, ...] = ("ref_com", "ref_cop", "com", "cop")
 
-def actor_layout(name: str) -> tuple[ObsTerm, ...]:
-    """The actor layout named by ``EnvConfig.actor_obs`` ("full" | "robot")."""
+
+def _without_com(layout: tuple[ObsTerm, ...], com_obs: bool) -> tuple[ObsTerm, ...]:
+    return layout if com_obs else tuple(t for t in layout if t.name not in COM_TERMS)
+
+
+def actor_layout(name: str, com_obs: bool = True) -> tuple[ObsTerm, ...]:
+    """Actor layout ``EnvConfig.actor_obs`` ("full" | "robot"); without COM_TERMS if not com_obs."""
     if name not in ACTOR_LAYOUTS:
         raise ValueError(
             f"actor_obs {name!r}: unknown actor observation layout, expected one of {list(ACTOR_LAYOUTS)}"
         )
-    return ACTOR_LAYOUTS[name]
+    return _without_com(ACTOR_LAYOUTS[name], com_obs)
 
 
 CRITIC_LAYOUT: tuple[ObsTerm, ...] = ACTOR_LAYOUT + (
@@ -97,6 +106,20 @@ CRITIC_LAYOUT: tuple[ObsTerm, ...] = ACTOR_LAYOUT + (
     ),
     ObsTerm("ref_contact", 2, "-", "reference foot contact mask (left, right), 0/1"),
 )
+
+
+def critic_layout(com_obs: bool = True) -> tuple[ObsTerm, ...]:
+    """CRITIC_LAYOUT, without COM_TERMS if not com_obs (the w.o. CoM ablation)."""
+    return _without_com(CRITIC_LAYOUT, com_obs)
+
+
+def match_actor_layout(terms: list[tuple[str, int]]) -> tuple[str, bool] | None:
+    """(ACTOR_LAYOUTS name, com_obs) of the layout whose (name, size) terms are ``terms``; None if none."""
+    for name in ACTOR_LAYOUTS:
+        for com_obs in (True, False):
+            if terms == [(t.name, t.size) for t in actor_layout(name, com_obs)]:
+                return name, com_obs
+    return None
 
 
 def layout_dim(layout: tuple[ObsTerm, ...]) -> int:
@@ -247,9 +270,11 @@ def _write_actor_terms(
     keypoints: wp.array(dtype=int),
     anchor: int,
     robot_side: int,
+    com_obs: int,
     out: wp.array2d(dtype=float),
 ) -> int:
-    """Noise-free ACTOR_LAYOUT (robot_side: ROBOT_ACTOR_LAYOUT) terms of world i into out[i]; returns D."""
+    """Noise-free ACTOR_LAYOUT (robot_side: ROBOT_ACTOR_LAYOUT; com_obs 0: without ref_com/ref_cop)
+    terms of world i into out[i]; returns D."""
     q_root = xquat[i, 1]
     c = int(0)  # noqa: UP018  (a Warp dynamic variable: reassigned in branches)
     if robot_side == 0:
@@ -273,8 +298,9 @@ def _write_actor_terms(
     q_ref = ref_body_quat[i, 0]
     c = _put3(out, i, c, quat_rotate_inv(q_ref, ref_body_lin_vel[i, 0]))
     c = _put3(out, i, c, quat_rotate_inv(q_ref, ref_body_ang_vel[i, 0]))
-    c = _put3(out, i, c, _in_heading(q_ref, ref_com[i], ref_body_pos[i, 0]))
-    c = _put3(out, i, c, _in_heading(q_ref, ref_cop[i], ref_body_pos[i, 0]))
+    if com_obs != 0:
+        c = _put3(out, i, c, _in_heading(q_ref, ref_com[i], ref_body_pos[i, 0]))
+        c = _put3(out, i, c, _in_heading(q_ref, ref_cop[i], ref_body_pos[i, 0]))
     return c
 
 
@@ -299,18 +325,20 @@ def actor_obs_kernel(
     keypoints: wp.array(dtype=int),
     anchor: int,
     robot_side: int,
+    com_obs: int,
     noise_scale: wp.array(dtype=float),
     noise_on: int,
     seed: int,
     step: wp.array(dtype=wp.int32),
     out: wp.array2d(dtype=float),
 ):
-    """One world per thread: actor row (robot_side: ROBOT_ACTOR_LAYOUT), plus U[−a, a] noise per column."""
+    """One world per thread: actor row (robot_side: ROBOT_ACTOR_LAYOUT; com_obs 0: no CoM terms), plus
+    U[−a, a] noise per column."""
     i = wp.tid()
     d = _write_actor_terms(
         i, qpos, qvel, xpos, xquat, body_lin_vel, body_ang_vel, last_action, default_joint_pos,
         ref_joint_pos, ref_joint_vel, ref_body_pos, ref_body_quat, ref_body_lin_vel, ref_body_ang_vel,
-        ref_com, ref_cop, keypoints, anchor, robot_side, out,
+        ref_com, ref_cop, keypoints, anchor, robot_side, com_obs, out,
     )  # fmt: skip
     if noise_on != 0:
         state = wp.rand_init(wp.randi(wp.rand_init(seed, step[0])), i)  # a stream per (step, world)
@@ -340,6 +368,7 @@ def critic_obs_kernel(
     ref_cop: wp.array(dtype=wp.vec3),
     keypoints: wp.array(dtype=int),
     anchor: int,
+    com_obs: int,
     com: wp.array(dtype=wp.vec3),
     cop: wp.array(dtype=wp.vec3),
     contact: wp.array2d(dtype=float),
@@ -347,20 +376,22 @@ def critic_obs_kernel(
     tracked: wp.array(dtype=int),
     out: wp.array2d(dtype=float),
 ):
-    """One world per thread: CRITIC_LAYOUT row (noise-free; always the full actor terms: privileged)."""
+    """One world per thread: CRITIC_LAYOUT row (noise-free; always the full actor terms: privileged;
+    com_obs 0: critic_layout(False), without the CoM terms)."""
     i = wp.tid()
     c = _write_actor_terms(
         i, qpos, qvel, xpos, xquat, body_lin_vel, body_ang_vel, last_action, default_joint_pos,
         ref_joint_pos, ref_joint_vel, ref_body_pos, ref_body_quat, ref_body_lin_vel, ref_body_ang_vel,
-        ref_com, ref_cop, keypoints, anchor, 0, out,
+        ref_com, ref_cop, keypoints, anchor, 0, com_obs, out,
     )  # fmt: skip
     out[i, c] = contact[i, 0]
     out[i, c + 1] = contact[i, 1]
     c += 2
     q_root = xquat[i, 1]
     p_root = xpos[i, 1]
-    c = _put3(out, i, c, _in_heading(q_root, com[i], p_root))
-    c = _put3(out, i, c, _in_heading(q_root, cop[i], p_root))
+    if com_obs != 0:
+        c = _put3(out, i, c, _in_heading(q_root, com[i], p_root))
+        c = _put3(out, i, c, _in_heading(q_root, cop[i], p_root))
     q_root_inv = quat_conj(q_root)
     nt = tracked.shape[0]
     for k in range(nt):
@@ -386,11 +417,18 @@ class ObservationWriter:
     """
 
     def __init__(
-        self, inputs: ObsInputs, noise: ObsNoiseConfig | None = None, seed: int = 0, actor_obs: str = "full"
+        self,
+        inputs: ObsInputs,
+        noise: ObsNoiseConfig | None = None,
+        seed: int = 0,
+        actor_obs: str = "full",
+        com_obs: bool = True,
     ):
         self.inputs = inputs
-        self.actor_layout = actor_layout(actor_obs)
+        self.actor_layout = actor_layout(actor_obs, com_obs)
+        self.critic_layout = critic_layout(com_obs)
         self.robot_side = int(actor_obs == "robot")
+        self.com_obs = int(com_obs)
         self.noise_cfg = noise or ObsNoiseConfig()
         self.seed = int(seed)
         self.num_worlds = inputs.qpos.shape[0]
@@ -400,7 +438,7 @@ class ObservationWriter:
         self.anchor = robot.body_index(robot.ANCHOR_BODY)
         self.noise_scale = wp.array(self.noise_cfg.scale_vector(self.actor_layout), dtype=float, device=dev)
         self.actor_dim = layout_dim(self.actor_layout)
-        self.critic_dim = layout_dim(CRITIC_LAYOUT)
+        self.critic_dim = layout_dim(self.critic_layout)
 
     def _common(self) -> list:
         x = self.inputs
@@ -427,7 +465,15 @@ class ObservationWriter:
         wp.launch(
             actor_obs_kernel,
             dim=self.num_worlds,
-            inputs=[*self._common(), self.robot_side, self.noise_scale, int(noise), self.seed, step],
+            inputs=[
+                *self._common(),
+                self.robot_side,
+                self.com_obs,
+                self.noise_scale,
+                int(noise),
+                self.seed,
+                step,
+            ],
             outputs=[out],
             device=out.device,
         )
@@ -439,7 +485,7 @@ class ObservationWriter:
         wp.launch(
             critic_obs_kernel,
             dim=self.num_worlds,
-            inputs=[*self._common(), x.com, x.cop, x.contact, x.ref_contact, self.tracked],
+            inputs=[*self._common(), self.com_obs, x.com, x.cop, x.contact, x.ref_contact, self.tracked],
             outputs=[out],
             device=out.device,
         )

@@ -166,6 +166,8 @@ class TorchTwin:
     def __init__(self, env):
         if env.cfg.actor_obs != "full":  # the twin ports ACTOR_LAYOUT only
             raise ValueError(f"TorchTwin: actor_obs {env.cfg.actor_obs!r} is not supported (only 'full')")
+        if not env.cfg.com_aware:  # ... and CRITIC_LAYOUT, with the CoM terms
+            raise ValueError("TorchTwin: com_aware=False (no CoM observations) is not supported")
         self.env, sim = env, env.sim
         self.device = dev = env.device
         self.dt = float(env.dt)

@@ -28,7 +28,7 @@ from tensordict import TensorDict
 
 from fast_warp import robot
 from fast_warp.env.config import EnvConfig
-from fast_warp.kernels.observations import CRITIC_LAYOUT, actor_layout, layout_dim
+from fast_warp.kernels.observations import actor_layout, critic_layout, layout_dim
 from fast_warp.training.config import TrainConfig, train_preset
 
 
@@ -55,7 +55,8 @@ VARIANTS = (
 def obs_dims(env: EnvConfig | None = None) -> tuple[int, int, int]:
     """(actor obs, critic obs, actions) widths of the tracking env (no env is built)."""
     env = env or EnvConfig()
-    return layout_dim(actor_layout(env.actor_obs)), layout_dim(CRITIC_LAYOUT), robot.NUM_JOINTS
+    a, c = actor_layout(env.actor_obs, env.com_aware), critic_layout(env.com_aware)
+    return layout_dim(a), layout_dim(c), robot.NUM_JOINTS
 
 
 def build_algorithm(train: TrainConfig, num_envs: int, device: str, seed: int = 0):

@@ -42,10 +42,10 @@ from fast_warp.kernels.com import compute_com
 from fast_warp.kernels.contacts import ContactSensor
 from fast_warp.kernels.kinematics import body_kinematics, check_supported
 from fast_warp.kernels.observations import (
-    CRITIC_LAYOUT,
     ObservationWriter,
     ObsInputs,
     actor_layout,
+    critic_layout,
     layout_dim,
     layout_to_json,
 )
@@ -134,8 +134,8 @@ class TrackingEnv(VecEnv):
         self.reset_mask, self.failed = zeros(n, dtype=torch.bool), zeros(n, dtype=torch.bool)
         self.dones = zeros(n, dtype=torch.bool)
         self.obs_actor, self.obs_critic = (
-            zeros(n, layout_dim(actor_layout(cfg.actor_obs))),
-            zeros(n, layout_dim(CRITIC_LAYOUT)),
+            zeros(n, layout_dim(actor_layout(cfg.actor_obs, cfg.com_aware))),
+            zeros(n, layout_dim(critic_layout(cfg.com_aware))),
         )
         self.term_sums = zeros(n, len(REWARD_TERMS))  # per-episode sums for Episode_Reward/*
         self._done_term_sums = zeros(n, len(REWARD_TERMS))  # term_sums of the finished worlds, pre-reset
@@ -244,7 +244,10 @@ class TrackingEnv(VecEnv):
             ref_body_quat=r.body_quat_w, ref_body_lin_vel=r.body_lin_vel_w, ref_body_ang_vel=r.body_ang_vel_w,
             ref_com=r.com_w, ref_cop=r.cop_w, ref_contact=r.contact,
         )  # fmt: skip
-        self.observer = ObservationWriter(inputs, cfg.noise, seed=cfg.seed, actor_obs=cfg.actor_obs)
+        # com_aware=False (the w.o. CoM ablation) also drops the CoM/CoP observations (COM_TERMS)
+        self.observer = ObservationWriter(
+            inputs, cfg.noise, seed=cfg.seed, actor_obs=cfg.actor_obs, com_obs=cfg.com_aware
+        )
 
     @property
     def episode_length_buf(self) -> torch.Tensor:
@@ -260,8 +263,8 @@ class TrackingEnv(VecEnv):
     def obs_layouts(self) -> dict[str, str]:
         """Observation layouts (JSON) of the policy and critic groups, stored with every policy."""
         return {
-            "policy": layout_to_json(actor_layout(self.cfg.actor_obs)),
-            "critic": layout_to_json(CRITIC_LAYOUT),
+            "policy": layout_to_json(self.observer.actor_layout),
+            "critic": layout_to_json(self.observer.critic_layout),
         }
 
     # ---------------------------------------------------------------------------- VecEnv

@@ -206,7 +206,11 @@ def env_config_of(args) -> EnvConfig:
     if args.no_com_aware and (stored is None or stored.com_aware):
         said = "stores no env config" if stored is None else "was trained with com_aware=True"
         fail(PROG, f"--no-com-aware: {args.policy} {said}; the env setting comes from the checkpoint")
-    base = stored or EnvConfig(actor_obs=_onnx_actor_obs(args.policy))
+    if stored is None:
+        actor_obs, com_obs = _onnx_layout(args.policy)
+        base = EnvConfig(actor_obs=actor_obs, com_aware=com_obs)
+    else:
+        base = stored
     cfg = dataclasses.replace(base, backend=args.backend or base.backend)
     overrides = getattr(args, "sim_overrides", {})
     if not overrides:
@@ -227,19 +231,19 @@ def env_config_of(args) -> EnvConfig:
     return new
 
 
-def _onnx_actor_obs(path: str) -> str:
-    """The actor layout (ACTOR_LAYOUTS name) of an ONNX export's ``observation_layout`` ("full" if none)."""
+def _onnx_layout(path: str) -> tuple[str, bool]:
+    """(ACTOR_LAYOUTS name, with CoM terms) of an ONNX export's ``observation_layout`` (full if none)."""
     if Path(path).suffix != ".onnx":
-        return "full"
-    from fast_warp.export.policy import layout_name
+        return "full", True
+    from fast_warp.export.policy import actor_layout_of
     from fast_warp.training.onnx_export import read_metadata
 
     with user_errors(PROG):
         layout = read_metadata(path).get("observation_layout")
-    name = "full" if layout is None else layout_name(layout)
-    if name is None:
+    found = ("full", True) if layout is None else actor_layout_of(layout)
+    if found is None:
         fail(PROG, f"{path}: its observation_layout matches no actor layout of this version")
-    return name
+    return found
 
 
 def _job_clips(env, segment_s):

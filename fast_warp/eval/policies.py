@@ -65,6 +65,7 @@ def checkpoint_actor(
     from fast_warp.training.safe_classes import resolve_allowed
 
     data = load_checkpoint(path)
+    _check_actor_width(path, data, obs)
     cfg = data.get("config") or {}
     if "train_cfg" in cfg:  # adaptation runs store the full rsl-rl cfg (residual actors included)
         actor_cfg = cfg["train_cfg"]["actor"]
@@ -78,6 +79,22 @@ def checkpoint_actor(
     actor = actor_class(obs, OBS_GROUPS, "actor", num_actions, **kwargs)
     actor.load_state_dict(data["actor_state_dict"])
     return actor.to(device).eval()
+
+
+def _check_actor_width(path: str | Path, data: dict, obs: TensorDict) -> None:
+    """Refuse, by name, an env whose actor rows are not the ones the checkpoint was trained on."""
+    import json
+
+    layout = (data.get("obs_layouts") or {}).get("policy")
+    if layout is None:
+        return
+    want, got = json.loads(layout)["dim"], obs["policy"].shape[-1]
+    if want != got:
+        raise ValueError(
+            f"{path}: trained on {want}-column actor observations, this env builds {got} "
+            f"(terms stored: {[t['name'] for t in json.loads(layout)['terms']]}); a checkpoint from an "
+            "older layout (e.g. a w.o. CoM run that still observed ref_com/ref_cop) needs that version"
+        )
 
 
 def stored_env_config(path: str | Path) -> EnvConfig | None:

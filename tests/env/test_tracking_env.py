@@ -231,3 +231,26 @@ def test_robot_side_actor_layout(env, motion_dir):
     torch.testing.assert_close(b["policy"], a["policy"][:, keep], rtol=0, atol=0)
     torch.testing.assert_close(b["critic"], a["critic"], rtol=0, atol=0)
     assert json.loads(rob.obs_layouts["policy"])["dim"] == 181
+
+
+def test_without_com_drops_the_com_observations(motion_dir):
+    """--env.com_aware false (the w.o. CoM ablation): the same state gives the CoM-aware rows without
+    ref_com/ref_cop (actor) and com/cop (critic), as the paper's variant; its layouts say so."""
+    import json
+
+    from fast_warp.kernels.observations import COM_TERMS
+
+    full = make_env(motion_dir, obs_noise=False)
+    bare = make_env(motion_dir, obs_noise=False, com_aware=False)
+    a, b = full.get_observations(), bare.get_observations()
+    for group, layout in (("policy", ACTOR_LAYOUT), ("critic", CRITIC_LAYOUT)):
+        sl = layout_slices(layout)
+        keep = torch.cat(
+            [torch.arange(sl[t.name].start, sl[t.name].stop) for t in layout if t.name not in COM_TERMS]
+        )
+        assert b[group].shape == (NUM_WORLDS, len(keep)) and len(keep) < layout_dim(layout)
+        torch.testing.assert_close(b[group], a[group][:, keep], rtol=0, atol=0)
+        names = [t["name"] for t in json.loads(bare.obs_layouts[group])["terms"]]
+        assert not set(names) & set(COM_TERMS) and json.loads(bare.obs_layouts[group])["dim"] == len(keep)
+    obs, *_ = bare.step(torch.zeros(NUM_WORLDS, 29))  # the narrower rows step, too
+    assert torch.isfinite(obs["policy"]).all() and obs["critic"].shape[1] == layout_dim(CRITIC_LAYOUT) - 12

@@ -39,8 +39,9 @@ def hand_ref() -> RefFrames:
     return RefFrames(joint_pos, joint_vel, body_pos, body_quat, 2 * dt)
 
 
-def export_fresh(path, actor_obs: str, seed: int = 0):
-    """An untrained small MoE actor of the ``actor_obs`` layout, exported with the real metadata."""
+def export_fresh(path, actor_obs: str, seed: int = 0, com_obs: bool = True):
+    """An untrained small MoE actor of the ``actor_obs`` layout (``com_obs`` False: the w.o. CoM
+    ablation's, without ref_com/ref_cop), exported with the real metadata."""
     import torch
     from tensordict import TensorDict
 
@@ -50,18 +51,23 @@ def export_fresh(path, actor_obs: str, seed: int = 0):
     from fast_warp.training.onnx_export import export_policy_onnx
 
     torch.manual_seed(seed)
-    layout = actor_layout(actor_obs)
+    layout = actor_layout(actor_obs, com_obs)
     obs = TensorDict({"policy": torch.zeros(2, layout_dim(layout))}, [2])
     gauss = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": 1.0}
     actor = MoEModel(obs, {"actor": ["policy"]}, "actor", robot.NUM_JOINTS, hidden_dims=(32, 16),
                      num_experts=2, distribution_cfg=gauss)  # fmt: skip
-    meta = {"actor_obs": actor_obs}
+    meta = {"actor_obs": actor_obs, "com_obs": str(com_obs).lower()}
     return export_policy_onnx(actor, path, obs_layout=layout_to_json(layout), extra_metadata=meta)
 
 
 @pytest.fixture(scope="session")
 def robot_onnx(tmp_path_factory):
     return export_fresh(tmp_path_factory.mktemp("sim2sim") / "robot.onnx", "robot")
+
+
+@pytest.fixture(scope="session")
+def robot_nocom_onnx(tmp_path_factory):
+    return export_fresh(tmp_path_factory.mktemp("sim2sim") / "robot_nocom.onnx", "robot", com_obs=False)
 
 
 @pytest.fixture(scope="session")

@@ -94,3 +94,21 @@ def test_sim_override_syntax_and_cpu_backend(capsys):
     with pytest.raises(SystemExit):
         parse(["--policy", "x.onnx", "--backend", "mujoco", "--sim", "scene.collisions=floor"])
     assert "--sim" in capsys.readouterr().err
+
+
+def test_checkpoint_of_another_actor_width_is_refused_by_name(tmp_path):
+    """A w.o. CoM checkpoint from before the CoM observations were dropped (187 columns) against
+    today's w.o. CoM env (181): refused before any weight is loaded, naming both widths."""
+    import torch
+    from tensordict import TensorDict
+
+    from fast_warp.eval.policies import checkpoint_actor
+    from fast_warp.kernels.observations import ACTOR_LAYOUT, layout_to_json
+
+    state = {"actor_state_dict": {}, "critic_state_dict": {}, "optimizer_state_dict": {}}
+    cfg = {"env": to_dict(EnvConfig(com_aware=False))}
+    layouts = {"policy": layout_to_json(ACTOR_LAYOUT)}
+    path = save_checkpoint(tmp_path / "old.pt", state, config=cfg, obs_layouts=layouts, obs_dims={})
+    obs = TensorDict({"policy": torch.zeros(2, 181), "critic": torch.zeros(2, 353)}, [2])
+    with pytest.raises(ValueError, match=r"trained on 187-column actor observations, this env builds 181"):
+        checkpoint_actor(path, obs, 29, torch.device("cpu"))

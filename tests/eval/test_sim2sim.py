@@ -12,7 +12,13 @@ from fast_warp.eval.conditions import Conditions
 from fast_warp.eval.cpu_rollout import CpuWorld, ref_frames, run_external
 from fast_warp.eval.external import PDGains
 from fast_warp.eval.sim2sim import DeployPolicy, Sensors
-from fast_warp.kernels.observations import ACTOR_LAYOUT, ROBOT_ACTOR_LAYOUT, ObsNoiseConfig, layout_slices
+from fast_warp.kernels.observations import (
+    ACTOR_LAYOUT,
+    ROBOT_ACTOR_LAYOUT,
+    ObsNoiseConfig,
+    actor_layout,
+    layout_slices,
+)
 from fast_warp.motions.sets import load_motions
 from fast_warp.teleop.observation import RobotState, actor_observation
 
@@ -33,13 +39,15 @@ def _moved_world(motion, k: int) -> CpuWorld:
     return w
 
 
-@pytest.mark.parametrize("which", ["robot", "full"])
-def test_observation_matches_simulator_state_port(which, motion, robot_onnx, full_onnx):
+@pytest.mark.parametrize("which", ["robot", "full", "robot_nocom"])
+def test_observation_matches_simulator_state_port(which, motion, robot_onnx, full_onnx, robot_nocom_onnx):
     """Sensed terms come from FK of (IMU, encoders) with the pelvis at the origin; the reference port
-    (teleop.observation, checked against the Warp kernel) reads the simulator's bodies instead."""
+    (teleop.observation, checked against the Warp kernel) reads the simulator's bodies instead. The
+    w.o. CoM ablation's export has no ref_com/ref_cop columns."""
     k = 60
     w = _moved_world(motion, k)
-    p = DeployPolicy(robot_onnx if which == "robot" else full_onnx, privileged=which == "full")
+    onnx = {"robot": robot_onnx, "full": full_onnx, "robot_nocom": robot_nocom_onnx}[which]
+    p = DeployPolicy(onnx, privileged=which == "full")
     p.last_action = np.linspace(-1, 1, 29)
     ref = ref_frames(motion, k)
     got = p.observation(w.state(), ref)
@@ -50,7 +58,8 @@ def test_observation_matches_simulator_state_port(which, motion, robot_onnx, ful
         body_ang_vel_w=f(motion.body_ang_vel_w), com_w=f(motion.com_w), cop_w=f(motion.cop_w),
     )  # fmt: skip
     full = actor_observation(RobotState.from_data(w.data), sample, p.last_action, robot.DEFAULT_JOINT_POS)
-    exp_sl, layout = layout_slices(ACTOR_LAYOUT), ROBOT_ACTOR_LAYOUT if which == "robot" else ACTOR_LAYOUT
+    exp_sl = layout_slices(ACTOR_LAYOUT)
+    layout = {"robot": ROBOT_ACTOR_LAYOUT, "full": ACTOR_LAYOUT}.get(which) or actor_layout("robot", False)
     assert got.shape == (sum(t.size for t in layout),)
     for name, sl in layout_slices(layout).items():
         np.testing.assert_allclose(got[sl], full[exp_sl[name]], atol=2e-5, rtol=1e-5, err_msg=name)
@@ -166,11 +175,12 @@ def test_gap_table_rows(robot_onnx, tmp_path):
         main(["--policy", "base.pt"])
 
 
-def test_mujoco_warp_eval_builds_the_onnx_layout(robot_onnx, full_onnx):
+def test_mujoco_warp_eval_builds_the_onnx_layout(robot_onnx, full_onnx, robot_nocom_onnx):
     """The batched eval of an ONNX export builds its env with the layout the file records."""
-    from fast_warp.eval.__main__ import _onnx_actor_obs
+    from fast_warp.eval.__main__ import _onnx_layout
 
-    assert _onnx_actor_obs(str(robot_onnx)) == "robot" and _onnx_actor_obs(str(full_onnx)) == "full"
+    assert _onnx_layout(str(robot_onnx)) == ("robot", True) and _onnx_layout(str(full_onnx)) == ("full", True)
+    assert _onnx_layout(str(robot_nocom_onnx)) == ("robot", False)  # EnvConfig(com_aware=False)
 
 
 def test_privileged_refused_for_a_robot_side_policy(robot_onnx):

@@ -12,15 +12,18 @@ from fast_warp import robot
 from fast_warp.kernels.observations import (
     ACTOR_LAYOUT,
     ACTOR_LAYOUTS,
+    COM_TERMS,
     CRITIC_LAYOUT,
     ROBOT_ACTOR_LAYOUT,
     ObservationWriter,
     ObsInputs,
     ObsNoiseConfig,
     actor_layout,
+    critic_layout,
     layout_dim,
     layout_slices,
     layout_to_json,
+    match_actor_layout,
 )
 from fast_warp.kernels.randomization import advance_counter, make_counter
 
@@ -163,14 +166,30 @@ def test_robot_layout_drops_the_estimated_terms():
     assert set(get_args(get_type_hints(EnvConfig)["actor_obs"])) == set(ACTOR_LAYOUTS)  # CLI choices
 
 
+def test_without_com_drops_exactly_the_com_terms():
+    """The w.o. CoM ablation's layouts: every other term, in the same order; names match back."""
+    for name in ACTOR_LAYOUTS:
+        full, bare = actor_layout(name), actor_layout(name, com_obs=False)
+        assert [t for t in full if t.name not in ("ref_com", "ref_cop")] == list(bare)
+        assert layout_dim(full) - layout_dim(bare) == 6
+        for com_obs in (True, False):
+            terms = [(t.name, t.size) for t in actor_layout(name, com_obs)]
+            assert match_actor_layout(terms) == (name, com_obs)
+    assert [t for t in CRITIC_LAYOUT if t.name not in COM_TERMS] == list(critic_layout(False))
+    assert layout_dim(critic_layout(False)) == layout_dim(CRITIC_LAYOUT) - 12
+    assert match_actor_layout([(t.name, t.size) for t in CRITIC_LAYOUT]) is None
+
+
+@pytest.mark.parametrize("com_obs", [True, False])
 @pytest.mark.parametrize(
     "critic,actor_obs", [(False, "full"), (True, "full"), (False, "robot"), (True, "robot")]
 )
-def test_terms_match_numpy(critic, actor_obs):
+def test_terms_match_numpy(critic, actor_obs, com_obs):
     rng = np.random.default_rng()
     s = _random_state(rng)
-    writer = ObservationWriter(_to_warp(s), seed=3, actor_obs=actor_obs)
-    layout = CRITIC_LAYOUT if critic else actor_layout(actor_obs)  # the critic stays privileged
+    writer = ObservationWriter(_to_warp(s), seed=3, actor_obs=actor_obs, com_obs=com_obs)
+    # the critic stays privileged (full actor terms), with or without the CoM terms as the actor
+    layout = critic_layout(com_obs) if critic else actor_layout(actor_obs, com_obs)
     out = wp.full((N, layout_dim(layout)), np.nan, dtype=float, device=DEV)
     if critic:
         writer.write_critic(out)
@@ -183,13 +202,13 @@ def test_terms_match_numpy(critic, actor_obs):
         np.testing.assert_allclose(got[:, sl], exp[name].reshape(N, -1), rtol=1e-5, atol=2e-5, err_msg=name)
 
 
-@pytest.mark.parametrize("actor_obs", ["full", "robot"])
-def test_actor_noise_uniform_reproducible_and_per_step(actor_obs):
+@pytest.mark.parametrize("actor_obs,com_obs", [("full", True), ("robot", True), ("full", False)])
+def test_actor_noise_uniform_reproducible_and_per_step(actor_obs, com_obs):
     rng = np.random.default_rng()
     s = _random_state(rng)
     cfg = ObsNoiseConfig()
-    writer = ObservationWriter(_to_warp(s), cfg, seed=11, actor_obs=actor_obs)
-    layout = actor_layout(actor_obs)
+    writer = ObservationWriter(_to_warp(s), cfg, seed=11, actor_obs=actor_obs, com_obs=com_obs)
+    layout = actor_layout(actor_obs, com_obs)
     d = layout_dim(layout)
     bufs = [wp.zeros((N, d), dtype=float, device=DEV) for _ in range(4)]
     step = make_counter(DEV, 5)  # the env's device step counter (graph-capturable launch)

@@ -17,7 +17,7 @@ import pytest
 from fast_warp import config_cli as cc
 from fast_warp import train
 from fast_warp.assets import G1_XML
-from fast_warp.kernels.observations import ACTOR_LAYOUTS, layout_dim
+from fast_warp.kernels.observations import ACTOR_LAYOUTS, actor_layout, critic_layout, layout_dim
 from fast_warp.sim.scene import CONTACT_PAIRS_YAML
 from fast_warp.training.ppo import build_train_cfg
 
@@ -148,7 +148,13 @@ ENV_TARGETS = {
     "env.seed": lambda env: (env.sampler.cfg.seed, env.randomizer.cfg.seed, env.observer.seed),
     "env.motions": lambda env: sorted(env.motion_names()),
     "env.episode_length_s": lambda env: env.max_episode_length,
-    "env.com_aware": lambda env: env.rewards.cfg.com_aware,
+    # the rewards' CoM terms and the CoM observations (dropped by the w.o. CoM ablation)
+    "env.com_aware": lambda env: (
+        env.rewards.cfg.com_aware
+        if bool(env.observer.com_obs) == env.rewards.cfg.com_aware
+        and env.obs_critic.shape[1] == layout_dim(critic_layout(env.rewards.cfg.com_aware))
+        else "CoM observations disagree with the rewards"
+    ),
     "env.randomize": lambda env: env.cfg.randomize,  # read at every reset (TrackingEnv._reinit_worlds)
     "env.obs_noise": lambda env: env.cfg.obs_noise,  # read at every observation (TrackingEnv._observe)
     "env.termination_protocol": lambda env: env.terminations.cfg,
@@ -157,8 +163,9 @@ ENV_TARGETS = {
     # the layout the observation kernel writes and the width of the buffer it writes into
     "env.actor_obs": lambda env: next(
         k
-        for k, v in ACTOR_LAYOUTS.items()
-        if v == env.observer.actor_layout and env.obs_actor.shape[1] == layout_dim(v)
+        for k in ACTOR_LAYOUTS
+        if (v := actor_layout(k, env.cfg.com_aware)) == env.observer.actor_layout
+        and env.obs_actor.shape[1] == layout_dim(v)
     ),
 }
 COMPONENT_OF = {"sim": "sim", "rewards": "rewards", "randomization": "randomizer", "noise": "observer",
