@@ -92,20 +92,24 @@ pretrain() {
   # The general base: the gpu preset on $CORPUS for $TRAIN_MIN minutes. Continues exactly (weights, Adam,
   # normaliser, sampler statistics, iteration, LR) from this machine's last pretraining checkpoint; else
   # warm-starts from $PRETRAIN_FROM (a slim checkpoint: fresh Adam); else starts from scratch. Returns the
-  # newest checkpoint slim (base_real.pt), its training log and TensorBoard curves.
+  # newest checkpoint slim (base_real.pt), its training log and TensorBoard curves. PRETRAIN_NAME keeps
+  # other arms apart (each resumes its own run), e.g. Table 2's w.o. CoM arm, a second seed:
+  #   PRETRAIN_NAME=base_nocom_s1 PRETRAIN_ARGS="--env.com_aware false --env.seed 1" ... pretrain
   corpus=${CORPUS:-corpus:g1moves_train}
-  last=$(ls -t "$RUNS"/*_base_real/model_*.pt 2>/dev/null | head -1 || true)
+  name=${PRETRAIN_NAME:-base_real}
+  last=$(ls -t "$RUNS"/*_"$name"/model_*.pt 2>/dev/null | head -1 || true)
   resume=()
   if [ -n "$last" ]; then resume=(--resume "$last")
   elif [ -n "${PRETRAIN_FROM:-}" ]; then resume=(--resume "$PRETRAIN_FROM"); fi
   "$PYTHON" -m fast_warp.train --preset gpu --env.motions "$corpus" --env.motion_root "${MOTIONS:?set MOTIONS}" \
-    --max_minutes "$TRAIN_MIN" --out "$RUNS" --name base_real "${resume[@]}" ${PRETRAIN_ARGS:-} 2>&1 \
-    | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/pretrain.log"
-  run=$(ls -d "$RUNS"/*_base_real | tail -1)
+    --max_minutes "$TRAIN_MIN" --out "$RUNS" --name "$name" "${resume[@]}" ${PRETRAIN_ARGS:-} 2>&1 \
+    | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/pretrain_$name.log"
+  run=$(ls -d "$RUNS"/*_"$name" | tail -1)
   ckpt=$(ls -t "$run"/model_*.pt | head -1)
-  "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$RESULTS/base_real.pt"
+  "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$RESULTS/$name.pt"
   out_abs=$(cd "$RESULTS" && pwd)
-  (cd "$RUNS" && tar cf "$out_abs/pretrain_events.tar" */events.out.tfevents.* */train_log.txt 2>/dev/null) || true
+  (cd "$RUNS" && tar cf "$out_abs/pretrain_events_$name.tar" *_"$name"/events.out.tfevents.* \
+    *_"$name"/train_log.txt 2>/dev/null) || true
 }
 
 evalreal() {
