@@ -67,7 +67,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--no-com-aware",
         action="store_true",
-        help="check only: the CoM-aware setting is read from the checkpoint; refused if it says otherwise",
+        help="check only: the CoM-aware setting is read from the policy; refused if it says otherwise",
     )
     p.add_argument("--out", default="logs/eval")
     p.add_argument("--name", default=None, help="method label in the table (default: the policy's name)")
@@ -196,21 +196,28 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
 def env_config_of(args) -> EnvConfig:
     """The checkpoint's env config (defaults for an ONNX export), with ``--backend`` if given.
 
-    ``--no-com-aware`` only confirms what the checkpoint says: it is refused when the checkpoint was
-    trained CoM-aware or stores no env config (evaluation reads no rewards, so it could change nothing)."""
+    ``--no-com-aware`` only confirms what the policy says: it is refused when the checkpoint was
+    trained CoM-aware, an ONNX export observes the CoM terms, or a checkpoint stores no env config
+    (evaluation reads no rewards, and the observations follow the policy, so it could change nothing)."""
     from fast_warp.env.config import EnvConfig
     from fast_warp.eval.policies import stored_env_config
 
     with user_errors(PROG):
         stored = stored_env_config(args.policy)
-    if args.no_com_aware and (stored is None or stored.com_aware):
-        said = "stores no env config" if stored is None else "was trained with com_aware=True"
-        fail(PROG, f"--no-com-aware: {args.policy} {said}; the env setting comes from the checkpoint")
+    onnx = Path(args.policy).suffix == ".onnx"
+    if args.no_com_aware and stored is None and not onnx:
+        fail(
+            PROG,
+            f"--no-com-aware: {args.policy} stores no env config; the env setting comes from the checkpoint",
+        )
     if stored is None:
         actor_obs, com_obs = _onnx_layout(args.policy)
         base = EnvConfig(actor_obs=actor_obs, com_aware=com_obs)
     else:
         base = stored
+    if args.no_com_aware and base.com_aware:
+        said = "observes the CoM terms (a CoM-aware export)" if onnx else "was trained with com_aware=True"
+        fail(PROG, f"--no-com-aware: {args.policy} {said}; the env setting comes from the policy")
     cfg = dataclasses.replace(base, backend=args.backend or base.backend)
     overrides = getattr(args, "sim_overrides", {})
     if not overrides:

@@ -24,13 +24,26 @@ def test_env_config_comes_from_the_checkpoint(tmp_path):
     assert env_config_of(parse(["--policy", path, "--no-com-aware"])).com_aware is False  # agrees: fine
 
 
-@pytest.mark.parametrize("stored", [True, None])
-def test_no_com_aware_contradicting_the_checkpoint_is_refused(tmp_path, capsys, stored):
-    path = _checkpoint(tmp_path, com_aware=True) if stored else str(tmp_path / "policy.onnx")
+@pytest.mark.parametrize("policy", ["checkpoint", "no_config", "onnx"])
+def test_no_com_aware_contradicting_the_policy_is_refused(tmp_path, capsys, policy, full_onnx):
+    state = {"actor_state_dict": {}, "critic_state_dict": {}, "optimizer_state_dict": {}}
+    if policy == "checkpoint":
+        path = _checkpoint(tmp_path, com_aware=True)
+    elif policy == "no_config":
+        path = str(save_checkpoint(tmp_path / "bare.pt", state, config={}, obs_layouts=None, obs_dims={}))
+    else:
+        path = str(full_onnx)
     with pytest.raises(SystemExit) as e:
         env_config_of(parse(["--policy", path, "--no-com-aware"]))
     assert e.value.code == 2
     assert "--no-com-aware" in capsys.readouterr().err
+
+
+def test_no_com_aware_agrees_with_a_w_o_com_export(robot_nocom_onnx):
+    """An ONNX export without the CoM terms: its env is built without them, with or without the flag."""
+    for extra in ([], ["--no-com-aware"]):
+        cfg = env_config_of(parse(["--policy", str(robot_nocom_onnx), *extra]))
+        assert cfg.com_aware is False and cfg.actor_obs == "robot"
 
 
 def test_world_count_spellings(capsys):
