@@ -85,14 +85,15 @@ def _check_actor_width(path: str | Path, data: dict, obs: TensorDict) -> None:
     """Refuse, by name, an env whose actor rows are not the ones the checkpoint was trained on."""
     import json
 
-    layout = (data.get("obs_layouts") or {}).get("policy")
-    if layout is None:
+    stored = (data.get("obs_layouts") or {}).get("policy")
+    if stored is None:
         return
-    want, got = json.loads(layout)["dim"], obs["policy"].shape[-1]
+    layout = json.loads(stored)
+    want, got = layout["dim"], obs["policy"].shape[-1]
     if want != got:
         raise ValueError(
             f"{path}: trained on {want}-column actor observations, this env builds {got} "
-            f"(terms stored: {[t['name'] for t in json.loads(layout)['terms']]}); a checkpoint from an "
+            f"(terms stored: {[t['name'] for t in layout['terms']]}); a checkpoint from an "
             "older layout (e.g. a w.o. CoM run that still observed ref_com/ref_cop) needs that version"
         )
 
