@@ -36,6 +36,7 @@ bench() {
       --collisions full,floor,corpus --iterations 5,3 --ls_iterations 10 --substeps 2 --pose random
     run "$PYTHON" -m fast_warp.bench env --num_worlds 4096,8192 --steps 200  # fast_reset and the old path
     run "$PYTHON" -m fast_warp.bench task --num_worlds 4096,8192 --steps 100
+    run "$PYTHON" -m fast_warp.bench profile --num_worlds 4096 --steps 20  # GPU ms per kernel of a step
     run "$PYTHON" -m fast_warp.bench update --num_worlds 4096 --updates 20  # rsl-rl vs sync-free update
     run "$PYTHON" -m fast_warp.bench newton --num_worlds 4096 --steps 200
     # smoke test of the training stack on this device (2 iterations), before the long run

@@ -8,10 +8,11 @@
     python -m fast_warp.bench env [--num_worlds 4096,8192] [--steps 200]   # TrackingEnv.step vs raw physics
     python -m fast_warp.bench newton [--num_worlds 4096] [--steps 200]     # Newton backend vs BatchedSim
     python -m fast_warp.bench update [--num_worlds 4096] [--updates 10]    # PPO update: rsl-rl vs sync-free
+    python -m fast_warp.bench profile [--num_worlds 4096] [--steps 20] [--top 25]  # GPU ms per kernel
 
 ``physics`` and ``contacts``: ``fast_warp.bench.physics``; ``task`` and ``env``: ``fast_warp.bench.task``;
-``update``: ``fast_warp.bench.update`` (synthetic rollout, no simulator; ``--device cpu --preset cpu`` for a
-smoke run).
+``profile``: ``fast_warp.bench.profile`` (CUDA only); ``update``: ``fast_warp.bench.update`` (synthetic
+rollout, no simulator; ``--device cpu --preset cpu`` for a smoke run).
 """
 
 from __future__ import annotations
@@ -21,8 +22,8 @@ import argparse
 from fast_warp.cli_errors import deprecated_alias
 
 PROG = "python -m fast_warp.bench"
-BENCHMARKS = ("physics", "contacts", "task", "env", "newton", "update")
-DEFAULT_WORLDS = {"contacts": "1024", "update": "4096"}  # others: 1024,4096,8192
+BENCHMARKS = ("physics", "contacts", "task", "env", "newton", "update", "profile")
+DEFAULT_WORLDS = {"contacts": "1024", "update": "4096", "profile": "4096"}  # others: 1024,4096,8192
 
 
 def int_list(text: str, what: str = "integers") -> list[int]:
@@ -57,7 +58,8 @@ def main(argv: list[str] | None = None) -> None:
         "--num_worlds",
         type=world_counts,
         default=None,
-        help="comma-separated world counts (default 1024,4096,8192; contacts: the first, 1024; update: 4096)",
+        help="comma-separated world counts (default 1024,4096,8192; contacts: the first, 1024; "
+        "update, profile: 4096)",
     )
     ap.add_argument(
         "--worlds",
@@ -72,6 +74,7 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--warmup", type=int, default=3, help="update: untimed PPO updates first")
     ap.add_argument("--preset", choices=("gpu", "cpu"), default="gpu", help="update: model / PPO sizes")
     ap.add_argument("--variants", default=None, help="update: comma-separated subset of the rows")
+    ap.add_argument("--top", type=int, default=25, help="profile: kernels listed, most GPU time first")
     ap.add_argument("--torch_compile_mode", default=None, help='update: e.g. "default" (rsl-rl compile)')
     g = ap.add_argument_group("physics settings (physics only; the faithful scene is always the first row)")
     g.add_argument(
@@ -96,6 +99,10 @@ def main(argv: list[str] | None = None) -> None:
         ap.error(f"--steps {steps}: must be >= 1")
     if args.updates < 1 or args.warmup < 0:
         ap.error("--updates must be >= 1 and --warmup >= 0")
+    if args.top < 1:
+        ap.error(f"--top {args.top}: must be >= 1")
+    if args.top != ap.get_default("top") and args.what != "profile":
+        ap.error("--top: only for the profile benchmark")
     if args.what in ("physics", "contacts"):
         from fast_warp.bench.physics import bench_contacts, bench_physics, physics_variants
 
@@ -119,6 +126,10 @@ def main(argv: list[str] | None = None) -> None:
             ap.error(f"--variants {args.variants}: choose from {','.join(names)}")
         bench_update(worlds, args.updates, args.device, args.preset, args.warmup, variants,
                      args.torch_compile_mode)  # fmt: skip
+    elif args.what == "profile":
+        from fast_warp.bench.profile import bench_profile
+
+        bench_profile(worlds, steps, args.device, args.top)
     else:
         from fast_warp.sim.newton_sim import bench_newton
 
