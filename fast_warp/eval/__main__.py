@@ -28,7 +28,7 @@ import numpy as np
 
 from fast_warp.cli_errors import deprecated_alias, fail, user_errors
 from fast_warp.eval.cpu_args import CPU_BACKEND, PHYSICS_HZ, check_cpu_args, cpu_policy
-from fast_warp.eval.metrics import MotionSetResult, summarize
+from fast_warp.eval.metrics import MotionSetResult, failure_counts, summarize
 from fast_warp.eval.policies import EXTERNAL_NAMES
 from fast_warp.eval.protocols import PROTOCOLS, describe
 from fast_warp.eval.report import write_report
@@ -317,6 +317,13 @@ def main(argv: list[str] | None = None) -> MotionSetResult:
     with user_errors(PROG):  # bad motions, checkpoints, values: one line, exit code 2
         summary, rollout = run_external_policy(args) if cpu else run_ours(args, out)
     print(write_report([summary], out, metrics=("mpjpe", "mpkpe", "vel", "slip", "mpd")))
+    if counts := failure_counts(summary):
+        failed = summary.num_motions - round(summary.succ * summary.num_motions / 100)
+        print(
+            f"{failed} motion(s) failed; checks that ended them: "
+            + ", ".join(f"{name} {n}" for name, n in counts.items())
+            + " (per motion: per_motion.csv)"
+        )
     if rollout is not None:
         rollout.save(out / "rollout.npz")
         print(f"rollout written to {out / 'rollout.npz'} (python -m fast_warp.export usd|video)")

@@ -249,4 +249,5 @@ def evaluate_external(
     """Every clip, one after another, from its first frame; per-motion metric arrays and episodes."""
     episodes = [run_external(policy, m, protocol, conditions=conditions) for m in motions]
     per_motion = {k: np.concatenate([e.metrics[k] for e in episodes]) for k in episodes[0].metrics}
+    per_motion["reason"] = np.array([e.reason for e in episodes], dtype=np.int64)  # the rollout's own test
     return per_motion, episodes

@@ -12,7 +12,9 @@ Per policy step ``t`` of a world that is still tracking (``active``), with ^ the
 A world's metric is its mean over its tracked frames (until the protocol's first failure, the failing
 frame excluded); ``frames`` counts them. ``MetricAccumulator.update`` only adds to device tensors
 (no host sync); ``result()`` copies once. ``summarize`` gives mean ± std over motions (population
-std), Succ (%) and tracked-frame totals, so short successful segments cannot flatter a method.
+std), Succ (%) and tracked-frame totals, so short successful segments cannot flatter a method. Each
+motion's row also names the checks that ended it (``failure``, e.g. ``ee_height+root_pos``; empty when it
+was tracked to the end), so a table says whether a set is lost to falls or to drift.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 import torch
 
 from fast_warp import robot
+from fast_warp.kernels.terminations import REASON_BITS
 
 METRICS: tuple[str, ...] = ("mpkpe", "mpjpe", "vel", "slip", "mpd")
 UNITS: dict[str, str] = {"mpkpe": "m", "mpjpe": "rad", "vel": "m/s", "slip": "m/s", "mpd": "m"}
@@ -128,9 +131,27 @@ class MotionSetResult:
         return dict(self.__dict__)
 
 
+def failure_names(bits: int) -> str:
+    """The checks of a ``REASON_BITS`` mask, joined by '+' in ``REASON_BITS`` order ('' for none)."""
+    return "+".join(name for name, bit in REASON_BITS.items() if int(bits) & bit)
+
+
+def failure_counts(result: MotionSetResult) -> dict[str, int]:
+    """How many motions of ``result`` each check ended (a motion failing two checks counts for both;
+    ``incomplete``: neither failed nor finished)."""
+    counts = dict.fromkeys([*REASON_BITS, "incomplete"], 0)
+    for row in result.per_motion:
+        for name in filter(None, row.get("failure", "").split("+")):
+            counts[name] += 1
+    return {name: n for name, n in counts.items() if n}
+
+
 def combine_segments(per_world: dict[str, np.ndarray], motion_of_world: np.ndarray, num_motions: int) -> dict:
-    """Merge worlds playing segments of one motion: frame-weighted means; success = all segments."""
+    """Merge worlds playing segments of one motion: frame-weighted means; success = all segments;
+    ``reason`` (if given per world) = the checks that failed in any of its segments."""
     out = {"frames": np.zeros(num_motions, np.int64), "success": np.ones(num_motions, bool)}
+    if "reason" in per_world:
+        out["reason"] = np.zeros(num_motions, np.int64)
     for k in METRICS:
         out[k] = np.full(num_motions, np.nan)
     for m in range(num_motions):
@@ -138,6 +159,8 @@ def combine_segments(per_world: dict[str, np.ndarray], motion_of_world: np.ndarr
         fr = per_world["frames"][idx].astype(np.float64)
         out["frames"][m] = int(fr.sum())
         out["success"][m] = bool(per_world["success"][idx].all())
+        if "reason" in per_world:
+            out["reason"][m] = int(np.bitwise_or.reduce(per_world["reason"][idx].astype(np.int64), initial=0))
         for k in METRICS:
             v = per_world[k][idx]
             ok = np.isfinite(v) & (fr > 0)
@@ -160,9 +183,17 @@ def summarize(
         v = per_motion[k][np.isfinite(per_motion[k])]
         mean[k] = float(v.mean()) if v.size else float("nan")
         std[k] = float(v.std()) if v.size else float("nan")
+    reason = per_motion.get("reason")
+
+    def failure(i: int) -> str:
+        if reason is None or per_motion["success"][i]:
+            return ""
+        return failure_names(reason[i]) or "incomplete"  # neither failed nor finished (steps cut short)
+
     rows = [
         {"motion": n, "success": bool(per_motion["success"][i]), "frames": int(per_motion["frames"][i]),
-         "frames_total": int(frames_total[i]), **{k: float(per_motion[k][i]) for k in METRICS}}
+         "frames_total": int(frames_total[i]), **{k: float(per_motion[k][i]) for k in METRICS},
+         "failure": failure(i)}
         for i, n in enumerate(names)
     ]  # fmt: skip
     return MotionSetResult(

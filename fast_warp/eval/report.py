@@ -62,7 +62,8 @@ def markdown_table(results: list[MotionSetResult], metrics: tuple[str, ...] = TA
 
 def write_per_motion_csv(results: list[MotionSetResult], path: str | Path) -> Path:
     """Write one CSV row per (result, motion) with success, frames and every metric; returns ``path``."""
-    fields = ["method", "motion_set", "protocol", "motion", "success", "frames", "frames_total", *METRICS]
+    fields = ["method", "motion_set", "protocol", "motion", "success", "frames", "frames_total"]
+    fields += [*METRICS, "failure"]
     buf = io.StringIO(newline="")
     w = csv.DictWriter(buf, fieldnames=fields)
     w.writeheader()

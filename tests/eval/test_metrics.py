@@ -72,3 +72,26 @@ def test_summary_and_segments():
     assert s.mean["mpkpe"] == pytest.approx((1.75 + 4.0) / 2)
     assert s.std["mpkpe"] == pytest.approx(np.std([1.75, 4.0]))
     assert s.per_motion[1]["motion"] == "b" and not s.per_motion[1]["success"]
+
+
+def test_failure_names_per_motion_and_over_segments():
+    from fast_warp.eval.metrics import failure_counts, failure_names
+    from fast_warp.kernels.terminations import REASON_BITS
+
+    assert failure_names(0) == ""
+    assert failure_names(REASON_BITS["root_pos"] | REASON_BITS["ee_height"]) == "ee_height+root_pos"
+    per_world = {
+        "frames": np.array([10, 30, 5, 7]),
+        "success": np.array([False, True, False, False]),
+        **{k: np.ones(4) for k in ("mpkpe", "mpjpe", "vel", "slip", "mpd")},
+        "reason": np.array([REASON_BITS["ee_height"], 0, REASON_BITS["root_pos"], 0]),
+    }
+    m = combine_segments(per_world, np.array([0, 0, 1, 2]), 3)  # motion 0: two segments, one failed
+    assert m["reason"].tolist() == [REASON_BITS["ee_height"], REASON_BITS["root_pos"], 0]
+    s = summarize(m, ["a", "b", "c"], np.array([48, 20, 9]), "ours", "set", "train")
+    assert [r["failure"] for r in s.per_motion] == ["ee_height", "root_pos", "incomplete"]
+    assert failure_counts(s) == {"ee_height": 1, "root_pos": 1, "incomplete": 1}
+    per_world["success"][:] = True  # tracked to the end: no failure named, whatever the bits say
+    ok = summarize(combine_segments(per_world, np.array([0, 0, 1, 2]), 3), ["a", "b", "c"],
+                   np.array([48, 20, 9]), "ours", "set", "train")  # fmt: skip
+    assert [r["failure"] for r in ok.per_motion] == ["", "", ""] and failure_counts(ok) == {}
