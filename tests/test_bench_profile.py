@@ -70,8 +70,7 @@ def test_profile_env_steps_the_env_between_begin_and_end():
         return [rec("forward kernel com_kernel_0123abcd", 0.2)] * 3
 
     rows, wall_ms = profile_env(4, 3, "cpu", timer=(begin, end))
-    assert [c[0] for c in calls] == ["begin", "end"] and calls[0][
-        1
-    ] == 15  # kernels, builtins, memcpy, memset
+    kernels_builtins_memcpy_memset = 15
+    assert [c[0] for c in calls] == ["begin", "end"] and calls[0][1] == kernels_builtins_memcpy_memset
     (row,) = rows
     assert row.owner == "fast_warp.kernels.com" and row.calls_per_step == 1.0 and wall_ms > 0

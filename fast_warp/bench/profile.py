@@ -97,22 +97,15 @@ def profile_env(
 ) -> tuple[list[KernelRow], float]:
     """Kernel rows of ``steps`` eager env steps at ``n`` worlds, and their wall ms per step. ``timer``:
     (begin, end) in place of Warp's CUDA activity timing (tests run the path on the CPU with it)."""
-    import dataclasses
-
-    from fast_warp.bench.task import WARMUP_ENV_STEPS, _env_ms, _sync
-    from fast_warp.env.config import EnvConfig
-    from fast_warp.env.tracking import TrackingEnv
+    from fast_warp.bench.task import _env_ms, _make_env, _sync
 
     dev = wp.get_device(device or None)
     if timer is None and not dev.is_cuda:
         raise SystemExit(f"bench profile: {dev} has no CUDA activity timing; run it on a GPU")
-    cfg = EnvConfig(num_worlds=n, device=device, capture_graph=False)
     # no physics graph either: a captured graph is timed as one activity, not per kernel
-    env = TrackingEnv(dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, use_graph=False)))
-    gen = torch.Generator(device=env.device).manual_seed(0)
-    for _ in range(WARMUP_ENV_STEPS):
-        env.step(torch.randn(n, env.num_actions, device=env.device, generator=gen))
+    env = _make_env(n, device, capture=False, sim_graph=False)
     wall_ms = _env_ms(env, steps)  # not under the profiler: its events add latency
+    gen = torch.Generator(device=env.device).manual_seed(1)
     pool = [torch.randn(n, env.num_actions, device=env.device, generator=gen) for _ in range(8)]
     _sync(env.wp_device)
     begin, end = timer or (wp.timing_begin, wp.timing_end)
@@ -127,10 +120,9 @@ def bench_profile(worlds: list[int], steps: int = 20, device: str | None = None,
     """Print the per-kernel table and the owner summary at each world count; return the rows."""
     from fast_warp.bench.task import _card, _table
 
-    out = {}
+    out, dev = {}, wp.get_device(device or None)
     for n in worlds:
         rows, wall_ms = profile_env(n, steps, device)
-        dev = wp.get_device(device or None)
         gpu_ms = sum(r.ms_per_step for r in rows)
         print(
             f"\nTrackingEnv.step GPU time per kernel on {dev} ({_card(dev)}), {n} worlds, {steps} eager "

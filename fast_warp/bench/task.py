@@ -23,6 +23,7 @@ Both print Markdown tables for BENCHMARKS.md.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 
@@ -62,9 +63,17 @@ def _time_ms(fn: Callable[[], object], steps: int, device: wp.context.Device, wa
 
 
 def _make_env(
-    n: int, device: str | None, seed: int = 0, capture: bool = True, fast_reset: bool = True
+    n: int,
+    device: str | None,
+    seed: int = 0,
+    capture: bool = True,
+    fast_reset: bool = True,
+    sim_graph: bool = True,
 ) -> TrackingEnv:
+    """A warmed-up TrackingEnv; ``capture``: the whole-step graph, ``sim_graph``: the physics graph."""
     cfg = EnvConfig(num_worlds=n, device=device, seed=seed, capture_graph=capture, fast_reset=fast_reset)
+    if not sim_graph:
+        cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, use_graph=False))
     env = TrackingEnv(cfg)
     gen = torch.Generator(device=env.device).manual_seed(seed)
     for _ in range(WARMUP_ENV_STEPS):

@@ -318,7 +318,7 @@ def main(argv: list[str] | None = None) -> MotionSetResult:
         summary, rollout = run_external_policy(args) if cpu else run_ours(args, out)
     print(write_report([summary], out, metrics=("mpjpe", "mpkpe", "vel", "slip", "mpd")))
     if counts := failure_counts(summary):
-        failed = summary.num_motions - round(summary.succ * summary.num_motions / 100)
+        failed = sum(not row["success"] for row in summary.per_motion)
         print(
             f"{failed} motion(s) failed; checks that ended them: "
             + ", ".join(f"{name} {n}" for name, n in counts.items())
