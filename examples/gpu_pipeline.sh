@@ -131,7 +131,8 @@ evalreal() {
 adaptreal() {
   # Adaptation on the real shifts: every target of $ADAPT_TARGETS (ASAP's video clips, performer M) from
   # the real-data base, retention on its train split. Resumes $RUNS/adapt_<target> in place, so variants
-  # and seeds can be split over several runs (ADAPT_VARIANTS=fast,residual ADAPT_SEEDS=0,1,2 ...).
+  # and seeds can be split over several runs (ADAPT_VARIANTS=fast,residual ADAPT_SEEDS=0,1,2 ...);
+  # ADAPT_ARGS="--eval_interval 10" adds the target-success-per-iteration curve.
   base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real/model_*.pt 2>/dev/null | head -1 || true)}
   base=${base:-$RESULTS/base_real.pt}
   for target in ${ADAPT_TARGETS:-asap_video g1moves_m}; do
@@ -142,7 +143,10 @@ adaptreal() {
       | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/adaptreal.log"
     cp "$dir/comparison.md" "$RESULTS/adapt_$target.md"
     cp "$dir/results.json" "$RESULTS/adapt_$target.json"
-    cp "$dir/curves_success.png" "$RESULTS/curves_$target.png" 2>/dev/null || true
+    # the evaluated target success per iteration (ADAPT_ARGS="--eval_interval 10") when there is one,
+    # else the training run's success rate
+    cp "$dir/curves_target_eval.png" "$RESULTS/curves_$target.png" 2>/dev/null \
+      || cp "$dir/curves_success.png" "$RESULTS/curves_$target.png" 2>/dev/null || true
   done
 }
 

@@ -6,6 +6,7 @@
     python -m fast_warp.adapt --variant all --resume true --out DIR   # finish an interrupted comparison
     python -m fast_warp.adapt --variant all --seeds 0,1,2              # mean ± std over seeds
     python -m fast_warp.adapt --variant kl --sweep kl_coef=1e-4,1e-3,1e-2,1e-1,1,10 --out DIR  # + pareto.png
+    python -m fast_warp.adapt --variant fast,residual --eval_interval 10  # + target success vs iteration
 
 Every variant trains on the target motions for the same number of PPO iterations from the same seed.
 Target performance and retention on the source motions are measured before (the base) and after with
@@ -21,6 +22,7 @@ import hashlib
 import json
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -97,6 +99,9 @@ class AdaptRun(AdaptConfig):
     eval_worlds: int | None = None  # evaluation worlds per batch (at most one per clip)
     eval_steps: int | None = None  # evaluate the first N policy steps of every clip; none: whole clips
     eval_protocol: str = "train"  # evaluation terminations (fast_warp.eval.protocols)
+    # also evaluate the target every N iterations while adapting (the success-vs-iteration curve,
+    # curves_target_eval.png); 0: only after the last one. Training is the same either way.
+    eval_interval: int = 0
     learning_rate: float | None = None  # initial PPO LR; none: the base run's final (adaptive) LR
     device: str | None = None  # none: CUDA when available, else CPU
     out: str = "logs/adapt"  # output folder
@@ -226,8 +231,10 @@ def adapt_variant(
     base_path: str,
     log_dir: Path | None,
     verbose: bool = False,
+    on_iteration: Callable[[FastRunner, int], None] | None = None,
 ) -> FastRunner:
-    """Train one (non-frozen) variant on ``env``; returns the runner (policy: runner.alg.get_policy())."""
+    """Train one (non-frozen) variant on ``env``; returns the runner (policy: runner.alg.get_policy()).
+    ``on_iteration(runner, k)`` runs after the k-th iteration (1-based), outside the timed loop."""
     import torch
 
     from fast_warp.training.ppo import FastRunner
@@ -243,8 +250,49 @@ def adapt_variant(
         runner.load(base_path, load_cfg={"critic": True, "actor": adapt.variant == "finetune"})
     torch.manual_seed(adapt.seed)  # load() restores the checkpoint's RNG: re-seed the rollouts
     env.reset()
+    if on_iteration is not None:
+        count = iter(range(1, adapt.budget + 1))
+        runner.logger.on_iteration = lambda _it: on_iteration(runner, next(count))
     runner.learn(adapt.budget)
     return runner
+
+
+def periodic_eval(
+    evaluate: MotionSetEvaluator, interval: int, budget: int, name: str, curve: list[dict]
+) -> Callable[[FastRunner, int], None]:
+    """An ``adapt_variant`` hook that evaluates the policy on ``evaluate``'s set after every ``interval``-th
+    iteration before the last (the final evaluation is the row's own), appending {iteration, succ,
+    frames, mpjpe} to ``curve`` and logging ``Eval/target_success``. The torch RNG is saved and restored
+    around it, so the run trains exactly as it would without the probes."""
+    import torch
+
+    def probe(runner: FastRunner, k: int) -> None:
+        if k % interval or k >= budget:
+            return
+        rng = torch.get_rng_state(), torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None
+        policy = runner.alg.get_policy()
+        try:
+            res = evaluate(policy.eval(), f"{name} @{k}")
+        finally:
+            runner.alg.train_mode()
+            torch.set_rng_state(rng[0])
+            if rng[1] is not None:
+                torch.cuda.set_rng_state_all(rng[1])
+        curve.append(curve_point(k, res))
+        if runner.logger.writer is not None:
+            runner.logger.writer.add_scalar("Eval/target_success", res.succ, k)
+
+    return probe
+
+
+def curve_point(iteration: int, res: MotionSetResult) -> dict:
+    """One point of a success-vs-iteration curve."""
+    return {
+        "iteration": iteration,
+        "succ": res.succ,
+        "frames": res.frames_tracked,
+        "mpjpe": res.mean["mpjpe"],
+    }
 
 
 # --------------------------------------------------------------------------------- CLI
@@ -390,28 +438,86 @@ def plot_pareto(groups: dict[str, list[dict]], path: Path, title: str, marked: s
 
 
 def plot_seed_curves(runs: dict[str, list[Path]], tag: str, path: Path, ylabel: str) -> Path | None:
-    """``tag`` against the iteration, per group: the mean over its seeds' runs, ±std shaded."""
-    from fast_warp.eval.report import _pyplot, read_scalars
+    """TensorBoard ``tag`` against the iteration, per group: the mean over its seeds' runs, ±std shaded."""
+    from fast_warp.eval.report import read_scalars
+
+    curves = {label: [read_scalars(d, [tag]).get(tag) for d in dirs] for label, dirs in runs.items()}
+    return plot_curves(curves, path, f"{tag} (mean ± std over seeds)", ylabel)
+
+
+def seed_eval_curves(groups: dict[str, list[dict]]) -> dict[str, list[tuple[np.ndarray, np.ndarray]]]:
+    """{label: [(iterations, target Succ %) per seed]} from the rows' ``target_curve`` (--eval_interval)."""
+    out = {}
+    for label, rows in groups.items():
+        curves = [r["target_curve"] for r in rows if r.get("target_curve")]
+        if curves:
+            out[label] = [
+                (np.array([p["iteration"] for p in c]), np.array([p["succ"] for p in c])) for c in curves
+            ]
+    return out
+
+
+def mean_curve(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(iterations, mean, std) over seeds, on the iterations every seed evaluated."""
+    common = sorted(set.intersection(*(set(x.tolist()) for x, _ in curves)))
+    vals = np.stack([np.array([y[list(x).index(i)] for i in common]) for x, y in curves])
+    return np.array(common), vals.mean(0), vals.std(0)
+
+
+def iterations_to_reach(groups: dict[str, list[dict]], reference: str = "residual") -> str | None:
+    """Markdown table: per variant, the first evaluated iteration at which its seed-mean target success
+    reaches ``reference``'s final seed-mean target success, also as a share of the reference's own
+    iteration (the paper's "converges faster"); None without curves or without the reference group."""
+    curves = seed_eval_curves(groups)
+    if reference not in curves:
+        return None
+    means = {label: mean_curve(c) for label, c in curves.items()}
+    level = float(means[reference][1][-1])
+
+    def first_at(label: str) -> int | None:
+        its, mean, _ = means[label]
+        return next((int(i) for i, v in zip(its, mean, strict=True) if v >= level - 1e-9), None)
+
+    ref_at = first_at(reference)
+    lines = [
+        f"Target success against iteration (mean over seeds); level: {reference}'s final {level:.1f} %",
+        "",
+        f"| method | n | final target Succ (%) | first iteration at ≥ {level:.1f} % | of {reference}'s |",
+        "|---|---|---|---|---|",
+    ]
+    for label, c in curves.items():
+        hit = first_at(label)
+        share = f"{100 * hit / ref_at:.0f} %" if hit is not None and ref_at else ""
+        reached = "not reached" if hit is None else str(hit)
+        lines.append(f"| {label} | {len(c)} | {means[label][1][-1]:.1f} | {reached} | {share} |")
+    return "\n".join(lines)
+
+
+def plot_curves(
+    curves: dict[str, list[tuple[np.ndarray, np.ndarray] | None]], path: Path, title: str, ylabel: str
+) -> Path | None:
+    """One line per group: the mean of its seeds' (iterations, values) curves, ±std shaded; None if
+    there is nothing to draw."""
+    from fast_warp.eval.report import _pyplot
 
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(8, 4.5))
     drawn = False
-    for label, dirs in runs.items():
-        curves = [read_scalars(d, [tag]).get(tag) for d in dirs]
-        curves = [c for c in curves if c is not None and len(c[0])]
-        if not curves:
+    for label, group in curves.items():
+        seeds = [c for c in group if c is not None and len(c[0])]
+        if not seeds:
             continue
-        n = min(len(c[0]) for c in curves)
-        steps, vals = curves[0][0][:n], np.stack([c[1][:n] for c in curves])
-        (line,) = ax.plot(steps, vals.mean(0), label=f"{label} (n={len(curves)})")
-        if len(curves) > 1:
+        n = min(len(c[0]) for c in seeds)
+        steps, vals = seeds[0][0][:n], np.stack([c[1][:n] for c in seeds])
+        (line,) = ax.plot(steps, vals.mean(0), label=f"{label} (n={len(seeds)})")
+        if len(seeds) > 1:
             ax.fill_between(steps, vals.mean(0) - vals.std(0), vals.mean(0) + vals.std(0),
                             color=line.get_color(), alpha=0.15)  # fmt: skip
         drawn = True
     if not drawn:
         plt.close(fig)
         return None
-    ax.set_title(f"{tag} (mean ± std over seeds)", fontsize=11)
+    ax.set_title(title, fontsize=11)
     ax.set_xlabel("iteration")
     ax.set_ylabel(ylabel)
     ax.grid(alpha=0.3)
@@ -553,6 +659,10 @@ def run(args: AdaptRun) -> list[dict]:
     base_path = str(args.base or BUNDLED_BASE)
     if args.budget is not None and args.budget < 1:  # before loading anything: an unadapted row is no result
         raise SystemExit(f"python -m fast_warp.adapt: error: --budget {args.budget}: must be >= 1")
+    if args.eval_interval < 0:
+        raise SystemExit(
+            f"python -m fast_warp.adapt: error: --eval_interval {args.eval_interval}: must be >= 0"
+        )
     with user_errors("python -m fast_warp.adapt"):
         data = load_checkpoint(base_path)
     train, env_cfg = base_configs(data, args.preset)
@@ -631,11 +741,18 @@ def run(args: AdaptRun) -> list[dict]:
                     shutil.rmtree(
                         out / name, ignore_errors=True
                     )  # an interrupted attempt's logs, checkpoints
-                    runner = adapt_variant(env, train, adapt, base_path, out / name, args.verbose)
+                    curve: list[dict] = []
+                    hook = None
+                    if args.eval_interval:
+                        hook = periodic_eval(evaluators["target"], args.eval_interval, budget, name, curve)
+                    runner = adapt_variant(env, train, adapt, base_path, out / name, args.verbose, hook)
                     ckpt = str(out / name / "adapted.pt")
                     runner.save(ckpt)
                     after = measure(runner.alg.get_policy().eval(), name)
                     row.update(after, checkpoint=ckpt, run=name, **regulariser_stats(out / name))
+                    if args.eval_interval:  # from the base (iteration 0) to the final evaluation
+                        row["target_curve"] = [curve_point(0, before["target"]), *curve,
+                                               curve_point(budget, after["target"])]  # fmt: skip
                 row["wall_s"] = time.time() - start
                 rows.append(row)
                 report(name, after)
@@ -687,6 +804,14 @@ def write_outputs(rows: list[dict], out: Path, sweep_field: str | None, coefs: d
         }
         plot_seed_curves({k: v for k, v in runs.items() if v}, "Episode/success_rate",
                          out / "curves_success.png", "success rate (smoothed)")  # fmt: skip
+    evals = seed_eval_curves({k: v for k, v in groups.items() if k != BASE_ROW})
+    if evals:  # --eval_interval: the evaluated target success against the iteration
+        plot_curves(evals, out / "curves_target_eval.png", "evaluated target success (mean ± std over seeds)",
+                    "target Succ (%)")  # fmt: skip
+        reach = iterations_to_reach(groups)
+        if reach:
+            table += "\n\n" + reach
+            (out / "comparison.md").write_text(table + "\n")
     print(table)
 
 

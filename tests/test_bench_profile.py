@@ -74,3 +74,20 @@ def test_profile_env_steps_the_env_between_begin_and_end():
     assert [c[0] for c in calls] == ["begin", "end"] and calls[0][1] == kernels_builtins_memcpy_memset
     (row,) = rows
     assert row.owner == "fast_warp.kernels.com" and row.calls_per_step == 1.0 and wall_ms > 0
+
+
+def test_kernel_owners_names_the_python_module_of_a_kernel_built_in_a_function():
+    import warp as wp
+
+    def make(value: float):
+        @wp.kernel(module="unique")  # as mujoco_warp's solver builds its kernels: a Warp module each
+        def fill(a: wp.array(dtype=float)):
+            a[wp.tid()] = value
+
+        return fill
+
+    kernel = make(2.0)
+    a = wp.zeros(2, dtype=float, device="cpu")
+    wp.launch(kernel, 2, inputs=[a], device="cpu")
+    owners = kernel_owners()
+    assert owners[kernel.key] == __name__  # not the Warp module "make__locals__fill_<hash>"

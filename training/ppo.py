@@ -10,6 +10,7 @@ import os
 import statistics
 import time
 import warnings
+from collections.abc import Callable
 
 import torch
 import torch.nn as nn
@@ -381,6 +382,9 @@ class ProgressLogger(Logger):
         self.bar: tqdm | None = None
         self.history: list[dict[str, float]] = []
         self.deadline: float | None = None  # wall-clock end of the run (time.time()), set by learn()
+        # called with the iteration after each one is logged (outside the timed collection + update),
+        # e.g. the adapter's periodic evaluation
+        self.on_iteration: Callable[[int], None] | None = None
 
     def _success_rate(self) -> float | None:
         vals = [
@@ -425,6 +429,8 @@ class ProgressLogger(Logger):
             self.bar = tqdm(total=total_it - start_it, desc="train", unit="it", dynamic_ncols=True)
         self.bar.set_postfix_str(self._postfix(row), refresh=False)
         self.bar.update(1)
+        if self.on_iteration is not None:
+            self.on_iteration(it)
         if self.deadline is not None and time.time() >= self.deadline:
             raise TimeBudgetReached
 

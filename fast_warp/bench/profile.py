@@ -4,10 +4,11 @@
 
 Warp's CUDA activity timing (``wp.timing_begin``/``wp.timing_end``) records every kernel, memcpy and
 memset of ``steps`` eager env steps (random actions, automatic resets). The table sums each kernel's
-GPU time per env step and names the Warp module it comes from (``fast_warp.kernels.*``: our task
+GPU time per env step and names the Python module that defines it (``fast_warp.kernels.*``: our task
 kernels; ``mujoco_warp.*``: the physics), so a reset kernel that still walks every world stands out
-beside the physics. GPU kernel time, not wall time: the gap between the two is launch latency and
-host work. The step runs eagerly, physics included (a captured graph is timed as one activity).
+beside the physics. GPU kernel time, not wall time: the activity timing itself stretches the kernels
+(on an H200 the summed time of a 4096-world step came out 1.7x the captured step's wall time), so read
+the shares. The step runs eagerly, physics included (a captured graph is timed as one activity).
 """
 
 from __future__ import annotations
@@ -44,14 +45,17 @@ def kernel_key(activity: str) -> str:
 
 
 def kernel_owners() -> dict[str, str]:
-    """{kernel key: Warp module that defines it} over every module loaded so far (keys defined in
-    several modules list them all, joined by '|')."""
+    """{kernel key: Python module that defines it} over every Warp module loaded so far (keys defined in
+    several modules list them all, joined by '|'). The Python module, not the Warp module: a kernel
+    built inside a function (mujoco_warp's solver makes many) gets a Warp module of its own, named
+    after the kernel and its hash."""
     from warp._src.context import user_modules  # no public listing of loaded modules
 
     owners: dict[str, set[str]] = {}
     for name, module in list(user_modules.items()):
-        for key in getattr(module, "kernels", {}):
-            owners.setdefault(key, set()).add(name)
+        for key, kernel in getattr(module, "kernels", {}).items():
+            owner = getattr(getattr(kernel, "func", None), "__module__", None) or name
+            owners.setdefault(key, set()).add(owner)
     return {key: "|".join(sorted(names)) for key, names in owners.items()}
 
 
@@ -126,8 +130,9 @@ def bench_profile(worlds: list[int], steps: int = 20, device: str | None = None,
         gpu_ms = sum(r.ms_per_step for r in rows)
         print(
             f"\nTrackingEnv.step GPU time per kernel on {dev} ({_card(dev)}), {n} worlds, {steps} eager "
-            f"steps, random actions: {gpu_ms:.3f} ms of GPU work per step, {wall_ms:.3f} ms wall "
-            "(eager, unprofiled)"
+            f"steps, random actions: {gpu_ms:.3f} ms of GPU work per step (as timed, summed), "
+            f"{wall_ms:.3f} ms wall per step unprofiled (eager, physics graph off: the solver's "
+            "host-checked loop)"
         )
         body = [[k, f"{ms:.3f}", f"{100 * share:.1f} %"] for k, (ms, share) in group_totals(rows).items()]
         print(_table(["owner", "GPU ms/step", "share"], body))

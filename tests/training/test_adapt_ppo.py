@@ -410,6 +410,21 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     assert any(critic_moved)  # critic initialised from the base's, then fine-tuned
     assert adapted["config"]["adapt"]["variant"] == "fast"
 
+    # --eval_interval: the target evaluated after iteration 1 too; the run trains exactly as without it
+    curve_out = tmp_path / "adapt_curve"
+    adapt.main(args + ["--eval_steps", "30", "--out", str(curve_out), "--residual_hidden_dims", "64,32,16",
+                       "--eval_interval", "1"])  # fmt: skip
+    curve_rows = json.loads((curve_out / "results.json").read_text())["rows"]
+    curve = curve_rows[1]["target_curve"]
+    assert [p["iteration"] for p in curve] == [0, 1, 2]
+    assert curve[0]["succ"] == rows[0]["target"]["succ"] and curve[-1]["succ"] == rows[1]["target"]["succ"]
+    assert curve[-1]["frames"] == rows[1]["target"]["frames_tracked"]
+    with_probes = torch.load(curve_rows[1]["checkpoint"], weights_only=False)["actor_state_dict"]
+    for k, v in adapted["actor_state_dict"].items():
+        assert torch.equal(with_probes[k], v), k
+    assert (curve_out / "curves_target_eval.png").stat().st_size > 0
+    assert "first iteration at" not in (curve_out / "comparison.md").read_text()  # no residual group
+
     # --resume keeps the rows already measured (no retraining, no re-evaluation) and adds the new variants
     common = args + ["--eval_steps", "30", "--out", str(out), "--residual_hidden_dims", "64,32,16"]
     adapt.main(common + ["--variant", "fast,frozen,fast", "--resume", "true"])
@@ -478,3 +493,31 @@ def test_seed_table_and_pareto_plot(tmp_path):
     assert mean.succ == 62.5 and mean.mean["mpjpe"] == pytest.approx(0.6) and mean.std["mpjpe"] == 0.5
     path = adapt.plot_pareto(groups, tmp_path / "pareto.png", "sweep", {"kl kl_coef=0.0001"})
     assert path.stat().st_size > 10_000
+
+
+def test_iterations_to_reach_the_residuals_final_success(tmp_path):
+    """The "converges faster" table: first evaluated iteration where the seed mean reaches the residual's
+    final seed-mean target success, and that as a share of the residual's own."""
+    from fast_warp import adapt
+
+    def row(variant: str, seed: int, succ: list[float]) -> dict:
+        points = [{"iteration": 10 * i, "succ": s, "frames": 0, "mpjpe": 0.1} for i, s in enumerate(succ)]
+        return {"variant": variant, "seed": seed, "target_curve": points}
+
+    rows = [{"variant": "base (before)", "seed": None},
+            row("residual", 0, [40, 45, 50, 55, 60]), row("residual", 1, [40, 45, 50, 55, 50]),
+            row("fast", 0, [40, 50, 60, 60, 60]), row("fast", 1, [40, 50, 50, 60, 60]),
+            row("kl", 0, [40, 41, 42, 43, 44])]  # fmt: skip
+    groups = adapt.seed_groups(rows, None)
+    its, mean, std = adapt.mean_curve(adapt.seed_eval_curves(groups)["fast"])
+    assert its.tolist() == [0, 10, 20, 30, 40] and mean.tolist() == [40, 50, 55, 60, 60]
+    assert std.tolist() == [0, 0, 5, 0, 0]
+    table = adapt.iterations_to_reach(groups)
+    assert "residual's final 55.0 %" in table
+    assert "| residual | 2 | 55.0 | 30 | 100 % |" in table
+    assert "| fast | 2 | 60.0 | 20 | 67 % |" in table
+    assert "| kl | 1 | 44.0 | not reached |  |" in table
+    assert adapt.iterations_to_reach(groups, reference="parseval") is None
+    assert adapt.iterations_to_reach(adapt.seed_groups(rows[:1], None)) is None
+    path = adapt.plot_curves(adapt.seed_eval_curves(groups), tmp_path / "c.png", "t", "y")
+    assert path.stat().st_size > 5_000
