@@ -14,7 +14,8 @@ DESCRIPTION = """Motion data tools for fast_warp (50 fps G1 motion npz files, do
   convert  external clips -> annotated motion files (LAFAN1-G1 CSV, TWIST2/GMT pickle,
            mjlab npz, JSON); trims corrupt end frames, resamples to 50 fps, adds body
            poses/velocities, CoM, CoP and foot contacts
-  inspect  print duration, contact phases, CoM-CoP distance and root speed; --plot saves a figure
+  inspect  print duration, contact phases, CoM-CoP distance, root speed and foot skating of a clip
+           (a table for a set: corpus:NAME, a folder); --plot saves a figure of one clip
   synth    generate the bundled synthetic dataset (fast_warp.motions.synth; see its --help)
 """
 
@@ -65,10 +66,17 @@ def _convert(args: argparse.Namespace) -> int:
 
 
 def _inspect(args: argparse.Namespace) -> int:
-    from fast_warp.motions.format import load_motion
-    from fast_warp.motions.inspect import format_stats, plot_motion, summarize
+    from fast_warp.motions.inspect import format_stats, format_table, plot_motion, summarize
+    from fast_warp.motions.sets import load_motions
 
-    motion = load_motion(args.file)
+    motions = load_motions(args.motions, args.motion_root)
+    if len(motions) != 1:
+        if args.plot:
+            print(f"--plot: one motion only; {args.motions} holds {len(motions)}", file=sys.stderr)
+            return 2
+        print(format_table([summarize(m) for m in motions]))
+        return 0
+    (motion,) = motions
     print(format_stats(summarize(motion), motion))
     if args.plot:
         plot_motion(motion, args.plot)
@@ -118,8 +126,9 @@ def build_parser() -> argparse.ArgumentParser:
     conv.add_argument("--max-seconds", type=float, default=None, help="keep only the first S seconds")
     conv.add_argument("--licence", default=None, help="licence string to record (overrides the detected one)")
     conv.set_defaults(run=_convert)
-    insp = sub.add_parser("inspect", help="print statistics of a motion file, optionally plot it")
-    insp.add_argument("file", metavar="FILE")
+    insp = sub.add_parser("inspect", help="print statistics of a motion file (or a table for a set)")
+    insp.add_argument("motions", metavar="MOTIONS", help="a clip file, a folder, bundled:NAME or corpus:NAME")
+    insp.add_argument("--motion-root", default=None, help="where a corpus's relative paths start")
     insp.add_argument("--plot", metavar="OUT.png", default=None, help="save a diagnostic figure")
     insp.set_defaults(run=_inspect)
     synth = sub.add_parser(

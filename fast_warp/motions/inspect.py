@@ -26,11 +26,32 @@ class MotionStats:
     com_cop_max: float
     root_speed_mean: float  # m/s, pelvis linear speed
     root_speed_max: float
+    # m/s, horizontal speed of a foot (ankle body) on the frames it is marked in contact, over both feet:
+    # a planted foot is still, so this is the reference's foot skating (NaN: no contact frame)
+    foot_skate_median: float
+    foot_skate_p90: float
+
+
+FEET = robot.END_EFFECTOR_BODIES[:2]  # left, right ankle: the order of ``Motion.contact``'s columns
+
+
+def foot_skate(motion: Motion) -> np.ndarray:
+    """Horizontal speed (m/s) of each foot on its contact frames, both feet concatenated.
+
+    A physical robot cannot follow a reference whose planted feet slide: it either slides too (foot
+    slip) or falls behind the reference root. Retargeted clips roll heel to toe during stance, so a
+    few cm/s is normal (G1 Moves: ~0.03 m/s median); TWIST2's walks: ~0.2 m/s."""
+    speeds = [
+        np.linalg.norm(motion.body_lin_vel_w[motion.contact[:, k] > 0.5, robot.body_index(foot), :2], axis=1)
+        for k, foot in enumerate(FEET)
+    ]
+    return np.concatenate(speeds)
 
 
 def summarize(motion: Motion) -> MotionStats:
     """Statistics of ``motion`` (see ``MotionStats``)."""
     feet_down = motion.contact.sum(axis=1)
+    skate = foot_skate(motion)
     com_cop = np.linalg.norm(motion.com_w[:, :2] - motion.cop_w[:, :2], axis=1)
     root_speed = np.linalg.norm(motion.body_lin_vel_w[:, robot.body_index(robot.ROOT_BODY)], axis=1)
     return MotionStats(
@@ -45,6 +66,8 @@ def summarize(motion: Motion) -> MotionStats:
         com_cop_max=float(com_cop.max()),
         root_speed_mean=float(root_speed.mean()),
         root_speed_max=float(root_speed.max()),
+        foot_skate_median=float(np.median(skate)) if skate.size else float("nan"),
+        foot_skate_p90=float(np.percentile(skate, 90)) if skate.size else float("nan"),
     )
 
 
@@ -57,10 +80,32 @@ def format_stats(s: MotionStats, motion: Motion | None = None) -> str:
         f"flight {100 * s.flight:.1f} %",
         f"CoM-CoP xy  mean {s.com_cop_mean:.3f} m, p95 {s.com_cop_p95:.3f} m, max {s.com_cop_max:.3f} m",
         f"root speed  mean {s.root_speed_mean:.2f} m/s, max {s.root_speed_max:.2f} m/s",
+        f"foot skate  median {s.foot_skate_median:.3f} m/s, p90 {s.foot_skate_p90:.3f} m/s "
+        "(horizontal foot speed while in contact)",
     ]
     if motion is not None:
         lines += [f"source      {motion.source or '-'}", f"licence     {motion.licence or '-'}"]
         lines += [f"preprocess  {step}" for step in motion.preprocessing]
+    return "\n".join(lines)
+
+
+def format_table(stats: list[MotionStats]) -> str:
+    """One row per clip and a last row of medians over the clips (a set: corpus, folder, bundled)."""
+    head = ("| clip | s | single | double | flight | CoM-CoP mean (m) | root speed (m/s) | foot skate median "
+            "(m/s) | p90 |")  # fmt: skip
+    lines = [head, "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+
+    def row(name: str, v: list[float]) -> str:
+        return (f"| {name} | {v[0]:.1f} | {100 * v[1]:.0f} % | {100 * v[2]:.0f} % | {100 * v[3]:.0f} % | "
+                f"{v[4]:.3f} | {v[5]:.2f} | {v[6]:.3f} | {v[7]:.3f} |")  # fmt: skip
+
+    values = [
+        [s.duration, s.single_support, s.double_support, s.flight, s.com_cop_mean, s.root_speed_mean,
+         s.foot_skate_median, s.foot_skate_p90]
+        for s in stats
+    ]  # fmt: skip
+    lines += [row(s.name, v) for s, v in zip(stats, values, strict=True)]
+    lines.append(row(f"median of {len(stats)} clips", list(np.nanmedian(np.array(values), axis=0))))
     return "\n".join(lines)
 
 

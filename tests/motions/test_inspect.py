@@ -62,3 +62,32 @@ def test_cli_help_names_every_subcommand(capsys):
         assert e.code == 0
     text = capsys.readouterr().out
     assert all(word in text for word in ("convert", "inspect", "synth"))
+
+
+def test_foot_skate_is_the_speed_of_feet_in_contact(tmp_path, capsys):
+    """A standing pose dragged along x at 0.3 m/s: both feet stay in contact and slide at 0.3 m/s (a
+    physical robot cannot follow it without slipping); standing still: 0."""
+    from fast_warp.motions.inspect import foot_skate
+
+    n, fps, speed = 60, 50.0, 0.3
+    root = np.tile([0, 0, robot.DEFAULT_ROOT_HEIGHT], (n, 1)).astype(float)
+    quat, joints = np.tile([1.0, 0, 0, 0], (n, 1)), np.tile(robot.DEFAULT_JOINT_POS, (n, 1))
+    still = annotate(root.copy(), quat, joints, fps, name="still")
+    root[:, 0] = speed * np.arange(n) / fps
+    drag = annotate(root, quat, joints, fps, name="drag")
+    assert drag.contact.all()
+    np.testing.assert_allclose(foot_skate(drag), speed, atol=1e-6)
+    assert foot_skate(drag).shape == (2 * n,)  # both feet, every frame
+    s = summarize(drag)
+    assert abs(s.foot_skate_median - speed) < 1e-6 and abs(s.foot_skate_p90 - speed) < 1e-6
+    assert summarize(still).foot_skate_median < 1e-9
+
+    # a folder: one row per clip and the medians; --plot is refused for more than one motion
+    for m in (still, drag):
+        m.save(tmp_path / f"{m.name}.npz")
+    assert main(["inspect", str(tmp_path)]) == 0
+    table = capsys.readouterr().out
+    assert "| drag | 1.2 | 0 % | 100 % | 0 % |" in table and "| 0.300 | 0.300 |" in table
+    assert "| median of 2 clips |" in table and "| 0.150 | 0.150 |" in table
+    assert main(["inspect", str(tmp_path), "--plot", str(tmp_path / "x.png")]) == 2
+    assert "--plot: one motion only" in capsys.readouterr().err

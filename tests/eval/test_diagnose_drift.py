@@ -1,0 +1,39 @@
+"""examples/diagnose_drift.py's decomposition of the root error, on straight-line paths."""
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[2] / "examples" / "diagnose_drift.py"
+
+
+def load():
+    spec = importlib.util.spec_from_file_location("diagnose_drift", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def yaw_quat(theta: np.ndarray) -> np.ndarray:
+    return np.stack([np.cos(theta / 2), 0 * theta, 0 * theta, np.sin(theta / 2)], -1)
+
+
+def test_lag_along_a_straight_path_and_a_sideways_offset():
+    dd = load()
+    t = np.arange(100) / 50.0  # 2 s at 50 Hz
+    heading = np.radians(30.0)
+    direction = np.array([np.cos(heading), np.sin(heading), 0.0])
+    side = np.array([-np.sin(heading), np.cos(heading), 0.0])  # 90° to the left of the path
+    ref = (1.0 * t)[:, None] * direction
+    robot = (0.5 * t)[:, None] * direction + 0.2 * side  # half the speed, 0.2 m to the left
+    q = yaw_quat(np.full(100, heading))
+    q_robot = yaw_quat(np.full(100, heading + np.radians(10.0)))
+    (row,) = dd.drift_rows(robot[None], ref[None], q_robot[None], q[None], np.array([100]))
+    last = t[98]  # the last tracked frame is frames - 1 = 99 frames in: index 98
+    assert row["along"] == pytest.approx(-0.5 * last, abs=1e-6)
+    assert row["across"] == pytest.approx(0.2, abs=1e-6)
+    assert row["yaw_last"] == pytest.approx(10.0) and row["yaw_mean"] == pytest.approx(10.0)
+    assert row["travel"] == pytest.approx(0.5 * last) and row["ref_travel"] == pytest.approx(1.0 * last)
+    assert dd.yaw(yaw_quat(np.array([3.0])))[0] == pytest.approx(3.0)
