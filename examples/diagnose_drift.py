@@ -29,7 +29,7 @@ def drift_rows(root: np.ndarray, ref_root: np.ndarray, quat: np.ndarray, ref_qua
     last and mean |.|), distance travelled by robot and reference (m). root/ref_root: (W, T, 3)."""
     rows = []
     for i, f in enumerate(frames):
-        t = max(int(f) - 1, 1)
+        t = max(int(f), 2)  # frames tracked: recorded steps 0 .. f-1 (two at least, for the path direction)
         err = root[i, :t, :2] - ref_root[i, :t, :2]
         heading = np.gradient(ref_root[i, :t, :2], axis=0)
         heading /= np.linalg.norm(heading, axis=1, keepdims=True) + 1e-9

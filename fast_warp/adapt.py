@@ -251,6 +251,7 @@ def adapt_variant(
     torch.manual_seed(adapt.seed)  # load() restores the checkpoint's RNG: re-seed the rollouts
     env.reset()
     if on_iteration is not None:
+        on_iteration(runner, 0)  # the policy as it starts (scratch: not the base)
         count = iter(range(1, adapt.budget + 1))
         runner.logger.on_iteration = lambda _it: on_iteration(runner, next(count))
     runner.learn(adapt.budget)
@@ -260,15 +261,17 @@ def adapt_variant(
 def periodic_eval(
     evaluate: MotionSetEvaluator, interval: int, budget: int, name: str, curve: list[dict]
 ) -> Callable[[FastRunner, int], None]:
-    """An ``adapt_variant`` hook that evaluates the policy on ``evaluate``'s set after every ``interval``-th
-    iteration before the last (the final evaluation is the row's own), appending {iteration, succ,
-    frames, mpjpe} to ``curve`` and logging ``Eval/target_success``. The torch RNG is saved and restored
-    around it, so the run trains exactly as it would without the probes."""
+    """An ``adapt_variant`` hook that evaluates the policy on ``evaluate``'s set before training (k = 0)
+    and after every ``interval``-th iteration before the last (the final evaluation is the row's own),
+    appending {iteration, succ, frames, mpjpe, seconds} to ``curve`` and logging ``Eval/target_success``
+    at step k. The torch RNG is saved and restored around it (the evaluation draws none today; this keeps
+    it so), so the run trains exactly as it would without the probes."""
     import torch
 
     def probe(runner: FastRunner, k: int) -> None:
         if k % interval or k >= budget:
             return
+        start = time.time()
         rng = torch.get_rng_state(), torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None
         policy = runner.alg.get_policy()
         try:
@@ -278,7 +281,7 @@ def periodic_eval(
             torch.set_rng_state(rng[0])
             if rng[1] is not None:
                 torch.cuda.set_rng_state_all(rng[1])
-        curve.append(curve_point(k, res))
+        curve.append(curve_point(k, res) | {"seconds": time.time() - start})
         if runner.logger.writer is not None:
             runner.logger.writer.add_scalar("Eval/target_success", res.succ, k)
 
@@ -458,9 +461,10 @@ def seed_eval_curves(groups: dict[str, list[dict]]) -> dict[str, list[tuple[np.n
 
 
 def mean_curve(curves: list[tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(iterations, mean, std) over seeds, on the iterations every seed evaluated."""
-    common = sorted(set.intersection(*(set(x.tolist()) for x, _ in curves)))
-    vals = np.stack([np.array([y[list(x).index(i)] for i in common]) for x, y in curves])
+    """(iterations, mean, std) over seeds, on the iterations every seed has (runs resumed into one
+    folder may have been evaluated at other intervals, or logged for other lengths)."""
+    common = sorted(set.intersection(*(set(np.asarray(x).tolist()) for x, _ in curves)))
+    vals = np.stack([np.asarray(y)[np.searchsorted(np.asarray(x), common)] for x, y in curves])
     return np.array(common), vals.mean(0), vals.std(0)
 
 
@@ -504,15 +508,13 @@ def plot_curves(
     fig, ax = plt.subplots(figsize=(8, 4.5))
     drawn = False
     for label, group in curves.items():
-        seeds = [c for c in group if c is not None and len(c[0])]
+        seeds = [(np.asarray(c[0]), np.asarray(c[1])) for c in group if c is not None and len(c[0])]
         if not seeds:
             continue
-        n = min(len(c[0]) for c in seeds)
-        steps, vals = seeds[0][0][:n], np.stack([c[1][:n] for c in seeds])
-        (line,) = ax.plot(steps, vals.mean(0), label=f"{label} (n={len(seeds)})")
+        steps, mean, std = mean_curve(seeds)  # on the iterations every seed has
+        (line,) = ax.plot(steps, mean, label=f"{label} (n={len(seeds)})")
         if len(seeds) > 1:
-            ax.fill_between(steps, vals.mean(0) - vals.std(0), vals.mean(0) + vals.std(0),
-                            color=line.get_color(), alpha=0.15)  # fmt: skip
+            ax.fill_between(steps, mean - std, mean + std, color=line.get_color(), alpha=0.15)
         drawn = True
     if not drawn:
         plt.close(fig)
@@ -750,9 +752,9 @@ def run(args: AdaptRun) -> list[dict]:
                     runner.save(ckpt)
                     after = measure(runner.alg.get_policy().eval(), name)
                     row.update(after, checkpoint=ckpt, run=name, **regulariser_stats(out / name))
-                    if args.eval_interval:  # from the base (iteration 0) to the final evaluation
-                        row["target_curve"] = [curve_point(0, before["target"]), *curve,
-                                               curve_point(budget, after["target"])]  # fmt: skip
+                    if args.eval_interval:  # from the starting policy (iteration 0) to the final evaluation
+                        row["target_curve"] = [*curve, curve_point(budget, after["target"])]
+                        row["probe_s"] = sum(p.pop("seconds") for p in curve)  # included in wall_s
                 row["wall_s"] = time.time() - start
                 rows.append(row)
                 report(name, after)

@@ -399,7 +399,9 @@ class ProgressLogger(Logger):
         self, it: int, start_it: int, total_it: int, collect_time: float, learn_time: float, **kwargs
     ) -> None:
         """Log one iteration to TensorBoard and the progress bar (rsl-rl's console dump is swallowed)."""
-        if self.writer is None:
+        if self.writer is None:  # no log folder: nothing to record, but the hook still runs
+            if self.on_iteration is not None:
+                self.on_iteration(it)
             return
         success = self._success_rate()  # before super().log() clears ep_extras
         block = io.StringIO()

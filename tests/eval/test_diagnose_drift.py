@@ -31,9 +31,19 @@ def test_lag_along_a_straight_path_and_a_sideways_offset():
     q = yaw_quat(np.full(100, heading))
     q_robot = yaw_quat(np.full(100, heading + np.radians(10.0)))
     (row,) = dd.drift_rows(robot[None], ref[None], q_robot[None], q[None], np.array([100]))
-    last = t[98]  # the last tracked frame is frames - 1 = 99 frames in: index 98
+    last = t[99]  # 100 frames tracked: the last is index 99
     assert row["along"] == pytest.approx(-0.5 * last, abs=1e-6)
     assert row["across"] == pytest.approx(0.2, abs=1e-6)
     assert row["yaw_last"] == pytest.approx(10.0) and row["yaw_mean"] == pytest.approx(10.0)
     assert row["travel"] == pytest.approx(0.5 * last) and row["ref_travel"] == pytest.approx(1.0 * last)
     assert dd.yaw(yaw_quat(np.array([3.0])))[0] == pytest.approx(3.0)
+
+
+def test_a_clip_lost_at_once_still_gets_a_row():
+    dd = load()
+    path = np.zeros((1, 5, 3))
+    path[0, :, 0] = np.arange(5) * 0.1
+    q = yaw_quat(np.zeros((1, 5)))
+    for frames in (0, 1, 2):
+        (row,) = dd.drift_rows(path, path, q, q, np.array([frames]))
+        assert row["along"] == 0.0 and row["ref_travel"] == pytest.approx(0.1)

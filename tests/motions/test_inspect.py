@@ -1,3 +1,4 @@
+import dataclasses
 import json
 
 import numpy as np
@@ -81,6 +82,16 @@ def test_foot_skate_is_the_speed_of_feet_in_contact(tmp_path, capsys):
     s = summarize(drag)
     assert abs(s.foot_skate_median - speed) < 1e-6 and abs(s.foot_skate_p90 - speed) < 1e-6
     assert summarize(still).foot_skate_median < 1e-9
+    # only the left ankle (roll link) slides, and only the left foot is in contact: the right foot's and
+    # every other body's speed must not count
+    vel = still.body_lin_vel_w.copy()
+    vel[:, robot.body_index("left_ankle_roll_link")] = [0.0, 0.4, 0.0]
+    vel[:, robot.body_index("right_ankle_roll_link")] = [5.0, 0.0, 0.0]
+    contact = still.contact.copy()
+    contact[:, 1] = 0
+    one = dataclasses.replace(still, body_lin_vel_w=vel, contact=contact)
+    np.testing.assert_allclose(foot_skate(one), 0.4, atol=1e-12)
+    assert foot_skate(one).shape == (n,)
 
     # a folder: one row per clip and the medians; --plot is refused for more than one motion
     for m in (still, drag):

@@ -419,6 +419,7 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     assert [p["iteration"] for p in curve] == [0, 1, 2]
     assert curve[0]["succ"] == rows[0]["target"]["succ"] and curve[-1]["succ"] == rows[1]["target"]["succ"]
     assert curve[-1]["frames"] == rows[1]["target"]["frames_tracked"]
+    assert 0 < curve_rows[1]["probe_s"] < curve_rows[1]["wall_s"] and "seconds" not in curve[0]
     with_probes = torch.load(curve_rows[1]["checkpoint"], weights_only=False)["actor_state_dict"]
     for k, v in adapted["actor_state_dict"].items():
         assert torch.equal(with_probes[k], v), k
