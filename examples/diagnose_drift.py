@@ -17,6 +17,8 @@ import argparse
 import numpy as np
 import torch
 
+HEADING_FRAMES = 25  # 0.5 s at 50 Hz
+
 
 def yaw(quat_wxyz: np.ndarray) -> np.ndarray:
     w, x, y, z = np.moveaxis(quat_wxyz, -1, 0)
@@ -30,11 +32,12 @@ def drift_rows(root: np.ndarray, ref_root: np.ndarray, quat: np.ndarray, ref_qua
     rows = []
     for i, f in enumerate(frames):
         t = max(int(f), 2)  # frames tracked: recorded steps 0 .. f-1 (two at least, for the path direction)
-        err = root[i, :t, :2] - ref_root[i, :t, :2]
-        heading = np.gradient(ref_root[i, :t, :2], axis=0)
-        heading /= np.linalg.norm(heading, axis=1, keepdims=True) + 1e-9
-        along = float((err[-1] * heading[-1]).sum())
-        across = float(heading[-1, 0] * err[-1, 1] - heading[-1, 1] * err[-1, 0])
+        err = root[i, t - 1, :2] - ref_root[i, t - 1, :2]
+        # the reference's direction of travel over the last half second (one frame's step is noisy)
+        step = ref_root[i, t - 1, :2] - ref_root[i, max(t - 1 - HEADING_FRAMES, 0), :2]
+        heading = step / (np.linalg.norm(step) + 1e-9)
+        along = float(err @ heading)
+        across = float(heading[0] * err[1] - heading[1] * err[0])
         dyaw = np.degrees(np.angle(np.exp(1j * (yaw(quat[i, :t]) - yaw(ref_quat[i, :t])))))
         rows.append({
             "along": along,
