@@ -13,6 +13,7 @@ the sources and the manifest. Manifest (``fast_warp/data/corpora/*.yaml`` ship w
         include: ["*"]         # clip-name globs to keep (default all) ...
         exclude: []            # ... and to drop
     height_adjust: true        # the paper's 25th-percentile foot-height correction, every clip
+    foot_lock: false           # shift the root so planted feet do not slide (fast_warp.motions.footlock)
     augment:                   # the paper's augmentation: speed change + knee perturbation
       copies: 2                # augmented copies per clip, beside the original
       seed: 0
@@ -36,6 +37,7 @@ import yaml
 
 from fast_warp.motions.augment import AugmentConfig, Kinematics, adjust_height, augment_motion
 from fast_warp.motions.convert import SOURCES, clip_name, convert_file
+from fast_warp.motions.footlock import lock_feet
 from fast_warp.motions.format import Motion, MotionFormatError
 
 CORPUS_PREFIX = "corpus:"
@@ -72,6 +74,7 @@ class Corpus:
     name: str
     sources: list[SourceSpec]
     height_adjust: bool = True
+    foot_lock: bool = False  # remove the reference's foot skating by moving its root (motions.footlock)
     augment: CorpusAugment = field(default_factory=CorpusAugment)
     manifest: Path | None = None
 
@@ -139,6 +142,9 @@ def load_manifest(spec: str) -> Corpus:
     if not (isinstance(augment.copies, int) and augment.copies >= 0):
         raise MotionFormatError(f"{where}: augment.copies must be a non-negative integer")
     corpus = _typed(Corpus, where, {"name": path.stem, **data, "sources": srcs, "augment": augment})
+    for flag in ("height_adjust", "foot_lock"):
+        if not isinstance(getattr(corpus, flag), bool):
+            raise MotionFormatError(f"{where}: {flag} must be true or false, got {getattr(corpus, flag)!r}")
     corpus.manifest = path
     return corpus
 
@@ -212,6 +218,8 @@ def _load_one(job: tuple[Path, str | None, Corpus, int]) -> list[Motion]:
     motion = convert_file(path, source=source, cfg=None)
     if corpus.height_adjust:
         motion = _height_adjusted(motion)
+    if corpus.foot_lock:
+        motion = lock_feet(motion)
     out = [motion]
     a = corpus.augment
     for k in range(a.copies):

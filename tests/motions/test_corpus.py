@@ -71,6 +71,8 @@ def test_height_adjustment_puts_the_feet_on_the_floor(mini_root):
         ("sources: [{path: moves}, {path: moves}]\n", "appear twice"),
         ("sources: [{path: moves}]\naugment: {copies: -1}\n", "non-negative"),
         ("sources: [{path: moves\n", "not a readable YAML"),
+        ("sources: [{path: moves}]\nfoot_lock: 'yes'\n", "foot_lock must be true or false"),
+        ("sources: [{path: moves}]\nheight_adjust: 1\n", "height_adjust must be true or false"),
     ],
 )
 def test_bad_manifests_are_named(mini_root, text, match):
@@ -78,6 +80,19 @@ def test_bad_manifests_are_named(mini_root, text, match):
     with pytest.raises(MotionFormatError, match=match):
         corpus = load_manifest(str(path))
         select_files(corpus, mini_root)
+
+
+def test_foot_lock_moves_the_root_and_records_it(mini_root):
+    from fast_warp.motions.inspect import foot_skate
+
+    plain = _manifest(mini_root, "sources: [{path: moves, source: g1moves, include: [M_*]}]\n")
+    locked = mini_root / "locked.yaml"
+    locked.write_text("sources: [{path: moves, source: g1moves, include: [M_*]}]\nfoot_lock: true\n")
+    (a,) = load_corpus(str(plain), root=str(mini_root), workers=1)
+    (b,) = load_corpus(str(locked), root=str(mini_root), workers=1)
+    assert "foot lock" in b.preprocessing[-1] and not any("foot lock" in p for p in a.preprocessing)
+    np.testing.assert_allclose(b.joint_pos, a.joint_pos, atol=1e-6)
+    assert np.median(foot_skate(b)) <= np.median(foot_skate(a)) + 1e-9
 
 
 def test_unknown_bundled_corpus_lists_the_known_ones():
