@@ -3,6 +3,7 @@
     python -m fast_warp.eval --policy CKPT_OR_ONNX|twist2|unitree_mimic --motions bundled:stable|DIR|FILE
         --protocol base_comparison [--num_worlds N] [--segment-s S] [--out DIR] [--export-usd PATH]
         [--device cpu|cuda:0] [--name LABEL] [--sim scene.collisions=floor --sim scene.iterations=5 ...]
+        [--repeats K [--repeat-noise 0.1]]
     python -m fast_warp.eval --policy POLICY.onnx --backend mujoco [--physics-hz 200|1000] [--privileged]
         [--obs-noise X] [--action-delay-ms MS] [--gain-scale S] [--friction MU] [--seed N]
 
@@ -13,6 +14,8 @@ controllers on CPU MuJoCo with their own gains and observations, and ``--backend
 export of ours there from what the robot senses (sim2sim: fast_warp.eval.sim2sim, conditions in
 fast_warp.eval.conditions, docs/deploy.md). Writes results.md/json,
 per_motion.csv (and the rollout npz and USD/video with --export-usd/--video) under --out.
+``--repeats K`` adds K perturbed copies of every clip (perturbed.json): the spread of Succ when tiny
+observation noise decides the marginal clips, as float rounding does between cards.
 """
 
 from __future__ import annotations
@@ -20,6 +23,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.util
+import json
+import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -41,6 +46,7 @@ if TYPE_CHECKING:
 
 
 PROG = "python -m fast_warp.eval"
+REPEAT_NOISE = 0.1  # --repeats' default observation noise, x the training noise (ObsNoiseConfig)
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
@@ -89,6 +95,16 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         "scene.collisions=floor|corpus|full, scene.iterations=N, scene.ls_iterations=N, substeps=N with "
         "scene.timestep=0.02/N (the policy step must stay the checkpoint's)",
     )
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=1,
+        help="ours, batched env: also run K perturbed copies of every clip (observation noise at "
+        "--repeat-noise x the training noise, one stream per copy) and write Succ mean ± std over the "
+        "copies to perturbed.json: how much the result hangs on marginal clips",
+    )
+    p.add_argument("--repeat-noise", type=float, default=None,
+                   help=f"noise scale of --repeats' copies (default {REPEAT_NOISE})")  # fmt: skip
     g = p.add_argument_group("sim2sim conditions (CPU MuJoCo: --backend mujoco, twist2, unitree_mimic)")
     g.add_argument("--physics-hz", type=int, default=None, help=f"one of {PHYSICS_HZ} (default 200)")
     g.add_argument("--action-delay-ms", type=float, default=None, help="0-20, a multiple of the physics step")
@@ -107,6 +123,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         help="gap table only: read base_lin_vel/anchor_pos of a full-layout policy from the simulator",
     )
     args = p.parse_args(argv)
+    check_repeats(p, args)
     check_cpu_args(p, args)
     args.sim_overrides = sim_overrides(p, args.sim)
     if args.num_worlds is not None and args.num_worlds < 1:
@@ -134,6 +151,20 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         if problem := offscreen_gl_problem():  # the video is rendered after the whole evaluation
             p.error(f"--video: {problem}")
     return args
+
+
+def check_repeats(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """``--repeats``/``--repeat-noise``: where and with which values they act."""
+    if args.repeats < 1:
+        p.error(f"--repeats {args.repeats}: must be >= 1")
+    if args.repeat_noise is not None and args.repeats == 1:
+        p.error("--repeat-noise: only read with --repeats K > 1")
+    noise = REPEAT_NOISE if args.repeat_noise is None else args.repeat_noise
+    if not (math.isfinite(noise) and noise > 0):
+        p.error(f"--repeat-noise {noise}: must be a finite number > 0")
+    args.repeat_noise = noise
+    if args.repeats > 1 and (args.policy in EXTERNAL_NAMES or args.backend == CPU_BACKEND):
+        p.error("--repeats: only for the batched env (ours); CPU MuJoCo runs take --obs-noise and --seed")
 
 
 def sim_overrides(p: argparse.ArgumentParser, items: list[str]) -> dict[str, str]:
@@ -190,7 +221,56 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
         rollout = Rollout(
             fps=env.motions.fps, names=[res.names[c] for c in _job_clips(env, args.segment_s)], **t
         )
+    if args.repeats > 1:
+        del env  # one evaluation env at a time
+        perturbed = run_perturbed(args, base, motions, summary.succ)
+        (out / "perturbed.json").write_text(json.dumps(perturbed, indent=2) + "\n")
     return summary, rollout
+
+
+def run_perturbed(args, base: EnvConfig, motions: list, succ: float) -> dict:
+    """``--repeats``: K copies of every clip in one batched evaluation with the actor's observation noise
+    at ``--repeat-noise`` x the training noise (every world draws its own stream, so the copies
+    differ); per copy the Succ, frames and mean E_mpjpe, and per clip the share of copies tracked."""
+    from fast_warp.env.tracking import TrackingEnv
+    from fast_warp.eval.policies import load_policy
+    from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
+
+    k, scale = args.repeats, args.repeat_noise
+    copies = [dataclasses.replace(m, name=f"{m.name}#{r}") for r in range(k) for m in motions]
+    n_jobs = len(copies) if args.segment_s is None else args.num_worlds
+    cfg = eval_env_config(
+        base, args.motions, args.protocol, max(1, min(args.num_worlds, n_jobs)), args.device
+    )
+    noise = {f.name: getattr(base.noise, f.name) * scale for f in dataclasses.fields(base.noise)}
+    cfg = dataclasses.replace(cfg, obs_noise=True, noise=dataclasses.replace(base.noise, **noise))
+    env = TrackingEnv(cfg, copies)
+    res = evaluate_in_env(
+        None, env, args.segment_s,
+        make_policy=lambda e: load_policy(args.policy, e.get_observations(), e.num_actions, e.device),
+        progress=f"{k} perturbed copies",
+    )  # fmt: skip
+    ok = res.per_motion["success"].reshape(k, len(motions)).astype(bool)
+    frames = res.per_motion["frames"].reshape(k, len(motions))
+    mpjpe = res.per_motion["mpjpe"].reshape(k, len(motions))
+    per_copy = 100.0 * ok.mean(axis=1)
+    varies = [m.name for m, col in zip(motions, ok.T, strict=True) if 0 < col.sum() < k]
+    out = {
+        "repeats": k,
+        "noise_scale": scale,
+        "succ_noise_free": succ,
+        "succ_mean": float(per_copy.mean()),
+        "succ_std": float(per_copy.std()),
+        "succ_per_copy": per_copy.tolist(),
+        "frames_per_copy": frames.sum(axis=1).astype(int).tolist(),
+        "mpjpe_per_copy": [float(np.nanmean(row)) for row in mpjpe],
+        "clip_success_rate": {m.name: float(col.mean()) for m, col in zip(motions, ok.T, strict=True)},
+        "clips_that_vary": varies,
+    }
+    print(f"perturbed: {k} copies at noise x{scale:g}: Succ {out['succ_mean']:.2f} ± {out['succ_std']:.2f} % "
+          f"(range {per_copy.min():.2f}-{per_copy.max():.2f}; noise-free {succ:.2f} %); "
+          f"{len(varies)} clip(s) tracked by some copies only (perturbed.json)")  # fmt: skip
+    return out
 
 
 def env_config_of(args) -> EnvConfig:

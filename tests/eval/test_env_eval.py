@@ -1,5 +1,7 @@
 """Batched evaluation in TrackingEnv: plan, per-world bookkeeping, tracked frames (zero-action policy)."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
@@ -116,3 +118,41 @@ def test_offscreen_gl_problem_names_what_to_install():
 
     problem = offscreen_gl_problem()
     assert problem is None or "apt-get install libosmesa6" in problem
+
+
+def test_repeats_run_perturbed_copies_and_keep_the_noise_free_table(tmp_path):
+    """--repeats K: the usual (noise-free) report, plus K noisy copies of every clip in perturbed.json."""
+    import json
+
+    from fast_warp.eval.__main__ import main
+
+    data = Path(__file__).resolve().parents[2] / "fast_warp" / "data"
+    clip = str(data / "motions" / "stable" / "front_kick.npz")
+    base = ["--policy", str(data / "checkpoints" / "base.pt"), "--motions", clip]
+    plain = main([*base, "--out", str(tmp_path / "plain")])
+    rep = main([*base, "--repeats", "3", "--repeat-noise", "0.2", "--out", str(tmp_path / "rep")])
+    assert rep.per_motion == plain.per_motion  # the report itself is unperturbed
+    out = json.loads((tmp_path / "rep" / "perturbed.json").read_text())
+    assert out["repeats"] == 3 and out["noise_scale"] == 0.2 and out["succ_noise_free"] == plain.succ
+    assert len(out["succ_per_copy"]) == 3 and len(out["frames_per_copy"]) == 3
+    assert out["succ_mean"] == pytest.approx(sum(out["succ_per_copy"]) / 3)
+    assert set(out["clip_success_rate"]) == {"front_kick"}
+    assert len(set(out["mpjpe_per_copy"])) == 3  # every copy draws its own noise
+    assert not (tmp_path / "plain" / "perturbed.json").exists()
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--repeats", "0"], "--repeats 0: must be >= 1"),
+        (["--repeat-noise", "0.1"], "only read with --repeats K > 1"),
+        (["--repeats", "2", "--repeat-noise", "0"], "must be a finite number > 0"),
+        (["--repeats", "2", "--policy", "twist2"], "--repeats: only for the batched env"),
+    ],
+)
+def test_repeats_flags_are_checked_before_evaluating(argv, message, capsys):
+    from fast_warp.eval.__main__ import parse
+
+    with pytest.raises(SystemExit):
+        parse(["--policy", "fast_warp/data/checkpoints/base.pt", *argv])
+    assert message in capsys.readouterr().err
