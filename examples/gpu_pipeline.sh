@@ -119,13 +119,16 @@ evalreal() {
   for set in ${EVAL_SETS:-g1moves_bj g1moves_m asap_video twist2_walks}; do
     for seg in "" ${EVAL_SEGMENT_S-10}; do
       tag=$set${seg:+_seg$seg}
+      # --repeats: EVAL_REPEATS perturbed copies of every clip beside the noise-free run (the spread)
       "$PYTHON" -m fast_warp.eval --policy "$policy" --name base --motions "corpus:$set" \
         --motion-root "${MOTIONS:?set MOTIONS}" --protocol base_comparison --out "$RUNS/eval_$tag" \
+        --repeats "${EVAL_REPEATS:-5}" --num_worlds 1024 \
         ${seg:+--segment-s $seg} > "$RUNS/eval_$tag.log" 2>&1 || echo "eval $tag failed" >> "$RUNS/eval_$tag.log"
     done
   done
   out_abs=$(cd "$RESULTS" && pwd)
-  (cd "$RUNS" && tar cf "$out_abs/eval_real.tar" eval_*.log eval_*/results.json eval_*/per_motion.csv 2>/dev/null) || true
+  (cd "$RUNS" && tar cf "$out_abs/eval_real.tar" eval_*.log eval_*/results.json eval_*/per_motion.csv \
+    eval_*/perturbed.json 2>/dev/null) || true
 }
 
 adaptreal() {
