@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 HEADING_FRAMES = 25  # 0.5 s at 50 Hz
+MIN_STEP = 0.05  # m the reference must move in that time to have a direction of travel
 
 
 def yaw(quat_wxyz: np.ndarray) -> np.ndarray:
@@ -35,9 +36,11 @@ def drift_rows(root: np.ndarray, ref_root: np.ndarray, quat: np.ndarray, ref_qua
         err = root[i, t - 1, :2] - ref_root[i, t - 1, :2]
         # the reference's direction of travel over the last half second (one frame's step is noisy)
         step = ref_root[i, t - 1, :2] - ref_root[i, max(t - 1 - HEADING_FRAMES, 0), :2]
-        heading = step / (np.linalg.norm(step) + 1e-9)
-        along = float(err @ heading)
-        across = float(heading[0] * err[1] - heading[1] * err[0])
+        along = across = float("nan")  # a reference that (nearly) stands still has no direction
+        if np.linalg.norm(step) >= MIN_STEP:
+            heading = step / np.linalg.norm(step)
+            along = float(err @ heading)
+            across = float(heading[0] * err[1] - heading[1] * err[0])
         dyaw = np.degrees(np.angle(np.exp(1j * (yaw(quat[i, :t]) - yaw(ref_quat[i, :t])))))
         rows.append({
             "along": along,
@@ -78,7 +81,8 @@ def main(argv: list[str] | None = None) -> None:
           "| travelled: robot / reference (m) |\n|---|---|---:|---:|---:|---:|---:|")  # fmt: skip
     table = zip(res.names, res.per_motion["success"], res.per_motion["frames"], rows, strict=True)
     for name, ok, f, r in table:
-        print(f"| {name} | {'yes' if ok else 'no'} | {int(f)} | {r['along']:+.2f} | {r['across']:+.2f} | "
+        along, across = (("–" if np.isnan(v) else f"{v:+.2f}") for v in (r["along"], r["across"]))
+        print(f"| {name} | {'yes' if ok else 'no'} | {int(f)} | {along} | {across} | "
               f"{r['yaw_last']:+.0f} / {r['yaw_mean']:.0f} | "
               f"{r['travel']:.2f} / {r['ref_travel']:.2f} |")  # fmt: skip
 

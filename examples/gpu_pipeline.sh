@@ -122,7 +122,7 @@ evalreal() {
       # --repeats: EVAL_REPEATS perturbed copies of every clip beside the noise-free run (the spread)
       "$PYTHON" -m fast_warp.eval --policy "$policy" --name base --motions "corpus:$set" \
         --motion-root "${MOTIONS:?set MOTIONS}" --protocol base_comparison --out "$RUNS/eval_$tag" \
-        --repeats "${EVAL_REPEATS:-5}" --num_worlds 1024 \
+        --repeats "${EVAL_REPEATS:-5}" $([ -z "$seg" ] && echo --num_worlds 1024) \
         ${seg:+--segment-s $seg} > "$RUNS/eval_$tag.log" 2>&1 || echo "eval $tag failed" >> "$RUNS/eval_$tag.log"
     done
   done

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import gc
 import importlib.util
 import json
 import math
@@ -223,6 +224,7 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
         )
     if args.repeats > 1:
         del env  # one evaluation env at a time
+        gc.collect()
         perturbed = run_perturbed(args, base, motions, summary.succ)
         (out / "perturbed.json").write_text(json.dumps(perturbed, indent=2) + "\n")
     return summary, rollout

@@ -37,11 +37,10 @@ def lock_feet(motion: Motion, passes: int = 2) -> Motion:
     """``motion`` re-annotated with its root shifted so that its planted feet stay put (module docstring);
     the shift is recorded in ``preprocessing``."""
     kin = Kinematics.from_motion(motion)
-    pos, out, total = kin.root_pos.copy(), motion, np.zeros(2)
+    pos, out = kin.root_pos.copy(), motion
     for _ in range(passes):
         shift = root_correction(out)
         pos[:, :2] += shift
-        total += shift[-1]
         out = Kinematics(kin.name, pos, kin.root_quat, kin.joint_pos, kin.fps, kin.preprocessing).annotate(
             source=motion.source, licence=motion.licence, floor_warn_depth=None
         )

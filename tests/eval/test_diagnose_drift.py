@@ -47,3 +47,6 @@ def test_a_clip_lost_at_once_still_gets_a_row():
     for frames in (0, 1, 2):
         (row,) = dd.drift_rows(path, path, q, q, np.array([frames]))
         assert row["along"] == 0.0 and row["ref_travel"] == pytest.approx(0.1)
+    still = np.zeros((1, 5, 3))
+    (row,) = dd.drift_rows(still + [0.1, 0, 0], still, q, q, np.array([5]))  # no direction of travel
+    assert np.isnan(row["along"]) and np.isnan(row["across"]) and row["travel"] == 0.0

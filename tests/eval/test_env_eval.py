@@ -121,22 +121,30 @@ def test_offscreen_gl_problem_names_what_to_install():
 
 
 def test_repeats_run_perturbed_copies_and_keep_the_noise_free_table(tmp_path):
-    """--repeats K: the usual (noise-free) report, plus K noisy copies of every clip in perturbed.json."""
+    """--repeats K: the usual (noise-free) report, plus K noisy copies of every clip in perturbed.json.
+    Two clips the base tells apart (it tracks arm_swings, loses front_kick): the copies' outcomes must
+    land on the right clip."""
     import json
+    import shutil
 
     from fast_warp.eval.__main__ import main
 
     data = Path(__file__).resolve().parents[2] / "fast_warp" / "data"
-    clip = str(data / "motions" / "stable" / "front_kick.npz")
-    base = ["--policy", str(data / "checkpoints" / "base.pt"), "--motions", clip]
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    for name in ("arm_swings", "front_kick"):
+        shutil.copy(data / "motions" / "stable" / f"{name}.npz", clips)
+    base = ["--policy", str(data / "checkpoints" / "base.pt"), "--motions", str(clips)]
     plain = main([*base, "--out", str(tmp_path / "plain")])
+    assert [r["success"] for r in plain.per_motion] == [True, False]
     rep = main([*base, "--repeats", "3", "--repeat-noise", "0.2", "--out", str(tmp_path / "rep")])
-    assert rep.per_motion == plain.per_motion  # the report itself is unperturbed
+    assert [r["frames"] for r in rep.per_motion] == [r["frames"] for r in plain.per_motion]
+    assert rep.succ == plain.succ  # the report itself is unperturbed
     out = json.loads((tmp_path / "rep" / "perturbed.json").read_text())
     assert out["repeats"] == 3 and out["noise_scale"] == 0.2 and out["succ_noise_free"] == plain.succ
-    assert len(out["succ_per_copy"]) == 3 and len(out["frames_per_copy"]) == 3
-    assert out["succ_mean"] == pytest.approx(sum(out["succ_per_copy"]) / 3)
-    assert set(out["clip_success_rate"]) == {"front_kick"}
+    assert out["clip_success_rate"] == {"arm_swings": 1.0, "front_kick": 0.0}
+    assert out["succ_per_copy"] == [50.0, 50.0, 50.0] and out["succ_std"] == 0.0
+    assert len(out["frames_per_copy"]) == 3 and out["clips_that_vary"] == []
     assert len(set(out["mpjpe_per_copy"])) == 3  # every copy draws its own noise
     assert not (tmp_path / "plain" / "perturbed.json").exists()
 

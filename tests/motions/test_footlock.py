@@ -56,4 +56,5 @@ def test_a_stepping_clip_keeps_its_joints_and_skates_less():
     walk = annotate(root_pos, root_quat, joints, 50.0, name="walk")
     locked = lock_feet(walk)
     np.testing.assert_allclose(locked.joint_pos, walk.joint_pos, atol=1e-6)
-    assert np.median(foot_skate(locked)) <= np.median(foot_skate(walk)) + 1e-9
+    assert np.median(foot_skate(walk)) > 0.2  # the synthetic walk skates (0.32 m/s)
+    assert np.median(foot_skate(locked)) < 0.6 * np.median(foot_skate(walk))  # 0.13 m/s
