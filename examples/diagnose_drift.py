@@ -54,12 +54,11 @@ def drift_rows(root: np.ndarray, ref_root: np.ndarray, quat: np.ndarray, ref_qua
 
 
 def main(argv: list[str] | None = None) -> None:
-    from fast_warp.adapt import base_configs
+    from fast_warp.env.config import EnvConfig
     from fast_warp.env.tracking import TrackingEnv
-    from fast_warp.eval.policies import TorchPolicy, checkpoint_actor
+    from fast_warp.eval.policies import load_policy, stored_env_config
     from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
     from fast_warp.motions.sets import load_motions
-    from fast_warp.training.checkpoint import load_checkpoint
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--policy", default="fast_warp/data/checkpoints/base.pt")
@@ -68,11 +67,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--protocol", default="base_comparison")
     p.add_argument("--device", default=None)
     a = p.parse_args(argv)
-    _, env_cfg = base_configs(load_checkpoint(a.policy), "cpu")
+    env_cfg = stored_env_config(a.policy) or EnvConfig()
     motions = load_motions(a.motions, a.motion_root)
     env = TrackingEnv(eval_env_config(env_cfg, a.motions, a.protocol, len(motions), a.device), motions)
-    actor = checkpoint_actor(a.policy, env.get_observations(), env.num_actions, env.device)
-    res = evaluate_in_env(TorchPolicy(actor, "policy"), env, record=True, progress="rollout")
+    policy = load_policy(a.policy, env.get_observations(), env.num_actions, env.device)
+    res = evaluate_in_env(policy, env, record=True, progress="rollout")
     tr = res.trajectories
     root, ref = tr["body_pos_w"][:, :, 0], tr["ref_body_pos_w"][:, :, 0]  # pelvis (the root body)
     rows = drift_rows(root, ref, tr["body_quat_w"][:, :, 0], tr["ref_body_quat_w"][:, :, 0],

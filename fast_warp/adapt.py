@@ -252,8 +252,8 @@ def adapt_variant(
     env.reset()
     if on_iteration is not None:
         on_iteration(runner, 0)  # the policy as it starts (scratch: not the base)
-        count = iter(range(1, adapt.budget + 1))
-        runner.logger.on_iteration = lambda _it: on_iteration(runner, next(count))
+        first = runner.current_learning_iteration  # rsl-rl numbers this run's iterations from here
+        runner.logger.on_iteration = lambda it: on_iteration(runner, it - first + 1)
     runner.learn(adapt.budget)
     return runner
 

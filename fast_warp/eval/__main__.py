@@ -181,29 +181,11 @@ def sim_overrides(p: argparse.ArgumentParser, items: list[str]) -> dict[str, str
 
 def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
     """Evaluate a checkpoint or ONNX export of ours in the batched env; writes under ``out``."""
-    from fast_warp.env.tracking import TrackingEnv
-    from fast_warp.eval.policies import load_policy
-    from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
-    from fast_warp.first_run import announce_compile
-
     motions = load_motions(args.motions, args.motion_root)
     print(f"evaluating {len(motions)} clip(s) of {args.motions}: {', '.join(m.name for m in motions[:8])}"
           + (" ..." if len(motions) > 8 else ""))  # fmt: skip
-    n_jobs = len(motions) if args.segment_s is None else args.num_worlds
     base = env_config_of(args)
-    cfg = eval_env_config(
-        base, args.motions, args.protocol, max(1, min(args.num_worlds, n_jobs)), args.device
-    )
-    announce_compile(cfg.device)
-    env = TrackingEnv(cfg, motions)
-    res = evaluate_in_env(
-        None,
-        env,
-        args.segment_s,
-        record=bool(args.export_usd or args.video),
-        make_policy=lambda e: load_policy(args.policy, e.get_observations(), e.num_actions, e.device),
-        progress="evaluating",
-    )
+    env, res = evaluate_batched(args, base, motions, record=bool(args.export_usd or args.video))
     name = args.name or Path(args.policy).stem + "".join(
         f" · {k.removeprefix('sim.')}={v}" for k, v in args.sim_overrides.items()
     )
@@ -230,28 +212,40 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
     return summary, rollout
 
 
+def evaluate_batched(args, base: EnvConfig, motions: list, record: bool = False, noise=None,
+                     progress: str = "evaluating"):  # fmt: skip
+    """``args.policy`` on ``motions`` in a TrackingEnv set up for evaluation from ``base`` (one world per
+    clip, or ``--num_worlds`` per batch with ``--segment-s``); ``noise``: an ``ObsNoiseConfig`` to turn
+    the actor's observation noise on with. Returns (env, EnvEvalResult)."""
+    from fast_warp.env.tracking import TrackingEnv
+    from fast_warp.eval.policies import load_policy
+    from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
+    from fast_warp.first_run import announce_compile
+
+    n_jobs = len(motions) if args.segment_s is None else args.num_worlds
+    worlds = max(1, min(args.num_worlds, n_jobs))
+    cfg = eval_env_config(base, args.motions, args.protocol, worlds, args.device)
+    if noise is not None:
+        cfg = dataclasses.replace(cfg, obs_noise=True, noise=noise)
+    announce_compile(cfg.device)
+    env = TrackingEnv(cfg, motions)
+    res = evaluate_in_env(
+        None, env, args.segment_s, record=record,
+        make_policy=lambda e: load_policy(args.policy, e.get_observations(), e.num_actions, e.device),
+        progress=progress,
+    )  # fmt: skip
+    return env, res
+
+
 def run_perturbed(args, base: EnvConfig, motions: list, succ: float) -> dict:
     """``--repeats``: K copies of every clip in one batched evaluation with the actor's observation noise
     at ``--repeat-noise`` x the training noise (every world draws its own stream, so the copies
     differ); per copy the Succ, frames and mean E_mpjpe, and per clip the share of copies tracked."""
-    from fast_warp.env.tracking import TrackingEnv
-    from fast_warp.eval.policies import load_policy
-    from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
-
     k, scale = args.repeats, args.repeat_noise
     copies = [dataclasses.replace(m, name=f"{m.name}#{r}") for r in range(k) for m in motions]
-    n_jobs = len(copies) if args.segment_s is None else args.num_worlds
-    cfg = eval_env_config(
-        base, args.motions, args.protocol, max(1, min(args.num_worlds, n_jobs)), args.device
-    )
     noise = {f.name: getattr(base.noise, f.name) * scale for f in dataclasses.fields(base.noise)}
-    cfg = dataclasses.replace(cfg, obs_noise=True, noise=dataclasses.replace(base.noise, **noise))
-    env = TrackingEnv(cfg, copies)
-    res = evaluate_in_env(
-        None, env, args.segment_s,
-        make_policy=lambda e: load_policy(args.policy, e.get_observations(), e.num_actions, e.device),
-        progress=f"{k} perturbed copies",
-    )  # fmt: skip
+    _, res = evaluate_batched(args, base, copies, noise=dataclasses.replace(base.noise, **noise),
+                              progress=f"{k} perturbed copies")  # fmt: skip
     ok = res.per_motion["success"].reshape(k, len(motions)).astype(bool)
     frames = res.per_motion["frames"].reshape(k, len(motions))
     mpjpe = res.per_motion["mpjpe"].reshape(k, len(motions))
