@@ -96,12 +96,16 @@ pretrain() {
   # newest checkpoint slim (base_real.pt), its training log and TensorBoard curves. PRETRAIN_NAME keeps
   # other arms apart (each resumes its own run), e.g. Table 2's w.o. CoM arm, a second seed:
   #   PRETRAIN_NAME=base_nocom_s1 PRETRAIN_ARGS="--env.com_aware false --env.seed 1" ... pretrain
+  # PRETRAIN_INIT warm-starts across observation layouts instead (train --init_from), e.g. the
+  # robot-side policy from the full-layout base:
+  #   PRETRAIN_NAME=base_robot PRETRAIN_INIT=base.pt PRETRAIN_ARGS="--env.actor_obs robot" ... pretrain
   corpus=${CORPUS:-corpus:g1moves_train}
   name=${PRETRAIN_NAME:-base_real}
   last=$(ls -t "$RUNS"/*_"$name"/model_*.pt 2>/dev/null | head -1 || true)
   resume=()
   if [ -n "$last" ]; then resume=(--resume "$last")
-  elif [ -n "${PRETRAIN_FROM:-}" ]; then resume=(--resume "$PRETRAIN_FROM"); fi
+  elif [ -n "${PRETRAIN_FROM:-}" ]; then resume=(--resume "$PRETRAIN_FROM")
+  elif [ -n "${PRETRAIN_INIT:-}" ]; then resume=(--init_from "$PRETRAIN_INIT"); fi
   "$PYTHON" -m fast_warp.train --preset gpu --env.motions "$corpus" --env.motion_root "${MOTIONS:?set MOTIONS}" \
     --max_minutes "$TRAIN_MIN" --out "$RUNS" --name "$name" "${resume[@]}" ${PRETRAIN_ARGS:-} 2>&1 \
     | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/pretrain_$name.log"

@@ -4,6 +4,7 @@ python -m fast_warp.train                      # tiny CPU run on the bundled mot
 python -m fast_warp.train --preset gpu         # the paper's setup: 4096 worlds, 12 experts
 python -m fast_warp.train --env.num_worlds 64 --train.learning_rate 5e-4 --max_iterations 50
 python -m fast_warp.train --resume runs/<run>/model_500.pt
+python -m fast_warp.train --preset gpu --env.actor_obs robot --init_from fast_warp/data/checkpoints/base.pt
 torchrun --standalone --nproc-per-node 2 -m fast_warp.train --preset gpu --env.num_worlds 8192  # 2 GPUs
 """
 
@@ -36,6 +37,9 @@ class RunConfig:
     name: str = "g1_tracking"  # run folder is <out>/<YYYYmmdd_HHMMSS>_<name>
     out: str = "runs"  # parent folder of run folders
     resume: str | None = None  # checkpoint (.pt) to continue from (models, optimizer, LR, iteration)
+    # warm start from a checkpoint whose observation layout may drop terms (a "full" base onto
+    # --env.actor_obs robot): weights, normalisers, LR and iteration; fresh Adam and sampler
+    init_from: str | None = None
     max_iterations: int | None = None  # shortcut for --train.max_iterations
     max_minutes: float | None = None  # wall-clock budget: stop + checkpoint after the iteration crossing it
     torch_threads: int = 0  # torch CPU threads (0: torch's default; 1 is fastest for tiny models)
@@ -93,13 +97,17 @@ def check_args(cfg: RunConfig) -> None:
     if scene.collisions != "corpus" and Path(scene.contact_pairs).resolve() != CONTACT_PAIRS_YAML.resolve():
         bad.append(f"--env.sim.scene.contact_pairs is only read with --env.sim.scene.collisions corpus, "
                    f"not {scene.collisions}")  # fmt: skip
+    if cfg.resume and cfg.init_from:
+        bad.append("--resume and --init_from: give one of them (--resume continues a run exactly, "
+                   "--init_from warm-starts a new one)")  # fmt: skip
     if bad:
         fail(PROG, "; ".join(bad))
-    if cfg.resume:
-        from fast_warp.training.checkpoint import load_checkpoint
+    for path in (cfg.resume, cfg.init_from):
+        if path:
+            from fast_warp.training.checkpoint import load_checkpoint
 
-        with user_errors(PROG):
-            load_checkpoint(cfg.resume)  # readable, a fast_warp checkpoint, safe classes
+            with user_errors(PROG):
+                load_checkpoint(path)  # readable, a fast_warp checkpoint, safe classes
 
 
 def new_run_dir(out: str, name: str) -> Path:
@@ -115,6 +123,20 @@ def new_run_dir(out: str, name: str) -> Path:
     raise FileExistsError(f"{base}: 999 runs of this name in one second")
 
 
+def keep_gate_widths(tc: TrainConfig, path: str) -> TrainConfig:
+    """``tc`` with each MoE's gate hidden width set to the checkpoint's (unless given): the width
+    follows the input width by default, and a warm start onto fewer inputs must keep the gate's."""
+    from fast_warp.training.checkpoint import load_checkpoint
+
+    data = load_checkpoint(path)
+    models = {}
+    for name, key in (("actor", "actor_state_dict"), ("critic", "critic_state_dict")):
+        m, gate = getattr(tc, name), data[key].get("mlp.gate.0.weight")
+        if m.kind == "moe" and m.gate_hidden_dim is None and gate is not None:
+            models[name] = replace(m, gate_hidden_dim=int(gate.shape[0]))
+    return replace(tc, **models)
+
+
 def train(cfg: RunConfig) -> Path:
     """Run training; returns the run folder (config.json, TensorBoard logs, model_*.pt, policy.onnx)."""
     import torch
@@ -125,6 +147,8 @@ def train(cfg: RunConfig) -> Path:
     from fast_warp.training.ppo import FastRunner, build_train_cfg
 
     tc = cfg.train if cfg.max_iterations is None else replace(cfg.train, max_iterations=cfg.max_iterations)
+    if cfg.init_from:
+        tc = keep_gate_widths(tc, cfg.init_from)
     if cfg.torch_threads > 0:
         torch.set_num_threads(cfg.torch_threads)
     # torchrun (WORLD_SIZE > 1): process group up; this rank's worlds (num_worlds is the total), device, seeds
@@ -161,6 +185,17 @@ def train(cfg: RunConfig) -> Path:
             fail(PROG, f"--resume {cfg.resume} does not fit this run ({detail}); resume with the same "
                        "--preset and model sizes")  # fmt: skip
         print(f"resumed from {cfg.resume} at iteration {runner.current_learning_iteration}")
+    if cfg.init_from:
+        from fast_warp.training.layout_transfer import LayoutTransferError
+
+        try:
+            dropped = runner.warm_start(cfg.init_from)
+        except (CheckpointError, LayoutTransferError, RuntimeError) as e:
+            if main_rank:
+                shutil.rmtree(run_dir, ignore_errors=True)
+            fail(PROG, f"--init_from {cfg.init_from} does not fit this run: {e}")
+        cut = f", dropped inputs {', '.join(dropped)}" if dropped else ""
+        print(f"warm start from {cfg.init_from} at iteration {runner.current_learning_iteration}{cut}")
     max_s = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
     runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len, max_seconds=max_s)
     if cfg.export_onnx and main_rank:

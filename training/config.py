@@ -27,6 +27,7 @@ class ModelConfig:
     num_experts: int = 12  # experts in the mixture
     hidden_dims: tuple[int, ...] = (512, 256, 128)  # hidden layers of each expert
     gate_hidden_ratio: float = 0.5  # gate hidden size = ratio * input size
+    gate_hidden_dim: int | None = None  # gate hidden size itself (None: from the ratio); --init_from sets it
     activation: str = "elu"  # activation of experts and gate
     obs_normalization: bool = True  # running mean/std normalisation of the input
     obs_clip: float | None = 10.0  # normalised inputs clipped to ±this (None: rsl-rl's unclipped normaliser)

@@ -63,6 +63,7 @@ class MixtureOfExperts(nn.Module):
         num_experts: int = 12,
         gate_hidden_ratio: float = 0.5,
         activation: str = "elu",
+        gate_hidden_dim: int | None = None,
     ) -> None:
         super().__init__()
         if num_experts < 1 or len(hidden_dims) < 1:
@@ -75,7 +76,7 @@ class MixtureOfExperts(nn.Module):
         )
         self.head = ExpertLinear(num_experts, dims[-1], output_dim)
         self.act = resolve_nn_activation(activation)
-        gate_hidden = max(1, round(input_dim * gate_hidden_ratio))
+        gate_hidden = gate_hidden_dim or max(1, round(input_dim * gate_hidden_ratio))
         self.gate = nn.Sequential(
             nn.Linear(input_dim, gate_hidden),
             resolve_nn_activation(activation),
@@ -138,6 +139,7 @@ class MoEModel(MLPModel):
         gate_hidden_ratio: float = 0.5,
         obs_clip: float | None = DEFAULT_CLIP,
         obs_std_floor: float = DEFAULT_STD_FLOOR,
+        gate_hidden_dim: int | None = None,
     ) -> None:
         # The parent builds a plain MLP that we replace; hidden dims [1] keep that throwaway MLP tiny.
         super().__init__(
@@ -147,7 +149,13 @@ class MoEModel(MLPModel):
         if not isinstance(mlp_output_dim, int):
             raise ValueError("MoEModel supports distributions with a flat (int) input_dim only.")
         self.mlp = MixtureOfExperts(
-            self._get_latent_dim(), mlp_output_dim, hidden_dims, num_experts, gate_hidden_ratio, activation
+            self._get_latent_dim(),
+            mlp_output_dim,
+            hidden_dims,
+            num_experts,
+            gate_hidden_ratio,
+            activation,
+            gate_hidden_dim,
         )
         if self.distribution is not None:
             self.distribution.init_mlp_weights(self.mlp)

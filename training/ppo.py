@@ -43,6 +43,7 @@ def _model_cfg(m: ModelConfig) -> dict:
         "class_name": "fast_warp.training.moe:MoEModel",
         "num_experts": m.num_experts,
         "gate_hidden_ratio": m.gate_hidden_ratio,
+        **({} if m.gate_hidden_dim is None else {"gate_hidden_dim": m.gate_hidden_dim}),
         **cfg,
     }
 
@@ -586,3 +587,27 @@ class FastRunner(OnPolicyRunner):
             self.env.load_state_dict(data["env_state"])
         ckpt.restore_rng(data)
         return data.get("infos")
+
+    def warm_start(self, path: str) -> list[str]:
+        """Start from the weights, normalisers and learning rate of ``path`` (fresh Adam, fresh sampler,
+        the iteration after the saved one), carried onto this run's observation layouts: terms this
+        run's layout drops are cut out of the input layers (``layout_transfer``), e.g. a ``full`` base
+        onto ``--env.actor_obs robot``. Returns the names of the dropped terms, per group."""
+        from fast_warp.training.layout_transfer import layout_terms, shared_columns, transfer_state
+
+        data = ckpt.load_checkpoint(path, map_location=self.device)
+        if data.get("obs_layouts") is None or self.obs_layouts is None:
+            raise ckpt.CheckpointError(f"{path} records no observation layouts: cannot match terms by name")
+        dropped = []
+        for group, model in (("policy", self.alg._raw_actor), ("critic", self.alg._raw_critic)):
+            old, new = layout_terms(data["obs_layouts"][group]), layout_terms(self.obs_layouts[group])
+            cols = shared_columns(old, new)
+            key = "actor_state_dict" if group == "policy" else "critic_state_dict"
+            state = transfer_state(data[key], model.state_dict(), cols, sum(s for _, s in old))
+            model.load_state_dict(state, strict=True)
+            dropped += [f"{group}.{n}" for n, _ in old if n not in {m for m, _ in new}]
+        self.alg.learning_rate = data["optimizer_state_dict"]["param_groups"][0]["lr"]
+        for group in self.alg.optimizer.param_groups:
+            group["lr"] = self.alg.learning_rate
+        self.current_learning_iteration = data["iter"] + 1
+        return dropped

@@ -39,6 +39,8 @@ STR_VALUES = {
     "train.experiment_name": "other",
     "train.actor.activation": "relu",
     "train.critic.activation": "relu",
+    "train.actor.gate_hidden_dim": "7",  # None (from the ratio) by default
+    "train.critic.gate_hidden_dim": "7",
 }
 
 

@@ -1,0 +1,105 @@
+"""Warm start across actor layouts (training/layout_transfer.py, FastRunner.warm_start, train --init_from):
+the transferred model equals the old one with the dropped inputs held at their running mean."""
+
+import json
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from fast_warp import train
+from fast_warp.training.checkpoint import load_checkpoint
+from fast_warp.training.layout_transfer import (
+    LayoutTransferError,
+    layout_terms,
+    shared_columns,
+    transfer_state,
+)
+from fast_warp.training.moe import MoEModel
+
+GAUSS = {"class_name": "rsl_rl.modules.distribution:GaussianDistribution", "init_std": 0.7}
+OLD = [("a", 3), ("b", 4), ("c", 3)]
+
+
+def test_shared_columns_keeps_the_remaining_terms_in_order():
+    assert shared_columns(OLD, [("a", 3), ("c", 3)]) == [0, 1, 2, 7, 8, 9]
+    assert shared_columns(OLD, [("b", 4)]) == [3, 4, 5, 6]
+    assert shared_columns(OLD, OLD) == list(range(10))
+
+
+@pytest.mark.parametrize(
+    "new, message",
+    [
+        ([("a", 3), ("d", 2)], "'d' is not in the checkpoint"),
+        ([("a", 3), ("b", 5)], "'b' has 4 columns in the checkpoint, 5 now"),
+        ([("c", 3), ("a", 3)], "reorders"),
+    ],
+)
+def test_shared_columns_refuses_what_has_no_weights(new, message):
+    with pytest.raises(LayoutTransferError, match=message):
+        shared_columns(OLD, new)
+
+
+def test_layout_terms_reads_the_stored_json():
+    terms = [{"name": "a", "start": 0, "size": 3}, {"name": "b", "start": 3, "size": 4}]
+    layout = json.dumps({"dim": 7, "terms": terms})
+    assert layout_terms(layout) == [("a", 3), ("b", 4)]
+
+
+def _model(width: int, gate: int | None = 5) -> MoEModel:
+    obs = TensorDict({"policy": torch.zeros(2, width)}, [2])
+    groups = {"actor": ["policy"]}
+    return MoEModel(obs, groups, "actor", 5, (16, 8), "elu", True, GAUSS, num_experts=3, gate_hidden_dim=gate)
+
+
+def test_transferred_moe_equals_the_old_one_at_the_dropped_terms_mean():
+    torch.manual_seed(0)
+    old = _model(10)
+    g = torch.Generator().manual_seed(1)
+    data = torch.randn(256, 10, generator=g) * torch.linspace(0.5, 3.0, 10) + torch.arange(10.0)
+    old.update_normalization(TensorDict({"policy": data}, [256]))
+    new = _model(6)
+    cols = shared_columns(OLD, [("a", 3), ("c", 3)])
+    new.load_state_dict(transfer_state(old.state_dict(), new.state_dict(), cols, 10), strict=True)
+
+    x_new = torch.randn(9, 6, generator=g) * 2.0 + 4.0
+    x_old = old.obs_normalizer._mean.expand(9, 10).clone()  # dropped term b at its running mean
+    x_old[:, cols] = x_new
+    old.eval(), new.eval()
+    a_old = old(TensorDict({"policy": x_old}, [9]), stochastic_output=False)
+    a_new = new(TensorDict({"policy": x_new}, [9]), stochastic_output=False)
+    torch.testing.assert_close(a_new, a_old, rtol=1e-5, atol=1e-6)
+    assert not torch.allclose(a_new, new(TensorDict({"policy": x_new + 1.0}, [9]), stochastic_output=False))
+
+
+def test_transfer_state_refuses_another_architecture():
+    old, new = _model(10).state_dict(), _model(6).state_dict()
+    new["mlp.hidden.0.weight"] = torch.zeros(3, 16, 9)
+    with pytest.raises(LayoutTransferError, match="mlp.hidden.0.weight"):
+        transfer_state(old, new, shared_columns(OLD, [("a", 3), ("c", 3)]), 10)
+    # the gate's width follows the input width unless it is given (train --init_from gives it)
+    with pytest.raises(LayoutTransferError, match="mlp.gate.0.weight"):
+        transfer_state(_model(10, None).state_dict(), _model(6, None).state_dict(), [0, 1, 2, 7, 8, 9], 10)
+
+
+TINY = ["--env.num_worlds", "4", "--max_iterations", "1"]
+
+
+@pytest.mark.slow
+def test_init_from_a_full_run_onto_the_robot_layout(tmp_path, capsys):
+    full = train.train(train.parse([*TINY, "--out", str(tmp_path / "full")]))
+    src = load_checkpoint(full / "model_0.pt")
+    argv = [*TINY, "--env.actor_obs", "robot", "--init_from", str(full / "model_0.pt")]
+    robot = train.train(train.parse([*argv, "--out", str(tmp_path / "robot")]))
+    out = capsys.readouterr().out
+    assert "warm start from" in out and "dropped inputs policy.base_lin_vel, policy.anchor_pos" in out
+    got = load_checkpoint(robot / "model_1.pt")  # the iteration after the source's 0
+    assert got["iter"] == 1 and got["config"]["env"]["actor_obs"] == "robot"
+    assert got["obs_dims"]["actor"] == src["obs_dims"]["actor"] - 6
+    assert got["obs_dims"]["critic"] == src["obs_dims"]["critic"]
+
+
+def test_init_from_and_resume_together_are_refused(tmp_path):
+    cfg = train.parse(["--resume", "a.pt", "--init_from", "b.pt"])
+    with pytest.raises(SystemExit):
+        train.check_args(cfg)
