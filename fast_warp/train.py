@@ -81,7 +81,9 @@ def check_args(cfg: RunConfig) -> None:
     from fast_warp.sim.scene import CONTACT_PAIRS_YAML
 
     iters = cfg.train.max_iterations if cfg.max_iterations is None else cfg.max_iterations
-    bad = [f"--max_iterations {iters}: must be >= 1"] if iters < 1 else []
+    # 0 iterations: only with --init_from, which then writes the transferred policy itself, untrained
+    least = 0 if cfg.init_from else 1
+    bad = [f"--max_iterations {iters}: must be >= 1 (0 only with --init_from)"] if iters < least else []
     preset_iters = default_config(cfg.preset).train.max_iterations
     if cfg.max_iterations is not None and preset_iters != cfg.train.max_iterations != cfg.max_iterations:
         bad.append(f"--max_iterations {cfg.max_iterations} and --train.max_iterations "
@@ -193,11 +195,17 @@ def train(cfg: RunConfig) -> Path:
         except (CheckpointError, LayoutTransferError, RuntimeError) as e:
             if main_rank:
                 shutil.rmtree(run_dir, ignore_errors=True)
-            fail(PROG, f"--init_from {cfg.init_from} does not fit this run: {e}")
+            fail(PROG, f"--init_from {cfg.init_from} does not fit this run: {e} (give the checkpoint's "
+                       "--preset and model sizes)")  # fmt: skip
         cut = f", dropped inputs {', '.join(dropped)}" if dropped else ""
         print(f"warm start from {cfg.init_from} at iteration {runner.current_learning_iteration}{cut}")
     max_s = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
-    runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len, max_seconds=max_s)
+    if tc.max_iterations == 0:  # --init_from alone: the carried-over policy at the source's iteration
+        runner.current_learning_iteration -= 1
+        runner.save(str(run_dir / f"model_{runner.current_learning_iteration}.pt"))
+        print(f"checkpoint      {runner.last_checkpoint} (no training)")
+    else:
+        runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len, max_seconds=max_s)
     if cfg.export_onnx and main_rank:
         meta = {"run": run_dir.name, "checkpoint": Path(runner.last_checkpoint or "").name,
                 "actor_obs": cfg.env.actor_obs, "com_obs": str(cfg.env.com_aware).lower()}  # fmt: skip

@@ -99,7 +99,28 @@ def test_init_from_a_full_run_onto_the_robot_layout(tmp_path, capsys):
     assert got["obs_dims"]["critic"] == src["obs_dims"]["critic"]
 
 
-def test_init_from_and_resume_together_are_refused(tmp_path):
-    cfg = train.parse(["--resume", "a.pt", "--init_from", "b.pt"])
+@pytest.mark.slow
+def test_zero_iterations_write_the_carried_over_policy_untrained(tmp_path):
+    full = train.train(train.parse([*TINY, "--out", str(tmp_path / "full")]))
+    src = load_checkpoint(full / "model_0.pt")
+    argv = ["--env.num_worlds", "4", "--max_iterations", "0", "--env.actor_obs", "robot"]
+    run = train.train(train.parse([*argv, "--init_from", str(full / "model_0.pt"), "--out", str(tmp_path)]))
+    got = load_checkpoint(run / "model_0.pt")  # the source's iteration: nothing was trained
+    assert (run / "policy.onnx").is_file() and not list(run.glob("events.out.tfevents.*"))
+    cols = [c for c in range(src["obs_dims"]["actor"]) if c not in range(0, 3) and c not in range(6, 9)]
+    a, b = src["actor_state_dict"], got["actor_state_dict"]
+    torch.testing.assert_close(b["mlp.first.weight"], a["mlp.first.weight"][:, cols])
+    torch.testing.assert_close(b["obs_normalizer._mean"], a["obs_normalizer._mean"][:, cols])
+    torch.testing.assert_close(b["mlp.gate.2.weight"], a["mlp.gate.2.weight"])
+    torch.testing.assert_close(
+        got["critic_state_dict"]["mlp.first.weight"], src["critic_state_dict"]["mlp.first.weight"]
+    )
+
+
+def test_init_from_and_resume_together_are_refused(capsys):
     with pytest.raises(SystemExit):
-        train.check_args(cfg)
+        train.check_args(train.parse(["--resume", "a.pt", "--init_from", "b.pt"]))
+    assert "--resume and --init_from: give one of them" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # 0 iterations only carry a policy over
+        train.check_args(train.parse(["--max_iterations", "0"]))
+    assert "0 only with --init_from" in capsys.readouterr().err
