@@ -101,6 +101,9 @@ pretrain() {
   #   PRETRAIN_NAME=base_robot PRETRAIN_INIT=base.pt PRETRAIN_ARGS="--env.actor_obs robot" ... pretrain
   corpus=${CORPUS:-corpus:g1moves_train}
   name=${PRETRAIN_NAME:-base_real}
+  if [ -n "${PRETRAIN_FROM:-}" ] && [ -n "${PRETRAIN_INIT:-}" ]; then
+    echo "pretrain: set PRETRAIN_FROM (same layout) or PRETRAIN_INIT (another layout), not both" >&2; return 2
+  fi
   last=$(ls -t "$RUNS"/*_"$name"/model_*.pt 2>/dev/null | head -1 || true)
   resume=()
   if [ -n "$last" ]; then resume=(--resume "$last")

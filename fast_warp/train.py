@@ -99,6 +99,13 @@ def check_args(cfg: RunConfig) -> None:
     if scene.collisions != "corpus" and Path(scene.contact_pairs).resolve() != CONTACT_PAIRS_YAML.resolve():
         bad.append(f"--env.sim.scene.contact_pairs is only read with --env.sim.scene.collisions corpus, "
                    f"not {scene.collisions}")  # fmt: skip
+    if iters == 0 and cfg.max_minutes is not None:
+        bad.append(f"--max_minutes {cfg.max_minutes} with --max_iterations 0: nothing is trained")
+    for name in ("actor", "critic"):
+        m = getattr(cfg.train, name)
+        if m.gate_hidden_dim is not None and (m.gate_hidden_dim < 1 or m.kind != "moe"):
+            bad.append(f"--train.{name}.gate_hidden_dim {m.gate_hidden_dim}: must be >= 1, and "
+                       f"--train.{name}.kind moe")  # fmt: skip
     if cfg.resume and cfg.init_from:
         bad.append("--resume and --init_from: give one of them (--resume continues a run exactly, "
                    "--init_from warm-starts a new one)")  # fmt: skip
@@ -127,7 +134,8 @@ def new_run_dir(out: str, name: str) -> Path:
 
 def keep_gate_widths(tc: TrainConfig, path: str) -> TrainConfig:
     """``tc`` with each MoE's gate hidden width set to the checkpoint's (unless given): the width
-    follows the input width by default, and a warm start onto fewer inputs must keep the gate's."""
+    follows the input width by default, and a warm start onto fewer inputs must keep the gate's, as
+    must every ``--resume`` of such a run."""
     from fast_warp.training.checkpoint import load_checkpoint
 
     data = load_checkpoint(path)
@@ -144,13 +152,13 @@ def train(cfg: RunConfig) -> Path:
     import torch
 
     from fast_warp import distributed
-    from fast_warp.training.checkpoint import CheckpointError
+    from fast_warp.training.checkpoint import CheckpointError, slim_checkpoint
     from fast_warp.training.onnx_export import export_policy_onnx
     from fast_warp.training.ppo import FastRunner, build_train_cfg
 
     tc = cfg.train if cfg.max_iterations is None else replace(cfg.train, max_iterations=cfg.max_iterations)
-    if cfg.init_from:
-        tc = keep_gate_widths(tc, cfg.init_from)
+    if cfg.init_from or cfg.resume:
+        tc = keep_gate_widths(tc, cfg.init_from or cfg.resume)
     if cfg.torch_threads > 0:
         torch.set_num_threads(cfg.torch_threads)
     # torchrun (WORLD_SIZE > 1): process group up; this rank's worlds (num_worlds is the total), device, seeds
@@ -183,7 +191,8 @@ def train(cfg: RunConfig) -> Path:
         except (CheckpointError, RuntimeError, ValueError) as e:  # another architecture, preset or motion set
             if main_rank:
                 shutil.rmtree(run_dir, ignore_errors=True)  # the run never started: leave no folder behind
-            detail = str(e).split("\n\t")[0] if "state_dict" in str(e) else str(e)
+            # torch's state_dict errors: the headline and the first mismatch (a key or a shape)
+            detail = ": ".join(str(e).split("\n\t")[:2]) if "state_dict" in str(e) else str(e)
             fail(PROG, f"--resume {cfg.resume} does not fit this run ({detail}); resume with the same "
                        "--preset and model sizes")  # fmt: skip
         print(f"resumed from {cfg.resume} at iteration {runner.current_learning_iteration}")
@@ -192,18 +201,23 @@ def train(cfg: RunConfig) -> Path:
 
         try:
             dropped = runner.warm_start(cfg.init_from)
-        except (CheckpointError, LayoutTransferError, RuntimeError) as e:
+        except (CheckpointError, LayoutTransferError, RuntimeError, ValueError) as e:
             if main_rank:
                 shutil.rmtree(run_dir, ignore_errors=True)
-            fail(PROG, f"--init_from {cfg.init_from} does not fit this run: {e} (give the checkpoint's "
-                       "--preset and model sizes)")  # fmt: skip
-        cut = f", dropped inputs {', '.join(dropped)}" if dropped else ""
-        print(f"warm start from {cfg.init_from} at iteration {runner.current_learning_iteration}{cut}")
+            fail(PROG, f"--init_from {cfg.init_from} does not fit this run: {e}")
+        if main_rank:
+            cut = f", dropped inputs {', '.join(dropped)}" if dropped else ""
+            print(f"warm start from {cfg.init_from} (iteration {runner.current_learning_iteration - 1}){cut}")
     max_s = None if cfg.max_minutes is None else 60.0 * cfg.max_minutes
     if tc.max_iterations == 0:  # --init_from alone: the carried-over policy at the source's iteration
         runner.current_learning_iteration -= 1
-        runner.save(str(run_dir / f"model_{runner.current_learning_iteration}.pt"))
-        print(f"checkpoint      {runner.last_checkpoint} (no training)")
+        if main_rank:
+            # a warm-start product (no Adam moments, no sampler state): continue it with --init_from
+            # or --resume, which both start Adam and the sampler afresh
+            path = run_dir / f"model_{runner.current_learning_iteration}.pt"
+            runner.save(str(path))
+            slim_checkpoint(path, path, half=False)
+            print(f"checkpoint      {path} (no training)")
     else:
         runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len, max_seconds=max_s)
     if cfg.export_onnx and main_rank:

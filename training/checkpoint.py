@@ -179,15 +179,16 @@ def _as_float32(state: dict | None) -> dict | None:
     return {k: v.float() if torch.is_tensor(v) and v.dtype == torch.float16 else v for k, v in state.items()}
 
 
-def slim_checkpoint(path: str | os.PathLike, out: str | os.PathLike) -> Path:
-    """Write a deployable copy of a checkpoint: fp16 weights, no Adam moments (≈ 1/6 of the size).
+def slim_checkpoint(path: str | os.PathLike, out: str | os.PathLike, half: bool = True) -> Path:
+    """Write a deployable copy of a checkpoint: fp16 weights (``half``), no Adam moments (≈ 1/6 of the size).
 
     Everything else is kept (config, layouts, robot metadata, iteration); the optimizer entry keeps
     only its learning rate, which adaptation starts from. Resuming from a slim checkpoint restarts Adam.
     """
     data = load_checkpoint(path)
     for key in ("actor_state_dict", "critic_state_dict"):
-        data[key] = {k: v.half() if v.is_floating_point() else v for k, v in data[key].items()}
+        if half:
+            data[key] = {k: v.half() if v.is_floating_point() else v for k, v in data[key].items()}
     lr = data["optimizer_state_dict"]["param_groups"][0]["lr"]
     data["optimizer_state_dict"] = {"state": {}, "param_groups": [{"lr": lr}]}
     data["slim"] = True

@@ -37,7 +37,10 @@ def shared_columns(old: list[tuple[str, int]], new: list[tuple[str, int]]) -> li
     cols: list[int] = []
     for name, size in new:
         if name not in start:
-            raise LayoutTransferError(f"term {name!r} is not in the checkpoint's layout: no weights for it")
+            raise LayoutTransferError(
+                f"term {name!r} is not in the checkpoint's layout: no weights for it (check --env.actor_obs "
+                "and --env.com_aware against the checkpoint's)"
+            )
         c0, old_size = start[name]
         if old_size != size:
             raise LayoutTransferError(f"term {name!r} has {old_size} columns in the checkpoint, {size} now")
@@ -69,8 +72,9 @@ def transfer_state(
         one_axis = old.dim() == new.dim() and len(axes) == 1
         if not one_axis or old.shape[axes[0]] != old_dim or new.shape[axes[0]] != len(cols):
             raise LayoutTransferError(
-                f"{key}: checkpoint shape {tuple(old.shape)} cannot become {tuple(new.shape)} by keeping "
-                f"{len(cols)} of {old_dim} observation columns"
+                f"another architecture: {key} is {tuple(old.shape)} in the checkpoint, {tuple(new.shape)} "
+                f"in this run, which keeping {len(cols)} of its {old_dim} observation columns cannot "
+                "explain (give the checkpoint's --preset and model sizes)"
             )
         out[key] = old.index_select(axes[0], index.to(old.device)).clone()
     return out

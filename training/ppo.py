@@ -592,15 +592,23 @@ class FastRunner(OnPolicyRunner):
         """Start from the weights, normalisers and learning rate of ``path`` (fresh Adam, fresh sampler,
         the iteration after the saved one), carried onto this run's observation layouts: terms this
         run's layout drops are cut out of the input layers (``layout_transfer``), e.g. a ``full`` base
-        onto ``--env.actor_obs robot``. Returns the names of the dropped terms, per group."""
+        onto ``--env.actor_obs robot``. Returns the dropped terms as ``group.term`` names."""
         from fast_warp.training.layout_transfer import layout_terms, shared_columns, transfer_state
 
         data = ckpt.load_checkpoint(path, map_location=self.device)
-        if data.get("obs_layouts") is None or self.obs_layouts is None:
-            raise ckpt.CheckpointError(f"{path} records no observation layouts: cannot match terms by name")
+        if self.obs_layouts is None:
+            raise ValueError("this run records no observation layouts: cannot match terms by name")
+        saved = data.get("obs_layouts") or {}
         dropped = []
         for group, model in (("policy", self.alg._raw_actor), ("critic", self.alg._raw_critic)):
-            old, new = layout_terms(data["obs_layouts"][group]), layout_terms(self.obs_layouts[group])
+            try:
+                old = layout_terms(saved[group])
+            except (KeyError, TypeError, ValueError) as e:
+                raise ckpt.CheckpointError(
+                    f"{path} records no readable {group!r} observation layout ({type(e).__name__}): "
+                    "cannot match terms by name"
+                ) from e
+            new = layout_terms(self.obs_layouts[group])
             cols = shared_columns(old, new)
             key = "actor_state_dict" if group == "policy" else "critic_state_dict"
             state = transfer_state(data[key], model.state_dict(), cols, sum(s for _, s in old))

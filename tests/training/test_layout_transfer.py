@@ -107,14 +107,51 @@ def test_zero_iterations_write_the_carried_over_policy_untrained(tmp_path):
     run = train.train(train.parse([*argv, "--init_from", str(full / "model_0.pt"), "--out", str(tmp_path)]))
     got = load_checkpoint(run / "model_0.pt")  # the source's iteration: nothing was trained
     assert (run / "policy.onnx").is_file() and not list(run.glob("events.out.tfevents.*"))
+    assert got["slim"] and "env_state" not in got and not got["optimizer_state_dict"]["state"]
     cols = [c for c in range(src["obs_dims"]["actor"]) if c not in range(0, 3) and c not in range(6, 9)]
     a, b = src["actor_state_dict"], got["actor_state_dict"]
-    torch.testing.assert_close(b["mlp.first.weight"], a["mlp.first.weight"][:, cols])
-    torch.testing.assert_close(b["obs_normalizer._mean"], a["obs_normalizer._mean"][:, cols])
+    for key in ("mlp.first.weight", "mlp.gate.0.weight"):
+        torch.testing.assert_close(b[key], a[key][:, cols], rtol=0, atol=0)
+    for key in ("obs_normalizer._mean", "obs_normalizer._var", "obs_normalizer._std"):
+        torch.testing.assert_close(b[key], a[key][:, cols], rtol=0, atol=0)
     torch.testing.assert_close(b["mlp.gate.2.weight"], a["mlp.gate.2.weight"])
     torch.testing.assert_close(
         got["critic_state_dict"]["mlp.first.weight"], src["critic_state_dict"]["mlp.first.weight"]
     )
+
+
+@pytest.mark.slow
+def test_a_warm_started_run_resumes_and_bad_sources_are_refused(tmp_path, capsys):
+    full = train.train(train.parse([*TINY, "--out", str(tmp_path / "full")]))
+    robot = ["--env.num_worlds", "4", "--env.actor_obs", "robot"]
+    run = train.train(train.parse([*robot, "--max_iterations", "1", "--init_from", str(full / "model_0.pt"),
+                                   "--out", str(tmp_path / "robot")]))  # fmt: skip
+    # the gate keeps the source's width on --resume too (its default follows the input width)
+    again = train.train(train.parse([*robot, "--max_iterations", "1", "--resume", str(run / "model_1.pt"),
+                                     "--out", str(tmp_path / "again")]))  # fmt: skip
+    assert load_checkpoint(again / "model_2.pt")["iter"] == 2
+    capsys.readouterr()
+    # a layout the source never saw: one line naming the term, no run folder left behind
+    with pytest.raises(SystemExit):
+        train.train(train.parse(["--env.num_worlds", "4", "--max_iterations", "1", "--init_from",
+                                 str(run / "model_1.pt"), "--out", str(tmp_path / "back")]))  # fmt: skip
+    err = capsys.readouterr().err
+    assert "term 'base_lin_vel' is not in the checkpoint's layout" in err and "--env.actor_obs" in err
+    assert not (tmp_path / "back").exists() or not any((tmp_path / "back").iterdir())
+
+
+def test_zero_iterations_are_accepted_only_with_init_from(tmp_path, capsys):
+    cfg = train.parse(["--max_iterations", "0", "--init_from", str(tmp_path / "missing.pt")])
+    with pytest.raises(SystemExit):
+        train.check_args(cfg)  # passes the iteration check, then the missing file is named
+    err = capsys.readouterr().err
+    assert "missing.pt" in err and "must be >= 1" not in err
+    with pytest.raises(SystemExit):
+        train.check_args(train.parse(["--max_iterations", "0", "--init_from", "x.pt", "--max_minutes", "1"]))
+    assert "--max_minutes 1.0 with --max_iterations 0" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        train.check_args(train.parse(["--train.actor.gate_hidden_dim", "0"]))
+    assert "--train.actor.gate_hidden_dim 0: must be >= 1" in capsys.readouterr().err
 
 
 def test_init_from_and_resume_together_are_refused(capsys):
