@@ -116,7 +116,17 @@ def check_args(cfg: RunConfig) -> None:
             from fast_warp.training.checkpoint import load_checkpoint
 
             with user_errors(PROG):
-                load_checkpoint(path)  # readable, a fast_warp checkpoint, safe classes
+                data = load_checkpoint(path)  # readable, a fast_warp checkpoint, safe classes
+    if cfg.init_from:  # the layouts match by name before minutes go into building the env
+        from fast_warp.kernels.observations import actor_layout, critic_layout
+        from fast_warp.training.layout_transfer import LayoutTransferError, group_columns
+
+        env = cfg.env
+        new = {"policy": actor_layout(env.actor_obs, env.com_aware), "critic": critic_layout(env.com_aware)}
+        try:
+            group_columns(data.get("obs_layouts"), {g: [(t.name, t.size) for t in v] for g, v in new.items()})
+        except LayoutTransferError as e:
+            fail(PROG, f"--init_from {cfg.init_from} does not fit this run: {e}")
 
 
 def new_run_dir(out: str, name: str) -> Path:

@@ -50,6 +50,25 @@ def shared_columns(old: list[tuple[str, int]], new: list[tuple[str, int]]) -> li
     return cols
 
 
+def group_columns(saved: dict | None, new: dict[str, list[tuple[str, int]]]) -> dict[str, list[int]]:
+    """``shared_columns`` for every observation group of ``new`` (e.g. "policy", "critic"), against the
+    checkpoint's stored layouts ``saved`` (group -> layout JSON)."""
+    cols = {}
+    for group, terms in new.items():
+        try:
+            old = layout_terms((saved or {})[group])
+        except (KeyError, TypeError, ValueError) as e:
+            raise LayoutTransferError(
+                f"the checkpoint records no readable {group!r} observation layout ({type(e).__name__}): "
+                "cannot match terms by name"
+            ) from e
+        try:
+            cols[group] = shared_columns(old, terms)
+        except LayoutTransferError as e:
+            raise LayoutTransferError(f"{group} observations: {e}") from None
+    return cols
+
+
 def transfer_state(
     old_state: dict[str, torch.Tensor], new_state: dict[str, torch.Tensor], cols: list[int], old_dim: int
 ) -> dict[str, torch.Tensor]:

@@ -593,27 +593,20 @@ class FastRunner(OnPolicyRunner):
         the iteration after the saved one), carried onto this run's observation layouts: terms this
         run's layout drops are cut out of the input layers (``layout_transfer``), e.g. a ``full`` base
         onto ``--env.actor_obs robot``. Returns the dropped terms as ``group.term`` names."""
-        from fast_warp.training.layout_transfer import layout_terms, shared_columns, transfer_state
+        from fast_warp.training.layout_transfer import group_columns, layout_terms, transfer_state
 
         data = ckpt.load_checkpoint(path, map_location=self.device)
         if self.obs_layouts is None:
             raise ValueError("this run records no observation layouts: cannot match terms by name")
-        saved = data.get("obs_layouts") or {}
+        new = {group: layout_terms(layout) for group, layout in self.obs_layouts.items()}
+        cols = group_columns(data.get("obs_layouts"), new)
         dropped = []
         for group, model in (("policy", self.alg._raw_actor), ("critic", self.alg._raw_critic)):
-            try:
-                old = layout_terms(saved[group])
-            except (KeyError, TypeError, ValueError) as e:
-                raise ckpt.CheckpointError(
-                    f"{path} records no readable {group!r} observation layout ({type(e).__name__}): "
-                    "cannot match terms by name"
-                ) from e
-            new = layout_terms(self.obs_layouts[group])
-            cols = shared_columns(old, new)
+            old = layout_terms(data["obs_layouts"][group])
             key = "actor_state_dict" if group == "policy" else "critic_state_dict"
-            state = transfer_state(data[key], model.state_dict(), cols, sum(s for _, s in old))
+            state = transfer_state(data[key], model.state_dict(), cols[group], sum(s for _, s in old))
             model.load_state_dict(state, strict=True)
-            dropped += [f"{group}.{n}" for n, _ in old if n not in {m for m, _ in new}]
+            dropped += [f"{group}.{n}" for n, _ in old if n not in {m for m, _ in new[group]}]
         self.alg.learning_rate = data["optimizer_state_dict"]["param_groups"][0]["lr"]
         for group in self.alg.optimizer.param_groups:
             group["lr"] = self.alg.learning_rate

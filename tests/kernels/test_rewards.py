@@ -60,7 +60,8 @@ def _random_state(rng, n, lower, upper):
     xpos[:, 1:] = ref["body_pos_relative_w"] + rng.normal(size=(n, NB, 3)) * 0.15
     xpos[:, A + 1] = ref["body_pos_w"][:, A] + rng.normal(size=(n, 3)) * 0.2  # anchor compared globally
     xquat[:, 1:] = np_quat_mul(_small_rotations(rng, (n, NB), 0.3), ref["body_quat_relative_w"])
-    xquat[:, A + 1] = np_quat_mul(_small_rotations(rng, (n,), 0.3), ref["body_quat_w"][:, A])
+    # 0.2 rad about the anchor: its σ is 0.4 rad, and 0.3 left the median term near 0.02 for some seeds
+    xquat[:, A + 1] = np_quat_mul(_small_rotations(rng, (n,), 0.2), ref["body_quat_w"][:, A])
     xquat[:, 1:] *= rng.choice([-1.0, 1.0], size=(n, NB, 1))  # sign of q must not matter
     qpos = np.zeros((n, 36))
     qpos[:, 7:] = ref["joint_pos"] + rng.normal(size=(n, NJ)) * 0.3
@@ -169,9 +170,15 @@ def test_rewards_match_numpy(sim4, rng, overrides):
     rc.compute(RewardInputs(**{f.name: ws[f.name] for f in dataclasses.fields(RewardInputs)}), wr)
     terms, wt, v = _np_rewards(cfg, s, r, lower, upper)
     got = rc.terms.numpy()
+    # The float32 CoM/CoP coordinates (|x| of a few m) leave ~1e-6 m of rounding in d = ‖CoM − CoP‖. Just
+    # past the margin e = d − margin is small, and the penalty's slope (at most 1/scale² per m) turns that
+    # into an absolute error that no relative tolerance covers: the balance term gets that much atol.
+    w_bal = cfg.w_balance * (cfg.dt if cfg.scale_by_dt else 1.0) * cfg.com_aware
+    bal_atol = abs(w_bal) / cfg.balance_scale**2 * 2e-6
     for k, name in enumerate(REWARD_TERMS):
-        np.testing.assert_allclose(got[:, k], terms[:, k], rtol=2e-4, atol=1e-6, err_msg=name)
-    np.testing.assert_allclose(rc.reward.numpy(), terms.sum(1), rtol=2e-4, atol=1e-5)
+        atol = max(1e-6, bal_atol) if name == "balance" else 1e-6
+        np.testing.assert_allclose(got[:, k], terms[:, k], rtol=2e-4, atol=atol, err_msg=name)
+    np.testing.assert_allclose(rc.reward.numpy(), terms.sum(1), rtol=2e-4, atol=1e-5 + bal_atol)
     np.testing.assert_allclose(rc.w_track.numpy(), wt, rtol=1e-5, atol=1e-6)
     # the random states exercise each term in its interior
     for name in ("joint_pos", "body_pos", "body_ori", "anchor_pos", "anchor_ori"):

@@ -138,6 +138,10 @@ def test_a_warm_started_run_resumes_and_bad_sources_are_refused(tmp_path, capsys
     err = capsys.readouterr().err
     assert "term 'base_lin_vel' is not in the checkpoint's layout" in err and "--env.actor_obs" in err
     assert not (tmp_path / "back").exists() or not any((tmp_path / "back").iterdir())
+    # check_args refuses it already, before the env is built
+    with pytest.raises(SystemExit):
+        train.check_args(train.parse(["--init_from", str(run / "model_1.pt")]))
+    assert "policy observations: term 'base_lin_vel' is not in" in capsys.readouterr().err
 
 
 def test_zero_iterations_are_accepted_only_with_init_from(tmp_path, capsys):
