@@ -142,13 +142,10 @@ def new_run_dir(out: str, name: str) -> Path:
     raise FileExistsError(f"{base}: 999 runs of this name in one second")
 
 
-def keep_gate_widths(tc: TrainConfig, path: str) -> TrainConfig:
-    """``tc`` with each MoE's gate hidden width set to the checkpoint's (unless given): the width
-    follows the input width by default, and a warm start onto fewer inputs must keep the gate's, as
-    must every ``--resume`` of such a run."""
-    from fast_warp.training.checkpoint import load_checkpoint
-
-    data = load_checkpoint(path)
+def keep_gate_widths(tc: TrainConfig, data: dict) -> TrainConfig:
+    """``tc`` with each MoE's gate hidden width set to the loaded checkpoint ``data``'s (unless given):
+    the width follows the input width by default, and a warm start onto fewer inputs must keep the
+    gate's, as must every ``--resume`` of such a run."""
     models = {}
     for name, key in (("actor", "actor_state_dict"), ("critic", "critic_state_dict")):
         m, gate = getattr(tc, name), data[key].get("mlp.gate.0.weight")
@@ -162,13 +159,16 @@ def train(cfg: RunConfig) -> Path:
     import torch
 
     from fast_warp import distributed
-    from fast_warp.training.checkpoint import CheckpointError, slim_checkpoint
+    from fast_warp.training.checkpoint import CheckpointError, load_checkpoint, slim_checkpoint
     from fast_warp.training.onnx_export import export_policy_onnx
     from fast_warp.training.ppo import FastRunner, build_train_cfg
 
     tc = cfg.train if cfg.max_iterations is None else replace(cfg.train, max_iterations=cfg.max_iterations)
+    source = None  # the checkpoint to start from, loaded once (gate widths, then --init_from's weights)
     if cfg.init_from or cfg.resume:
-        tc = keep_gate_widths(tc, cfg.init_from or cfg.resume)
+        with user_errors(PROG):
+            source = load_checkpoint(cfg.init_from or cfg.resume)
+        tc = keep_gate_widths(tc, source)
     if cfg.torch_threads > 0:
         torch.set_num_threads(cfg.torch_threads)
     # torchrun (WORLD_SIZE > 1): process group up; this rank's worlds (num_worlds is the total), device, seeds
@@ -210,7 +210,7 @@ def train(cfg: RunConfig) -> Path:
         from fast_warp.training.layout_transfer import LayoutTransferError
 
         try:
-            dropped = runner.warm_start(cfg.init_from)
+            dropped = runner.warm_start(source)
         except (CheckpointError, LayoutTransferError, RuntimeError, ValueError) as e:
             if main_rank:
                 shutil.rmtree(run_dir, ignore_errors=True)

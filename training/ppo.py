@@ -572,10 +572,7 @@ class FastRunner(OnPolicyRunner):
                 **(load_cfg or {"actor": True, "critic": True, "iteration": True}),
                 "optimizer": False,
             }
-            # No Adam moments in a slim checkpoint: a fresh optimizer at the saved learning rate.
-            self.alg.learning_rate = data["optimizer_state_dict"]["param_groups"][0]["lr"]
-            for group in self.alg.optimizer.param_groups:
-                group["lr"] = self.alg.learning_rate
+            self._fresh_adam_at_saved_lr(data)
         if self.alg.load(data, load_cfg, strict):
             self.current_learning_iteration = data["iter"] + 1
         # A slim checkpoint is a warm start (possibly on other motions): its sampler state is not reused.
@@ -588,14 +585,19 @@ class FastRunner(OnPolicyRunner):
         ckpt.restore_rng(data)
         return data.get("infos")
 
-    def warm_start(self, path: str) -> list[str]:
-        """Start from the weights, normalisers and learning rate of ``path`` (fresh Adam, fresh sampler,
-        the iteration after the saved one), carried onto this run's observation layouts: terms this
-        run's layout drops are cut out of the input layers (``layout_transfer``), e.g. a ``full`` base
-        onto ``--env.actor_obs robot``. Returns the dropped terms as ``group.term`` names."""
+    def _fresh_adam_at_saved_lr(self, data: dict) -> None:
+        """No Adam moments (slim checkpoint, warm start): the fresh optimizer at the saved learning rate."""
+        self.alg.learning_rate = data["optimizer_state_dict"]["param_groups"][0]["lr"]
+        for group in self.alg.optimizer.param_groups:
+            group["lr"] = self.alg.learning_rate
+
+    def warm_start(self, data: dict) -> list[str]:
+        """Start from the weights, normalisers and learning rate of a loaded checkpoint (fresh Adam, fresh
+        sampler, the iteration after the saved one), carried onto this run's observation layouts: terms
+        this run's layout drops are cut out of the input layers (``layout_transfer``), e.g. a ``full``
+        base onto ``--env.actor_obs robot``. Returns the dropped terms as ``group.term`` names."""
         from fast_warp.training.layout_transfer import group_columns, layout_terms, transfer_state
 
-        data = ckpt.load_checkpoint(path, map_location=self.device)
         if self.obs_layouts is None:
             raise ValueError("this run records no observation layouts: cannot match terms by name")
         new = {group: layout_terms(layout) for group, layout in self.obs_layouts.items()}
@@ -605,10 +607,8 @@ class FastRunner(OnPolicyRunner):
             old = layout_terms(data["obs_layouts"][group])
             key = "actor_state_dict" if group == "policy" else "critic_state_dict"
             state = transfer_state(data[key], model.state_dict(), cols[group], sum(s for _, s in old))
-            model.load_state_dict(state, strict=True)
+            model.load_state_dict(state, strict=True)  # copies onto the model's device
             dropped += [f"{group}.{n}" for n, _ in old if n not in {m for m, _ in new[group]}]
-        self.alg.learning_rate = data["optimizer_state_dict"]["param_groups"][0]["lr"]
-        for group in self.alg.optimizer.param_groups:
-            group["lr"] = self.alg.learning_rate
+        self._fresh_adam_at_saved_lr(data)
         self.current_learning_iteration = data["iter"] + 1
         return dropped
