@@ -104,6 +104,14 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         "--repeat-noise x the training noise, one stream per copy) and write Succ mean ± std over the "
         "copies to perturbed.json: how much the result hangs on marginal clips",
     )
+    p.add_argument(
+        "--hold-at-mean",
+        default=None,
+        metavar="TERM[,TERM]",
+        help="ours, a checkpoint in the batched env: hold these actor observation terms (e.g. anchor_pos) "
+        "at the actor normaliser's running mean, an input ablation (what train --init_from would carry "
+        "onto a layout without them)",
+    )
     p.add_argument("--repeat-noise", type=float, default=None,
                    help=f"noise scale of --repeats' copies (default {REPEAT_NOISE})")  # fmt: skip
     g = p.add_argument_group("sim2sim conditions (CPU MuJoCo: --backend mujoco, twist2, unitree_mimic)")
@@ -126,6 +134,7 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     args = p.parse_args(argv)
     check_repeats(p, args)
     check_cpu_args(p, args)
+    check_hold_at_mean(p, args)
     args.sim_overrides = sim_overrides(p, args.sim)
     if args.num_worlds is not None and args.num_worlds < 1:
         p.error(f"--num_worlds {args.num_worlds}: must be >= 1")
@@ -168,6 +177,21 @@ def check_repeats(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
         p.error("--repeats: only for the batched env (ours); CPU MuJoCo runs take --obs-noise and --seed")
 
 
+def check_hold_at_mean(p: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """``--hold-at-mean``: a comma list of actor terms, for one of our checkpoints in the batched env."""
+    if args.hold_at_mean is None:
+        return
+    from fast_warp.kernels.observations import ACTOR_LAYOUT
+
+    terms = [t.strip() for t in args.hold_at_mean.split(",") if t.strip()]
+    known = [t.name for t in ACTOR_LAYOUT]
+    if not terms or any(t not in known for t in terms) or len(set(terms)) != len(terms):
+        p.error(f"--hold-at-mean {args.hold_at_mean}: a comma list of distinct actor terms, from {known}")
+    if args.policy in EXTERNAL_NAMES or args.backend == CPU_BACKEND or Path(args.policy).suffix == ".onnx":
+        p.error("--hold-at-mean: only for one of our checkpoints (.pt) in the batched env")
+    args.hold_at_mean = terms
+
+
 def sim_overrides(p: argparse.ArgumentParser, items: list[str]) -> dict[str, str]:
     """``--sim FIELD=VALUE`` items as ``{"sim.FIELD": VALUE}`` (checked against SimConfig when applied)."""
     out = {}
@@ -186,7 +210,8 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
           + (" ..." if len(motions) > 8 else ""))  # fmt: skip
     base = env_config_of(args)
     env, res = evaluate_batched(args, base, motions, record=bool(args.export_usd or args.video))
-    name = args.name or Path(args.policy).stem + "".join(
+    held = f" · held {'+'.join(args.hold_at_mean)}" if getattr(args, "hold_at_mean", None) else ""
+    name = args.name or Path(args.policy).stem + held + "".join(
         f" · {k.removeprefix('sim.')}={v}" for k, v in args.sim_overrides.items()
     )
     summary = summarize(
@@ -229,12 +254,24 @@ def evaluate_batched(args, base: EnvConfig, motions: list, record: bool = False,
         cfg = dataclasses.replace(cfg, obs_noise=True, noise=noise)
     announce_compile(cfg.device)
     env = TrackingEnv(cfg, motions)
+
+    def make_policy(e):
+        return _held(args, e, load_policy(args.policy, e.get_observations(), e.num_actions, e.device))
+
     res = evaluate_in_env(
-        None, env, args.segment_s, record=record,
-        make_policy=lambda e: load_policy(args.policy, e.get_observations(), e.num_actions, e.device),
-        progress=progress,
-    )  # fmt: skip
+        None, env, args.segment_s, record=record, make_policy=make_policy, progress=progress
+    )
     return env, res
+
+
+def _held(args, env, policy):
+    """``policy``, with ``--hold-at-mean``'s terms held at their running mean when it is given."""
+    if not getattr(args, "hold_at_mean", None):
+        return policy
+    from fast_warp.eval.policies import hold_at_mean
+    from fast_warp.kernels.observations import layout_slices
+
+    return hold_at_mean(policy, args.hold_at_mean, layout_slices(env.observer.actor_layout))
 
 
 def run_perturbed(args, base: EnvConfig, motions: list, succ: float) -> dict:

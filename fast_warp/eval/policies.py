@@ -136,6 +136,48 @@ class OnnxPolicy:
         return torch.as_tensor(a, device=self.device)
 
 
+class HeldInputsPolicy:
+    """An input ablation: ``policy`` with the actor columns ``cols`` held at ``values`` (the actor
+    normaliser's running mean), whatever the env observes there. This is the policy that
+    ``train --init_from`` carries onto a layout without those terms, without building that layout.
+    """
+
+    def __init__(self, policy: TorchPolicy, cols: torch.Tensor, values: torch.Tensor, terms: list[str]):
+        self.policy, self.cols, self.values = policy, cols, values
+        self.name = f"{policy.name} · held {'+'.join(terms)}"
+
+    def reset(self, mask: torch.Tensor) -> None:
+        """Reset the wrapped policy's worlds in ``mask``."""
+        self.policy.reset(mask)
+
+    @torch.no_grad()
+    def act(self, obs: TensorDict) -> torch.Tensor:
+        """The wrapped policy's actions with the held columns overwritten (the env's buffer is untouched)."""
+        x = obs["policy"].clone()
+        x[:, self.cols] = self.values
+        held = obs.clone(recurse=False)
+        held["policy"] = x
+        return self.policy.act(held)
+
+
+def hold_at_mean(policy: Policy, terms: list[str], layout: dict[str, slice]) -> HeldInputsPolicy:
+    """Wrap a checkpoint policy so that the actor terms ``terms`` (names of ``layout``, the env's actor
+    layout slices) read the actor normaliser's running mean. Refuses ONNX exports (no normaliser
+    statistics outside the graph), unknown terms and actors without a running-mean normaliser.
+    """
+    if not isinstance(policy, TorchPolicy):
+        raise ValueError(f"--hold-at-mean needs a checkpoint (.pt), not {policy.name!r}: an ONNX export "
+                         "keeps its normaliser inside the graph")  # fmt: skip
+    unknown = [t for t in terms if t not in layout]
+    if unknown:
+        raise ValueError(f"--hold-at-mean: {unknown} not in this policy's actor layout {list(layout)}")
+    mean = getattr(getattr(policy.actor, "obs_normalizer", None), "_mean", None)
+    if mean is None:
+        raise ValueError("--hold-at-mean: this actor has no running-mean observation normaliser")
+    cols = torch.cat([torch.arange(layout[t].start, layout[t].stop) for t in terms]).to(mean.device)
+    return HeldInputsPolicy(policy, cols, mean.reshape(-1)[cols].clone(), terms)
+
+
 def load_policy(spec: str, obs: TensorDict, num_actions: int, device: torch.device) -> Policy:
     """``*.onnx`` → OnnxPolicy, any other file → rsl-rl checkpoint (TorchPolicy)."""
     path = Path(spec)
