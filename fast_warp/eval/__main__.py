@@ -189,6 +189,17 @@ def check_hold_at_mean(p: argparse.ArgumentParser, args: argparse.Namespace) -> 
         p.error(f"--hold-at-mean {args.hold_at_mean}: a comma list of distinct actor terms, from {known}")
     if args.policy in EXTERNAL_NAMES or args.backend == CPU_BACKEND or Path(args.policy).suffix == ".onnx":
         p.error("--hold-at-mean: only for one of our checkpoints (.pt) in the batched env")
+    if Path(args.policy).is_file():  # the checkpoint's own layout, before minutes of env build
+        from fast_warp.training.checkpoint import load_checkpoint
+        from fast_warp.training.layout_transfer import layout_terms
+
+        try:
+            stored = (load_checkpoint(args.policy).get("obs_layouts") or {}).get("policy")
+        except Exception:  # an unreadable checkpoint: the evaluation's own loader says why, by name
+            stored = None
+        names = [n for n, _ in layout_terms(stored)] if stored else known
+        if missing := [t for t in terms if t not in names]:
+            p.error(f"--hold-at-mean: {missing} not in {args.policy}'s actor layout {names}")
     args.hold_at_mean = terms
 
 
@@ -210,10 +221,7 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
           + (" ..." if len(motions) > 8 else ""))  # fmt: skip
     base = env_config_of(args)
     env, res = evaluate_batched(args, base, motions, record=bool(args.export_usd or args.video))
-    held = f" · held {'+'.join(args.hold_at_mean)}" if getattr(args, "hold_at_mean", None) else ""
-    name = args.name or Path(args.policy).stem + held + "".join(
-        f" · {k.removeprefix('sim.')}={v}" for k, v in args.sim_overrides.items()
-    )
+    name = method_label(args)
     summary = summarize(
         res.per_motion, res.names, res.frames_total, name, motion_set_label(args.motions), args.protocol
     )
@@ -235,6 +243,16 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
         perturbed = run_perturbed(args, base, motions, summary.succ)
         (out / "perturbed.json").write_text(json.dumps(perturbed, indent=2) + "\n")
     return summary, rollout
+
+
+def method_label(args) -> str:
+    """The table's method label: ``--name`` or the policy's file name with its ``--sim`` overrides; held
+    inputs are always named, so an ablation's rows never read like the unablated policy's."""
+    name = args.name or Path(args.policy).stem + "".join(
+        f" · {k.removeprefix('sim.')}={v}" for k, v in args.sim_overrides.items()
+    )
+    held = getattr(args, "hold_at_mean", None)
+    return name + (f" · held {'+'.join(held)}" if held else "")
 
 
 def evaluate_batched(args, base: EnvConfig, motions: list, record: bool = False, noise=None,

@@ -160,6 +160,16 @@ class HeldInputsPolicy:
         return self.policy.act(held)
 
 
+def _running_mean(actor: torch.nn.Module) -> torch.Tensor | None:
+    """Running mean of the normaliser the actor's inputs pass through: its own, or for an adapted
+    residual actor (which normalises nothing itself) its frozen base's, which base and residual share."""
+    for model in (actor, getattr(actor, "base", None)):
+        mean = getattr(getattr(model, "obs_normalizer", None), "_mean", None)
+        if mean is not None:
+            return mean
+    return None
+
+
 def hold_at_mean(policy: Policy, terms: list[str], layout: dict[str, slice]) -> HeldInputsPolicy:
     """Wrap a checkpoint policy so that the actor terms ``terms`` (names of ``layout``, the env's actor
     layout slices) read the actor normaliser's running mean. Refuses ONNX exports (no normaliser
@@ -171,7 +181,7 @@ def hold_at_mean(policy: Policy, terms: list[str], layout: dict[str, slice]) -> 
     unknown = [t for t in terms if t not in layout]
     if unknown:
         raise ValueError(f"--hold-at-mean: {unknown} not in this policy's actor layout {list(layout)}")
-    mean = getattr(getattr(policy.actor, "obs_normalizer", None), "_mean", None)
+    mean = _running_mean(policy.actor)
     if mean is None:
         raise ValueError("--hold-at-mean: this actor has no running-mean observation normaliser")
     cols = torch.cat([torch.arange(layout[t].start, layout[t].stop) for t in terms]).to(mean.device)

@@ -75,3 +75,55 @@ def test_the_cli_reads_a_comma_list():
         ["--policy", "base.pt", "--motions", "bundled:stable", "--hold-at-mean", "anchor_pos, base_lin_vel"]
     )
     assert args.hold_at_mean == ["anchor_pos", "base_lin_vel"]
+
+
+def test_an_adapted_residual_actor_holds_at_its_frozen_base_mean(tmp_path):
+    from tests.training.test_residual import A, make_obs, make_residual, pretrained_base_checkpoint
+
+    actor = make_residual(pretrained_base_checkpoint(tmp_path / "base.pt"))
+    with torch.no_grad():  # a residual that acts, so both paths read the held inputs
+        for p in actor.mlp.parameters():
+            p.normal_(0.0, 0.1)
+    layout = {"a": slice(0, 10), "rest": slice(10, 40)}
+    held = hold_at_mean(TorchPolicy(actor), ["a"], layout)
+    torch.testing.assert_close(held.values, actor.base.obs_normalizer._mean.reshape(-1)[:10])
+    obs = make_obs(8, seed=3)
+    moved = obs.clone()
+    moved["policy"][:, :10] += 50.0
+    a, b = held.act(obs), held.act(moved)
+    assert a.shape == (8, A)
+    torch.testing.assert_close(a, b)  # what the env observes in "a" no longer matters
+    assert not torch.allclose(TorchPolicy(actor).act(obs), TorchPolicy(actor).act(moved))
+
+
+def test_the_eval_wires_the_held_policy_and_names_it():
+    from types import SimpleNamespace
+
+    from fast_warp.eval.__main__ import _held, method_label
+    from fast_warp.kernels.observations import ACTOR_LAYOUT
+
+    args = parse(["--policy", "runs/base.pt", "--motions", "bundled:stable", "--hold-at-mean", "anchor_pos"])
+    width = sum(t.size for t in ACTOR_LAYOUT)
+    env = SimpleNamespace(observer=SimpleNamespace(actor_layout=ACTOR_LAYOUT))
+    policy = _held(args, env, TorchPolicy(_model(width), "base"))
+    assert isinstance(policy, HeldInputsPolicy)
+    assert method_label(args) == "base · held anchor_pos"
+    args.name = "mine"
+    assert method_label(args) == "mine · held anchor_pos"  # --name never hides the ablation
+    plain = parse(["--policy", "runs/base.pt", "--motions", "bundled:stable"])
+    assert _held(plain, env, policy.policy) is policy.policy and method_label(plain) == "base"
+
+
+def test_a_term_the_checkpoint_lacks_is_refused_before_the_env_is_built(tmp_path, capsys):
+    import json
+
+    from fast_warp.training.checkpoint import save_checkpoint
+
+    layout = {"dim": 6, "terms": [{"name": "base_ang_vel", "start": 0, "size": 3},
+                                  {"name": "projected_gravity", "start": 3, "size": 3}]}  # fmt: skip
+    path = tmp_path / "robot.pt"
+    state = {"actor_state_dict": {}, "critic_state_dict": {}, "optimizer_state_dict": {}}
+    save_checkpoint(path, state, config={}, obs_layouts={"policy": json.dumps(layout)}, obs_dims={})
+    with pytest.raises(SystemExit):
+        parse(["--policy", str(path), "--motions", "bundled:stable", "--hold-at-mean", "anchor_pos"])
+    assert "['anchor_pos'] not in" in capsys.readouterr().err
