@@ -104,6 +104,8 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         "--repeat-noise x the training noise, one stream per copy) and write Succ mean ± std over the "
         "copies to perturbed.json: how much the result hangs on marginal clips",
     )
+    p.add_argument("--repeat-noise", type=float, default=None,
+                   help=f"noise scale of --repeats' copies (default {REPEAT_NOISE})")  # fmt: skip
     p.add_argument(
         "--hold-at-mean",
         default=None,
@@ -112,8 +114,6 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         "at the actor normaliser's running mean, an input ablation (what train --init_from would carry "
         "onto a layout without them)",
     )
-    p.add_argument("--repeat-noise", type=float, default=None,
-                   help=f"noise scale of --repeats' copies (default {REPEAT_NOISE})")  # fmt: skip
     g = p.add_argument_group("sim2sim conditions (CPU MuJoCo: --backend mujoco, twist2, unitree_mimic)")
     g.add_argument("--physics-hz", type=int, default=None, help=f"one of {PHYSICS_HZ} (default 200)")
     g.add_argument("--action-delay-ms", type=float, default=None, help="0-20, a multiple of the physics step")
@@ -251,8 +251,7 @@ def method_label(args) -> str:
     name = args.name or Path(args.policy).stem + "".join(
         f" · {k.removeprefix('sim.')}={v}" for k, v in args.sim_overrides.items()
     )
-    held = getattr(args, "hold_at_mean", None)
-    return name + (f" · held {'+'.join(held)}" if held else "")
+    return name + (f" · held {'+'.join(args.hold_at_mean)}" if args.hold_at_mean else "")
 
 
 def evaluate_batched(args, base: EnvConfig, motions: list, record: bool = False, noise=None,
@@ -284,7 +283,7 @@ def evaluate_batched(args, base: EnvConfig, motions: list, record: bool = False,
 
 def _held(args, env, policy):
     """``policy``, with ``--hold-at-mean``'s terms held at their running mean when it is given."""
-    if not getattr(args, "hold_at_mean", None):
+    if not args.hold_at_mean:
         return policy
     from fast_warp.eval.policies import hold_at_mean
     from fast_warp.kernels.observations import layout_slices
