@@ -246,9 +246,9 @@ def run_ours(args, out: Path) -> tuple[MotionSetResult, object]:
 
 
 def method_label(args) -> str:
-    """The table's method label: ``--name`` or the policy's file name with its ``--sim`` overrides; held
-    inputs are always named, so an ablation's rows never read like the unablated policy's."""
-    name = args.name or Path(args.policy).stem + "".join(
+    """The table's method label: ``--name`` or the policy's file name, then its ``--sim`` overrides and
+    held inputs, always (``--name`` included), so an ablation's rows never read like the plain policy's."""
+    name = (args.name or Path(args.policy).stem) + "".join(
         f" · {k.removeprefix('sim.')}={v}" for k, v in args.sim_overrides.items()
     )
     return name + (f" · held {'+'.join(args.hold_at_mean)}" if args.hold_at_mean else "")

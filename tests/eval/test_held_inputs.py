@@ -110,6 +110,8 @@ def test_the_eval_wires_the_held_policy_and_names_it():
     assert method_label(args) == "base · held anchor_pos"
     args.name = "mine"
     assert method_label(args) == "mine · held anchor_pos"  # --name never hides the ablation
+    args.sim_overrides = {"sim.scene.collisions": "floor"}
+    assert method_label(args) == "mine · scene.collisions=floor · held anchor_pos"  # nor the physics
     plain = parse(["--policy", "runs/base.pt", "--motions", "bundled:stable"])
     assert _held(plain, env, policy.policy) is policy.policy and method_label(plain) == "base"
 
