@@ -129,3 +129,22 @@ def test_a_term_the_checkpoint_lacks_is_refused_before_the_env_is_built(tmp_path
     with pytest.raises(SystemExit):
         parse(["--policy", str(path), "--motions", "bundled:stable", "--hold-at-mean", "anchor_pos"])
     assert "['anchor_pos'] not in" in capsys.readouterr().err
+
+
+def test_hold_at_mean_acts_in_the_batched_evaluation(tmp_path):
+    """End to end through ``fast_warp.eval``'s CLI: the held run is labelled as such and its rollout is
+    not the plain one (the held input reaches the policy inside ``evaluate_batched``)."""
+    import shutil
+    from pathlib import Path
+
+    from fast_warp.eval.__main__ import main
+
+    data = Path(__file__).resolve().parents[2] / "fast_warp" / "data"
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    shutil.copy(data / "motions" / "stable" / "arm_swings.npz", clips)
+    base = ["--policy", str(data / "checkpoints" / "base.pt"), "--motions", str(clips)]
+    plain = main([*base, "--out", str(tmp_path / "plain")])
+    held = main([*base, "--hold-at-mean", "joint_pos", "--out", str(tmp_path / "held")])
+    assert plain.method == "base" and held.method == "base · held joint_pos"
+    assert held.per_motion[0]["mpjpe"] != plain.per_motion[0]["mpjpe"]
