@@ -1,6 +1,8 @@
 """fast_warp.eval --hold-at-mean: an input ablation that equals the policy train --init_from carries onto a
 layout without the held terms, and is refused where it cannot act."""
 
+from pathlib import Path
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -134,16 +136,11 @@ def test_a_term_the_checkpoint_lacks_is_refused_before_the_env_is_built(tmp_path
 def test_hold_at_mean_acts_in_the_batched_evaluation(tmp_path):
     """End to end through ``fast_warp.eval``'s CLI: the held run is labelled as such and its rollout is
     not the plain one (the held input reaches the policy inside ``evaluate_batched``)."""
-    import shutil
-    from pathlib import Path
-
     from fast_warp.eval.__main__ import main
 
     data = Path(__file__).resolve().parents[2] / "fast_warp" / "data"
-    clips = tmp_path / "clips"
-    clips.mkdir()
-    shutil.copy(data / "motions" / "stable" / "arm_swings.npz", clips)
-    base = ["--policy", str(data / "checkpoints" / "base.pt"), "--motions", str(clips)]
+    clip = data / "motions" / "stable" / "arm_swings.npz"  # --motions takes one clip file
+    base = ["--policy", str(data / "checkpoints" / "base.pt"), "--motions", str(clip)]
     plain = main([*base, "--out", str(tmp_path / "plain")])
     held = main([*base, "--hold-at-mean", "joint_pos", "--out", str(tmp_path / "held")])
     assert plain.method == "base" and held.method == "base · held joint_pos"
