@@ -154,6 +154,43 @@ def keep_gate_widths(tc: TrainConfig, data: dict) -> TrainConfig:
     return replace(tc, **models)
 
 
+# where and how fast a run goes, not what it learns: a difference here changes no task
+_BOOKKEEPING = frozenset({
+    "preset", "name", "out", "resume", "init_from", "max_iterations", "max_minutes", "torch_threads",
+    "export_onnx", "verbose", "env.num_worlds", "env.device", "env.motion_root", "env.capture_graph",
+    "env.fast_reset", "env.sim.num_worlds", "env.sim.device", "env.sim.use_graph", "env.sim.per_world_model",
+    "train.max_iterations", "train.save_interval", "train.device", "train.experiment_name", "train.tf32",
+    "train.bf16", "train.sync_free_update", "train.fused_adam", "train.torch_compile_mode",
+})  # fmt: skip
+
+
+def config_changes(stored: dict, run: dict, prefix: str = "") -> list[str]:
+    """What ``run`` (a RunConfig as a dict) sets differently from ``stored``, the config a checkpoint was
+    trained with: one ``"key: <stored> in the checkpoint, <run> here"`` per differing leaf. Seeds and the
+    bookkeeping above are left out, and so are keys one side lacks (a checkpoint older than the field)."""
+    out = []
+    for key, new in run.items():
+        path = prefix + key
+        if path in _BOOKKEEPING or key == "seed" or key not in stored:
+            continue
+        old = stored[key]
+        if isinstance(new, dict) and isinstance(old, dict):
+            out += config_changes(old, new, path + ".")
+        elif old != new:
+            out.append(f"{path}: {old!r} in the checkpoint, {new!r} here")
+    return out
+
+
+def print_config_changes(source: dict, cfg: RunConfig, tc: TrainConfig, limit: int = 12) -> None:
+    """Name what this run changes from the config its --resume / --init_from checkpoint trained with."""
+    changes = config_changes(source.get("config") or {}, cc.to_dict(replace(cfg, train=tc)))
+    if changes:
+        more = [f"... and {len(changes) - limit} more"] if len(changes) > limit else []
+        flag = "--resume" if cfg.resume else "--init_from"
+        lines = "\n  ".join(changes[:limit] + more)
+        print(f"note: this run's config differs from the one its {flag} checkpoint trained with:\n  {lines}")
+
+
 def train(cfg: RunConfig) -> Path:
     """Run training; returns the run folder (config.json, TensorBoard logs, model_*.pt, policy.onnx)."""
     import torch
@@ -174,6 +211,8 @@ def train(cfg: RunConfig) -> Path:
     # torchrun (WORLD_SIZE > 1): process group up; this rank's worlds (num_worlds is the total), device, seeds
     dctx = distributed.init_from_env(cfg.env)
     main_rank = dctx is None or dctx.is_main
+    if source is not None and main_rank:  # e.g. a reward the checkpoint never trained on: said, not refused
+        print_config_changes(source, cfg, tc)
     rank_env, rank_tc = (cfg.env, tc) if dctx is None else dctx.localize(cfg.env, tc)
     torch.manual_seed(rank_tc.seed)
     env = make_env(rank_env)  # before the run folder, so a bad env config leaves no empty run behind

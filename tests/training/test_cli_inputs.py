@@ -2,6 +2,7 @@
 
 import json
 import os
+from dataclasses import replace
 
 import pytest
 
@@ -94,3 +95,14 @@ def test_adapt_motion_root_replaces_the_base_runs():
     cfg = adapt_env_config(base, AdaptRun(motion_root="/here/motions", device="cpu", seed=1))
     assert (cfg.motion_root, cfg.device, cfg.seed) == ("/here/motions", "cpu", 1)
     assert adapt_env_config(base, AdaptRun()).motion_root == "/training/machine/motions"
+
+
+def test_config_changes_name_what_a_resumed_run_trains_differently():
+    stored = train_cli.cc.to_dict(train_cli.default_config("gpu"))
+    stored["env"]["rewards"]["sigma_anchor_pos"] = 1.0
+    del stored["env"]["episode_length_s"]  # a checkpoint older than a field: nothing to compare
+    run = train_cli.default_config("gpu")
+    run = replace(run, out="elsewhere", env=replace(run.env, num_worlds=64, seed=3))
+    changes = train_cli.config_changes(stored, train_cli.cc.to_dict(run))
+    assert changes == ["env.rewards.sigma_anchor_pos: 1.0 in the checkpoint, 0.3 here"]
+    assert train_cli.config_changes(stored, stored) == []

@@ -126,11 +126,16 @@ def test_a_warm_started_run_resumes_and_bad_sources_are_refused(tmp_path, capsys
     robot = ["--env.num_worlds", "4", "--env.actor_obs", "robot"]
     run = train.train(train.parse([*robot, "--max_iterations", "1", "--init_from", str(full / "model_0.pt"),
                                    "--out", str(tmp_path / "robot")]))  # fmt: skip
-    # the gate keeps the source's width on --resume too (its default follows the input width)
-    again = train.train(train.parse([*robot, "--max_iterations", "1", "--resume", str(run / "model_1.pt"),
-                                     "--out", str(tmp_path / "again")]))  # fmt: skip
+    assert "env.actor_obs: 'full' in the checkpoint, 'robot' here" in capsys.readouterr().out
+    # the gate keeps the source's width on --resume too (its default follows the input width); a reward
+    # the checkpoint never trained on is named, not refused
+    wider = ["--env.rewards.sigma_anchor_pos", "0.5", "--max_iterations", "1", "--out", str(tmp_path / "a")]
+    again = train.train(train.parse([*robot, *wider, "--resume", str(run / "model_1.pt")]))
     assert load_checkpoint(again / "model_2.pt")["iter"] == 2
-    capsys.readouterr()
+    out = capsys.readouterr().out
+    assert "differs from the one its --resume checkpoint trained with" in out
+    assert "env.rewards.sigma_anchor_pos: 0.3 in the checkpoint, 0.5 here" in out
+    assert "env.actor_obs" not in out
     # a layout the source never saw: one line naming the term, no run folder left behind
     with pytest.raises(SystemExit):
         train.train(train.parse(["--env.num_worlds", "4", "--max_iterations", "1", "--init_from",
