@@ -158,27 +158,32 @@ def keep_gate_widths(tc: TrainConfig, data: dict) -> TrainConfig:
 _BOOKKEEPING = frozenset({
     "preset", "name", "out", "resume", "init_from", "max_iterations", "max_minutes", "torch_threads",
     "export_onnx", "verbose", "env.num_worlds", "env.device", "env.motion_root", "env.capture_graph",
-    "env.fast_reset", "env.sim.num_worlds", "env.sim.device", "env.sim.use_graph", "env.sim.per_world_model",
-    "train.max_iterations", "train.save_interval", "train.device", "train.experiment_name", "train.tf32",
-    "train.bf16", "train.sync_free_update", "train.fused_adam", "train.torch_compile_mode",
+    "env.fast_reset", "env.sim.use_graph", "env.sim.per_world_model", "train.max_iterations",
+    "train.save_interval", "train.device", "train.experiment_name", "train.tf32", "train.bf16",
+    "train.sync_free_update", "train.fused_adam", "train.torch_compile_mode",
 })  # fmt: skip
 
 
-def config_changes(stored: dict, run: dict, prefix: str = "") -> list[str]:
+def config_changes(stored: dict, run: dict) -> list[str]:
     """What ``run`` (a RunConfig as a dict) sets differently from ``stored``, the config a checkpoint was
-    trained with: one ``"key: <stored> in the checkpoint, <run> here"`` per differing leaf. Seeds and the
-    bookkeeping above are left out, and so are keys one side lacks (a checkpoint older than the field)."""
-    out = []
-    for key, new in run.items():
-        path = prefix + key
-        if path in _BOOKKEEPING or key == "seed" or key not in stored:
-            continue
-        old = stored[key]
-        if isinstance(new, dict) and isinstance(old, dict):
-            out += config_changes(old, new, path + ".")
-        elif old != new:
-            out.append(f"{path}: {old!r} in the checkpoint, {new!r} here")
-    return out
+    trained with: one ``"key: <stored> in the checkpoint, <run> here"`` per differing leaf. Seeds, the
+    bookkeeping above and derived fields (``env.rewards.dt``: their sources say it) are left out, and so
+    are keys one side lacks (a checkpoint older than the field)."""
+    skip = _BOOKKEEPING | frozenset(cc.derived_fields(RunConfig()))
+
+    def walk(old: dict, new: dict, prefix: str) -> list[str]:
+        out = []
+        for key, value in new.items():
+            path = prefix + key
+            if path in skip or key == "seed" or key not in old:
+                continue
+            if isinstance(value, dict) and isinstance(old[key], dict):
+                out += walk(old[key], value, path + ".")
+            elif old[key] != value:
+                out.append(f"{path}: {old[key]!r} in the checkpoint, {value!r} here")
+        return out
+
+    return walk(stored, run, "")
 
 
 def print_config_changes(source: dict, cfg: RunConfig, tc: TrainConfig, limit: int = 12) -> None:
