@@ -21,6 +21,8 @@ import dataclasses
 import hashlib
 import json
 import shutil
+import signal
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -99,6 +101,8 @@ class AdaptRun(AdaptConfig):
     eval_worlds: int | None = None  # evaluation worlds per batch (at most one per clip)
     eval_steps: int | None = None  # evaluate the first N policy steps of every clip; none: whole clips
     eval_protocol: str = "train"  # evaluation terminations (fast_warp.eval.protocols)
+    # training terminations while adapting; none: the base run's (its env.termination_protocol)
+    train_protocol: str | None = None
     # also evaluate the target every N iterations while adapting (the success-vs-iteration curve,
     # curves_target_eval.png); 0: only after the last one. Training is the same either way.
     eval_interval: int = 0
@@ -185,13 +189,20 @@ def base_policy(env: TrackingEnv, train: TrainConfig, data: dict) -> torch.nn.Mo
 
 
 def adapt_env_config(base: EnvConfig, args: AdaptRun) -> EnvConfig:
-    """The base run's env settings with this command's device, seed and motion root (a corpus stored
-    with the base names the training machine's folder; --motion_root points it at this machine's)."""
+    """The base run's env settings with this command's device, seed, motion root (a corpus stored
+    with the base names the training machine's folder; --motion_root points it at this machine's) and
+    training terminations (--train_protocol, else the base run's)."""
+    from fast_warp.eval.protocols import PROTOCOLS
+
+    protocol = args.train_protocol or base.termination_protocol
+    if protocol not in PROTOCOLS:
+        raise SystemExit(f"--train_protocol {protocol!r}: choose one of {', '.join(PROTOCOLS)}")
     return dataclasses.replace(
         base,
         device=args.device or base.device,
         seed=args.seed,
         motion_root=args.motion_root or base.motion_root,
+        termination_protocol=protocol,
     )
 
 
@@ -255,6 +266,10 @@ def adapt_variant(
         first = runner.current_learning_iteration  # rsl-rl numbers this run's iterations from here
         runner.logger.on_iteration = lambda it: on_iteration(runner, it - first + 1)
     runner.learn(adapt.budget)
+    if runner.stopped_by is not None:  # SIGTERM/SIGINT: the finished variants' rows are kept on disk
+        name = signal.Signals(runner.stopped_by).name
+        print(f"stopped by {name} in variant {adapt.variant}: --resume true reruns it", file=sys.stderr)
+        sys.exit(128 + runner.stopped_by)
     return runner
 
 
@@ -581,8 +596,9 @@ def resolved_coefs(args: AdaptRun) -> dict[str, float]:
 
 # Flags that decide what a row measured (besides the resolved sizes, base file and device in run_settings).
 # The seed is not one: each row carries its own, so seeds can be split over calls.
-RESUME_KEYS = ("motions", "source", "preset", "eval_steps", "eval_protocol", "learning_rate", "parseval_coef",
-               "parseval_scale", "kl_coef", "residual_hidden_dims", "std_mode", "residual_init")  # fmt: skip
+RESUME_KEYS = ("motions", "source", "preset", "eval_steps", "eval_protocol", "train_protocol",
+               "learning_rate", "parseval_coef", "parseval_scale", "kl_coef", "residual_hidden_dims",
+               "std_mode", "residual_init")  # fmt: skip
 
 
 def run_settings(

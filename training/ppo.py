@@ -7,7 +7,9 @@ from __future__ import annotations
 import contextlib
 import io
 import os
+import signal
 import statistics
+import threading
 import time
 import warnings
 from collections.abc import Callable
@@ -486,6 +488,46 @@ class TimeBudgetReached(Exception):
     """Raised by the logger after the iteration that crossed ``FastRunner.learn``'s time budget."""
 
 
+class StopOnSignal:
+    """While active, SIGTERM or SIGINT ends training after the current iteration, with a checkpoint.
+
+    The handler only moves the logger's deadline to now, so the stop takes the ``max_seconds`` path
+    (``TimeBudgetReached`` after the iteration is logged, then ``save``): a preempted or timed-out job
+    keeps its progress for ``--resume``. A second signal gets the default behaviour (KeyboardInterrupt
+    for SIGINT, exit 143 for SIGTERM) at once. Inactive off the main thread, where Python cannot install
+    handlers, and without a log folder (nothing would be saved).
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self, logger: ProgressLogger) -> None:
+        self.logger = logger
+        self.signum: int | None = None  # the first signal received, if any
+        self._previous: dict[int, object] = {}
+
+    def _handle(self, signum: int, frame) -> None:
+        if self.signum is not None:  # a second signal: stop now, the default way
+            self._restore()
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            raise SystemExit(128 + signum)
+        self.signum = signum
+        self.logger.deadline = 0.0  # checked after each logged iteration
+
+    def _restore(self) -> None:
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+        self._previous.clear()
+
+    def __enter__(self) -> StopOnSignal:
+        if threading.current_thread() is threading.main_thread() and self.logger.log_dir is not None:
+            self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._restore()
+
+
 class FastRunner(OnPolicyRunner):
     """OnPolicyRunner with the tqdm ``ProgressLogger`` and validated, atomic fast_warp checkpoints.
 
@@ -526,17 +568,24 @@ class FastRunner(OnPolicyRunner):
         max_seconds: float | None = None,
     ) -> None:
         """rsl-rl's loop; ``max_seconds`` stops after the iteration that crosses the wall-clock budget
-        and saves a checkpoint there (for fixed-length jobs such as one GPU call)."""
+        and saves a checkpoint there (for fixed-length jobs such as one GPU call). SIGTERM or SIGINT
+        does the same (``StopOnSignal``; not in multi-GPU runs, whose ranks must stop together):
+        ``stopped_by`` then holds the signal's number."""
         start = time.time()
         self.logger.deadline = None if max_seconds is None else start + max_seconds
+        self.stopped_by: int | None = None
+        stop = StopOnSignal(self.logger) if not self.is_distributed else contextlib.nullcontext()
         try:
-            super().learn(num_learning_iterations, init_at_random_ep_len)
+            with stop:
+                super().learn(num_learning_iterations, init_at_random_ep_len)
         except TimeBudgetReached:
             self.save(os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt"))
         finally:
             self.logger.close_bar()
             if self.logger.writer is not None:
                 self.logger.writer.flush()  # rsl-rl never flushes a TensorBoard SummaryWriter
+            if isinstance(stop, StopOnSignal):
+                self.stopped_by = stop.signum
         if self.logger.writer is not None:
             print(f"\n=== training summary ({time.time() - start:.1f} s wall) ===\n{self.logger.summary()}")
             print(f"checkpoint      {self.last_checkpoint}")

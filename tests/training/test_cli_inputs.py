@@ -97,6 +97,17 @@ def test_adapt_motion_root_replaces_the_base_runs():
     assert adapt_env_config(base, AdaptRun()).motion_root == "/training/machine/motions"
 
 
+def test_adapt_trains_with_the_base_runs_terminations_unless_told_otherwise():
+    from fast_warp.adapt import AdaptRun, adapt_env_config
+    from fast_warp.env import EnvConfig
+
+    base = EnvConfig(termination_protocol="base_comparison")
+    assert adapt_env_config(base, AdaptRun()).termination_protocol == "base_comparison"
+    assert adapt_env_config(base, AdaptRun(train_protocol="train")).termination_protocol == "train"
+    with pytest.raises(SystemExit, match="--train_protocol 'strict': choose one of train, base_comparison"):
+        adapt_env_config(base, AdaptRun(train_protocol="strict"))
+
+
 def test_config_changes_name_what_a_resumed_run_trains_differently():
     stored = train_cli.cc.to_dict(train_cli.default_config("gpu"))
     stored["env"]["rewards"]["sigma_anchor_pos"] = 1.0
