@@ -109,15 +109,19 @@ pretrain() {
   if [ -n "$last" ]; then resume=(--resume "$last")
   elif [ -n "${PRETRAIN_FROM:-}" ]; then resume=(--resume "$PRETRAIN_FROM")
   elif [ -n "${PRETRAIN_INIT:-}" ]; then resume=(--init_from "$PRETRAIN_INIT"); fi
+  # a run stopped by SIGTERM/SIGINT exits 143/130 after writing its checkpoint: still slim and pack it
+  local status=0
   "$PYTHON" -m fast_warp.train --preset gpu --env.motions "$corpus" --env.motion_root "${MOTIONS:?set MOTIONS}" \
     --max_minutes "$TRAIN_MIN" --out "$RUNS" --name "$name" "${resume[@]}" ${PRETRAIN_ARGS:-} 2>&1 \
-    | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/pretrain_$name.log"
+    | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/pretrain_$name.log" || status=$?
+  case $status in 0|130|143) ;; *) return "$status" ;; esac
   run=$(ls -d "$RUNS"/*_"$name" | tail -1)
   ckpt=$(ls -t "$run"/model_*.pt | head -1)
   "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$RESULTS/$name.pt"
   out_abs=$(cd "$RESULTS" && pwd)
   (cd "$RUNS" && tar cf "$out_abs/pretrain_events_$name.tar" *_"$name"/events.out.tfevents.* \
     *_"$name"/train_log.txt 2>/dev/null) || true
+  return "$status"
 }
 
 evalreal() {

@@ -1,0 +1,53 @@
+"""examples/gpu_pipeline.sh pretrain: a training run stopped by a signal still leaves its slim copy.
+
+The stage's control flow is tested with a stand-in interpreter ($PYTHON) that writes a checkpoint and
+exits with a chosen status, so no GPU or training is needed.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+STUB = """#!/usr/bin/env bash
+# stand-in for python: `-m fast_warp.train ... --out RUNS --name NAME` writes a checkpoint and exits
+# $TRAIN_STATUS; `-m fast_warp.training.checkpoint slim SRC DST` copies SRC to DST
+if [ "$2" = fast_warp.train ]; then
+  while [ $# -gt 0 ]; do case $1 in --out) out=$2 ;; --name) name=$2 ;; esac; shift; done
+  mkdir -p "$out/20260101_000000_$name" && echo weights > "$out/20260101_000000_$name/model_7.pt"
+  echo "training log line"
+  exit "$TRAIN_STATUS"
+fi
+if [ "$2" = fast_warp.training.checkpoint ]; then cp "$4" "$5"; exit 0; fi
+exit 9
+"""
+
+
+def run_pretrain(tmp_path: Path, status: int) -> tuple[subprocess.CompletedProcess, Path]:
+    stub = tmp_path / "python"
+    stub.write_text(STUB)
+    stub.chmod(0o755)
+    results = tmp_path / "results"
+    env = {**os.environ, "PYTHON": str(stub), "TRAIN_STATUS": str(status), "MOTIONS": str(tmp_path),
+           "RESULTS": str(results), "RUNS": str(tmp_path / "runs")}  # fmt: skip
+    done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "pretrain"], env=env,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    return done, results
+
+
+@pytest.mark.parametrize("status", [0, 143, 130])
+def test_a_finished_or_signalled_run_is_slimmed_and_its_status_kept(tmp_path, status):
+    done, results = run_pretrain(tmp_path, status)
+    assert done.returncode == status, done.stderr
+    assert (results / "base_real.pt").read_text() == "weights\n"
+    assert "training log line" in (results / "pretrain_base_real.log").read_text()
+
+
+def test_a_failed_run_is_not_slimmed(tmp_path):
+    done, results = run_pretrain(tmp_path, 1)
+    assert done.returncode == 1
+    assert not (results / "base_real.pt").exists()
