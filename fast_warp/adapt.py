@@ -21,8 +21,6 @@ import dataclasses
 import hashlib
 import json
 import shutil
-import signal
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -266,10 +264,8 @@ def adapt_variant(
         first = runner.current_learning_iteration  # rsl-rl numbers this run's iterations from here
         runner.logger.on_iteration = lambda it: on_iteration(runner, it - first + 1)
     runner.learn(adapt.budget)
-    if runner.stopped_by is not None:  # SIGTERM/SIGINT: the finished variants' rows are kept on disk
-        name = signal.Signals(runner.stopped_by).name
-        print(f"stopped by {name} in variant {adapt.variant}: --resume true reruns it", file=sys.stderr)
-        sys.exit(128 + runner.stopped_by)
+    # SIGTERM/SIGINT: the finished variants' rows are kept on disk
+    runner.exit_if_stopped("--resume true reruns it", where=f" in variant {adapt.variant}")
     return runner
 
 

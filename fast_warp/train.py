@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import signal
 import sys
 import time
 from dataclasses import dataclass, field, replace
@@ -275,10 +274,8 @@ def train(cfg: RunConfig) -> Path:
             print(f"checkpoint      {path} (no training)")
     else:
         runner.learn(tc.max_iterations, init_at_random_ep_len=tc.init_at_random_ep_len, max_seconds=max_s)
-        if runner.stopped_by is not None:  # SIGTERM/SIGINT: checkpoint written, no export, signal's exit code
-            name = signal.Signals(runner.stopped_by).name
-            print(f"stopped by {name}: continue with --resume {runner.last_checkpoint}", file=sys.stderr)
-            sys.exit(128 + runner.stopped_by)
+        # stopped by SIGTERM/SIGINT: its checkpoint is written; no export, the signal's exit code
+        runner.exit_if_stopped(f"continue with --resume {runner.last_checkpoint}")
     if cfg.export_onnx and main_rank:
         meta = {"run": run_dir.name, "checkpoint": Path(runner.last_checkpoint or "").name,
                 "actor_obs": cfg.env.actor_obs, "com_obs": str(cfg.env.com_aware).lower()}  # fmt: skip

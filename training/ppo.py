@@ -9,6 +9,7 @@ import io
 import os
 import signal
 import statistics
+import sys
 import threading
 import time
 import warnings
@@ -500,8 +501,8 @@ class StopOnSignal:
 
     SIGNALS = (signal.SIGTERM, signal.SIGINT)
 
-    def __init__(self, logger: ProgressLogger) -> None:
-        self.logger = logger
+    def __init__(self, logger: ProgressLogger, enabled: bool = True) -> None:
+        self.logger, self.enabled = logger, enabled
         self.signum: int | None = None  # the first signal received, if any
         self._previous: dict[int, object] = {}
 
@@ -520,7 +521,8 @@ class StopOnSignal:
         self._previous.clear()
 
     def __enter__(self) -> StopOnSignal:
-        if threading.current_thread() is threading.main_thread() and self.logger.log_dir is not None:
+        main_thread = threading.current_thread() is threading.main_thread()
+        if self.enabled and main_thread and self.logger.log_dir is not None:
             self._previous = {s: signal.signal(s, self._handle) for s in self.SIGNALS}
         return self
 
@@ -555,6 +557,7 @@ class FastRunner(OnPolicyRunner):
         self.run_config = run_config or {"train_cfg": train_cfg}
         self.obs_layouts = obs_layouts
         self.last_checkpoint: str | None = None
+        self.stopped_by: int | None = None  # the signal that ended the last learn(), if one did
         self.logger = ProgressLogger(
             log_dir=log_dir, cfg=self.cfg, env_cfg=self.env.cfg, num_envs=self.env.num_envs,
             is_distributed=self.is_distributed, gpu_world_size=self.gpu_world_size,
@@ -573,8 +576,7 @@ class FastRunner(OnPolicyRunner):
         ``stopped_by`` then holds the signal's number."""
         start = time.time()
         self.logger.deadline = None if max_seconds is None else start + max_seconds
-        self.stopped_by: int | None = None
-        stop = StopOnSignal(self.logger) if not self.is_distributed else contextlib.nullcontext()
+        stop = StopOnSignal(self.logger, enabled=not self.is_distributed)
         try:
             with stop:
                 super().learn(num_learning_iterations, init_at_random_ep_len)
@@ -584,11 +586,18 @@ class FastRunner(OnPolicyRunner):
             self.logger.close_bar()
             if self.logger.writer is not None:
                 self.logger.writer.flush()  # rsl-rl never flushes a TensorBoard SummaryWriter
-            if isinstance(stop, StopOnSignal):
-                self.stopped_by = stop.signum
+            self.stopped_by = stop.signum
         if self.logger.writer is not None:
             print(f"\n=== training summary ({time.time() - start:.1f} s wall) ===\n{self.logger.summary()}")
             print(f"checkpoint      {self.last_checkpoint}")
+
+    def exit_if_stopped(self, hint: str, where: str = "") -> None:
+        """After ``learn``: if a signal stopped it (its checkpoint is written), say so with ``hint`` (what
+        to run next) on stderr and exit with the signal's code, 128 + its number."""
+        if self.stopped_by is not None:
+            name = signal.Signals(self.stopped_by).name
+            print(f"stopped by {name}{where}: {hint}", file=sys.stderr)
+            sys.exit(128 + self.stopped_by)
 
     def obs_dims(self) -> dict[str, int]:
         """Actor and critic observation widths and the action width."""
