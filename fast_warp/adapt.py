@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import shutil
 import time
@@ -730,47 +731,42 @@ def run(args: AdaptRun) -> list[dict]:
     before = {split: base_row[split] for split in ("target", "source")}
     report(BASE_ROW, before)
     method = {f.name: getattr(args, f.name) for f in dataclasses.fields(AdaptConfig)} | coefs
-    for variant in variants:
-        for value in sweep_values:
-            for seed in seeds:
-                key = (variant, value, seed)
-                name = run_name(variant, sweep_field, value, seed)
-                if key in done:
-                    report(name, next(r for r in rows if run_key(r) == key))
-                    continue
-                setting = {} if sweep_field is None else {sweep_field: value}
-                adapt = AdaptConfig(
-                    **{**method, "variant": variant, "budget": budget, "seed": seed, **setting}
-                )
-                start = time.time()
-                row = {"variant": variant, "seed": seed}
-                if sweep_field is not None:
-                    row["setting"] = value
-                if variant == "frozen":
-                    after = {k: dataclasses.replace(v, method=name) for k, v in before.items()}
-                    row.update(after, checkpoint=base_path)
-                else:
-                    # fresh env: the adaptive sampler must not carry another run's statistics
-                    env = TrackingEnv(dataclasses.replace(train_cfg, seed=seed))
-                    shutil.rmtree(
-                        out / name, ignore_errors=True
-                    )  # an interrupted attempt's logs, checkpoints
-                    curve: list[dict] = []
-                    hook = None
-                    if args.eval_interval:
-                        hook = periodic_eval(evaluators["target"], args.eval_interval, budget, name, curve)
-                    runner = adapt_variant(env, train, adapt, base_path, out / name, args.verbose, hook)
-                    ckpt = str(out / name / "adapted.pt")
-                    runner.save(ckpt)
-                    after = measure(runner.alg.get_policy().eval(), name)
-                    row.update(after, checkpoint=ckpt, run=name, **regulariser_stats(out / name))
-                    if args.eval_interval:  # from the starting policy (iteration 0) to the final evaluation
-                        row["target_curve"] = [*curve, curve_point(budget, after["target"])]
-                        row["probe_s"] = sum(p.pop("seconds") for p in curve)  # included in wall_s
-                row["wall_s"] = time.time() - start
-                rows.append(row)
-                report(name, after)
-                write_results(args, settings, rows, out / "results.json")
+    # seed-major: a comparison stopped part-way has every variant at its first seeds
+    for seed, variant, value in itertools.product(seeds, variants, sweep_values):
+        key = (variant, value, seed)
+        name = run_name(variant, sweep_field, value, seed)
+        if key in done:
+            report(name, next(r for r in rows if run_key(r) == key))
+            continue
+        setting = {} if sweep_field is None else {sweep_field: value}
+        adapt = AdaptConfig(**{**method, "variant": variant, "budget": budget, "seed": seed, **setting})
+        start = time.time()
+        row = {"variant": variant, "seed": seed}
+        if sweep_field is not None:
+            row["setting"] = value
+        if variant == "frozen":
+            after = {k: dataclasses.replace(v, method=name) for k, v in before.items()}
+            row.update(after, checkpoint=base_path)
+        else:
+            # fresh env: the adaptive sampler must not carry another run's statistics
+            env = TrackingEnv(dataclasses.replace(train_cfg, seed=seed))
+            shutil.rmtree(out / name, ignore_errors=True)  # an interrupted attempt's logs, checkpoints
+            curve: list[dict] = []
+            hook = None
+            if args.eval_interval:
+                hook = periodic_eval(evaluators["target"], args.eval_interval, budget, name, curve)
+            runner = adapt_variant(env, train, adapt, base_path, out / name, args.verbose, hook)
+            ckpt = str(out / name / "adapted.pt")
+            runner.save(ckpt)
+            after = measure(runner.alg.get_policy().eval(), name)
+            row.update(after, checkpoint=ckpt, run=name, **regulariser_stats(out / name))
+            if args.eval_interval:  # from the starting policy (iteration 0) to the final evaluation
+                row["target_curve"] = [*curve, curve_point(budget, after["target"])]
+                row["probe_s"] = sum(p.pop("seconds") for p in curve)  # included in wall_s
+        row["wall_s"] = time.time() - start
+        rows.append(row)
+        report(name, after)
+        write_results(args, settings, rows, out / "results.json")
     write_outputs(rows, out, sweep_field, coefs)
     return rows
 
