@@ -271,19 +271,31 @@ def adapt_variant(
 
 
 def periodic_eval(
-    evaluate: MotionSetEvaluator, interval: int, budget: int, name: str, curve: list[dict]
+    evaluate: MotionSetEvaluator,
+    interval: int,
+    budget: int,
+    name: str,
+    curve: list[dict],
+    start: MotionSetResult | None = None,
 ) -> Callable[[FastRunner, int], None]:
     """An ``adapt_variant`` hook that evaluates the policy on ``evaluate``'s set before training (k = 0)
     and after every ``interval``-th iteration before the last (the final evaluation is the row's own),
     appending {iteration, succ, frames, mpjpe, seconds} to ``curve`` and logging ``Eval/target_success``
     at step k. The torch RNG is saved and restored around it (the evaluation draws none today; this keeps
-    it so), so the run trains exactly as it would without the probes."""
+    it so), so the run trains exactly as it would without the probes. ``start``, when given, is the
+    k = 0 point, not re-evaluated: a residual variant starts as exactly the base (its last layer is zero),
+    whose evaluation the comparison already has."""
     import torch
 
     def probe(runner: FastRunner, k: int) -> None:
         if k % interval or k >= budget:
             return
-        start = time.time()
+        if k == 0 and start is not None:
+            curve.append(curve_point(0, start) | {"seconds": 0.0})
+            if runner.logger.writer is not None:
+                runner.logger.writer.add_scalar("Eval/target_success", start.succ, 0)
+            return
+        t0 = time.time()
         rng = torch.get_rng_state(), torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None
         policy = runner.alg.get_policy()
         try:
@@ -293,7 +305,7 @@ def periodic_eval(
             torch.set_rng_state(rng[0])
             if rng[1] is not None:
                 torch.cuda.set_rng_state_all(rng[1])
-        curve.append(curve_point(k, res) | {"seconds": time.time() - start})
+        curve.append(curve_point(k, res) | {"seconds": time.time() - t0})
         if runner.logger.writer is not None:
             runner.logger.writer.add_scalar("Eval/target_success", res.succ, k)
 
@@ -754,7 +766,8 @@ def run(args: AdaptRun) -> list[dict]:
             curve: list[dict] = []
             hook = None
             if args.eval_interval:
-                hook = periodic_eval(evaluators["target"], args.eval_interval, budget, name, curve)
+                at_start = before["target"] if adapt.is_residual else None  # the base, exactly
+                hook = periodic_eval(evaluators["target"], args.eval_interval, budget, name, curve, at_start)
             runner = adapt_variant(env, train, adapt, base_path, out / name, args.verbose, hook)
             ckpt = str(out / name / "adapted.pt")
             runner.save(ckpt)

@@ -119,6 +119,21 @@ def test_init_and_std_mode_options():
         AdaptConfig(residual_init="bogus")
 
 
+@pytest.mark.parametrize("init", ["orthogonal", "standard"])
+def test_residual_actor_starts_as_exactly_the_base(base_ckpt, init):
+    """Zero last layer: before training the adapted actor's action is the base's, bit for bit. This is
+    why --eval_interval reuses the base row as a residual variant's iteration-0 point."""
+    obs = obs_batch(torch.Generator().manual_seed(3), 256)
+    torch.manual_seed(0)
+    actor = ResidualModel(obs, GROUPS, "actor", A, BASE_CFG, base_ckpt, hidden_dims=(64, 32, 16), init=init)
+    base = MoEModel(obs, GROUPS, "actor", A, **{k: v for k, v in BASE_CFG.items() if k != "class_name"})
+    base.load_state_dict(torch.load(base_ckpt, weights_only=False)["actor_state_dict"])
+    actor.eval(), base.eval()
+    with torch.no_grad():
+        assert torch.equal(actor(obs), base(obs))
+        assert torch.count_nonzero(actor.residual_mean) == 0
+
+
 def test_terms_need_a_residual_actor():
     obs = obs_batch(torch.Generator().manual_seed(0))
     actor = MLPModel(obs, GROUPS, "actor", A, hidden_dims=(8,), distribution_cfg=GAUSS)
@@ -417,7 +432,10 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     curve_rows = json.loads((curve_out / "results.json").read_text())["rows"]
     curve = curve_rows[1]["target_curve"]
     assert [p["iteration"] for p in curve] == [0, 1, 2]
-    assert curve[0]["succ"] == rows[0]["target"]["succ"] and curve[-1]["succ"] == rows[1]["target"]["succ"]
+    base_target = curve_rows[0]["target"]  # the iteration-0 point is the base row's, not re-evaluated
+    assert curve[0] == {"iteration": 0, "succ": base_target["succ"], "frames": base_target["frames_tracked"],
+                        "mpjpe": base_target["mean"]["mpjpe"]}  # fmt: skip
+    assert curve[-1]["succ"] == rows[1]["target"]["succ"]
     assert curve[-1]["frames"] == rows[1]["target"]["frames_tracked"]
     assert 0 < curve_rows[1]["probe_s"] < curve_rows[1]["wall_s"] and "seconds" not in curve[0]
     with_probes = torch.load(curve_rows[1]["checkpoint"], weights_only=False)["actor_state_dict"]
