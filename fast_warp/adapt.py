@@ -99,6 +99,9 @@ class AdaptRun(AdaptConfig):
     num_worlds: int | None = None  # training worlds
     eval_worlds: int | None = None  # evaluation worlds per batch (at most one per clip)
     eval_steps: int | None = None  # evaluate the first N policy steps of every clip; none: whole clips
+    # cut clips longer than S seconds into S-second segments, one world each from the reference state (a
+    # clip succeeds when all its segments do); none: whole clips from frame 0
+    eval_segment_s: float | None = None
     eval_protocol: str = "train"  # evaluation terminations (fast_warp.eval.protocols)
     # training terminations while adapting; none: the base run's (its env.termination_protocol)
     train_protocol: str | None = None
@@ -132,20 +135,28 @@ def eval_motions(spec: str, steps: int | None, motion_root: str | None = None) -
 
 
 class MotionSetEvaluator:
-    """``fast_warp.eval``'s batched evaluation of one motion set: one world per clip from its first frame
-    (batches of at most ``max_worlds``), no randomisation or observation noise, the adaptive sampler off,
-    ``protocol``'s terminations. The env is built once; every policy starts from the same states."""
+    """``fast_warp.eval``'s batched evaluation of one motion set: one world per clip from its first frame,
+    or per ``segment_s`` segment from its reference state (batches of at most ``max_worlds``), no
+    randomisation or observation noise, the adaptive sampler off, ``protocol``'s terminations. The env is
+    built once; every policy starts from the same states."""
 
     def __init__(
-        self, base_cfg: EnvConfig, motions: list[Motion], label: str, protocol: str, max_worlds: int
+        self,
+        base_cfg: EnvConfig,
+        motions: list[Motion],
+        label: str,
+        protocol: str,
+        max_worlds: int,
+        segment_s: float | None = None,
     ):
         from fast_warp.env.tracking import TrackingEnv
-        from fast_warp.eval.rollout_runner import eval_env_config
+        from fast_warp.eval.rollout_runner import eval_env_config, make_plan
+        from fast_warp.motions.library import TARGET_FPS
 
-        cfg = eval_env_config(
-            base_cfg, label, protocol, max(1, min(max_worlds, len(motions))), base_cfg.device
-        )
+        jobs = len(make_plan(np.array([m.num_frames for m in motions]), TARGET_FPS, segment_s).clip)
+        cfg = eval_env_config(base_cfg, label, protocol, max(1, min(max_worlds, jobs)), base_cfg.device)
         self.env, self.label, self.protocol = TrackingEnv(cfg, motions), label, protocol
+        self.segment_s = segment_s
 
     def __call__(self, policy: torch.nn.Module, method: str) -> MotionSetResult:
         from fast_warp.eval.metrics import summarize
@@ -153,7 +164,7 @@ class MotionSetEvaluator:
         from fast_warp.eval.rollout_runner import evaluate_in_env
 
         bar = f"eval {method} on {self.label}"
-        res = evaluate_in_env(TorchPolicy(policy, method), self.env, progress=bar)
+        res = evaluate_in_env(TorchPolicy(policy, method), self.env, self.segment_s, progress=bar)
         return summarize(res.per_motion, res.names, res.frames_total, method, self.label, self.protocol)
 
 
@@ -605,9 +616,9 @@ def resolved_coefs(args: AdaptRun) -> dict[str, float]:
 
 # Flags that decide what a row measured (besides the resolved sizes, base file and device in run_settings).
 # The seed is not one: each row carries its own, so seeds can be split over calls.
-RESUME_KEYS = ("motions", "source", "preset", "eval_steps", "eval_protocol", "train_protocol",
-               "learning_rate", "parseval_coef", "parseval_scale", "kl_coef", "residual_hidden_dims",
-               "std_mode", "residual_init")  # fmt: skip
+RESUME_KEYS = ("motions", "source", "preset", "eval_steps", "eval_segment_s", "eval_protocol",
+               "train_protocol", "learning_rate", "parseval_coef", "parseval_scale", "kl_coef",
+               "residual_hidden_dims", "std_mode", "residual_init")  # fmt: skip
 
 
 def run_settings(
@@ -686,6 +697,10 @@ def run(args: AdaptRun) -> list[dict]:
     base_path = str(args.base or BUNDLED_BASE)
     if args.budget is not None and args.budget < 1:  # before loading anything: an unadapted row is no result
         raise SystemExit(f"python -m fast_warp.adapt: error: --budget {args.budget}: must be >= 1")
+    if args.eval_segment_s is not None and not args.eval_segment_s > 0:
+        raise SystemExit(
+            f"python -m fast_warp.adapt: error: --eval_segment_s {args.eval_segment_s}: must be > 0 seconds"
+        )
     if args.eval_interval < 0:
         raise SystemExit(
             f"python -m fast_warp.adapt: error: --eval_interval {args.eval_interval}: must be >= 0"
@@ -717,6 +732,7 @@ def run(args: AdaptRun) -> list[dict]:
             f"{split} {motion_set_label(spec)}",
             args.eval_protocol,
             args.eval_worlds or preset["eval_worlds"],
+            args.eval_segment_s,
         )
         for split, spec in (("target", args.motions), ("source", args.source))
     }

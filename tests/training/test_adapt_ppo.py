@@ -488,6 +488,35 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     assert torch.isfinite(actor(obs)).all()
 
 
+class HoldDefaultPose(torch.nn.Module):
+    def forward(self, obs: TensorDict) -> torch.Tensor:
+        return torch.zeros(obs.batch_size[0], 29)
+
+
+def test_segment_evaluation_runs_one_world_per_segment():
+    """--eval_segment_s: a clip longer than S is cut into S-second pieces, one world each, and succeeds
+    only when all its pieces do (fast_warp.eval's --segment-s); the measurable frames are the same."""
+    from fast_warp import adapt
+    from fast_warp.env import EnvConfig
+
+    cfg = EnvConfig(num_worlds=4, device="cpu")
+    motions = adapt.eval_motions("bundled:stable", 30)[:3]  # 30 steps each: two 15-step (0.3 s) pieces
+    whole = adapt.MotionSetEvaluator(cfg, motions, "stable", "train", 16)
+    cut = adapt.MotionSetEvaluator(cfg, motions, "stable", "train", 16, segment_s=0.3)
+    capped = adapt.MotionSetEvaluator(cfg, motions, "stable", "train", 4, segment_s=0.3)
+    assert (whole.env.num_envs, cut.env.num_envs, capped.env.num_envs) == (3, 6, 4)
+    policy = HoldDefaultPose()
+    res_whole, res_cut, res_capped = (e(policy, "hold") for e in (whole, cut, capped))
+    assert res_whole.frames_total == res_cut.frames_total == 3 * 29
+    for a, b in zip(res_cut.per_motion, res_capped.per_motion, strict=True):  # batching: float32 order only
+        assert (a["success"], a["frames"]) == (b["success"], b["frames"])
+        assert a["mpjpe"] == pytest.approx(b["mpjpe"], rel=1e-4)
+    # each piece restarts in its reference state: holding the default pose drifts less far in pieces
+    assert res_cut.mean["mpkpe"] < 0.8 * res_whole.mean["mpkpe"]
+    with pytest.raises(SystemExit, match="--eval_segment_s 0.0: must be > 0"):
+        adapt.main(["--eval_segment_s", "0"])
+
+
 def test_seed_table_and_pareto_plot(tmp_path):
     """Mean ± std over seeds (ddof 0) per group, and a Pareto PNG with the paper's point marked."""
     from fast_warp import adapt
