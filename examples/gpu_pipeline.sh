@@ -146,7 +146,8 @@ adaptreal() {
   # Adaptation on the real shifts: every target of $ADAPT_TARGETS (ASAP's video clips, performer M) from
   # the real-data base, retention on its train split. Resumes $RUNS/adapt_<target> in place, so variants
   # and seeds can be split over several runs (ADAPT_VARIANTS=fast,residual ADAPT_SEEDS=0,1,2 ...);
-  # ADAPT_ARGS="--eval_interval 10" adds the target-success-per-iteration curve.
+  # ADAPT_ARGS="--eval_interval 10" adds the target-success-per-iteration curve; "--eval_segment_s 10"
+  # evaluates in 10-s pieces (the train split's longest clip otherwise sets every evaluation's length).
   base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real/model_*.pt 2>/dev/null | head -1 || true)}
   base=${base:-$RESULTS/base_real.pt}
   for target in ${ADAPT_TARGETS:-asap_video g1moves_m}; do
