@@ -71,6 +71,9 @@ class RandomizationConfig:
     reset_lin_vel: Range3 = ((-0.5, 0.5), (-0.5, 0.5), (-0.2, 0.2))  # m/s, world
     reset_ang_vel: Range3 = ((-0.52, 0.52), (-0.52, 0.52), (-0.78, 0.78))  # rad/s, world
     reset_joint_pos: Range = (-0.1, 0.1)  # rad
+    # ms between the policy step's start and its PD target acting, per world at reset (multiples of the
+    # physics timestep, at most one policy step); not in the paper's table: (0, 0) = off
+    action_delay_ms: Range = (0.0, 0.0)
     seed: int = 0
 
 

@@ -37,6 +37,7 @@ from tensordict import TensorDict
 
 from fast_warp import robot
 from fast_warp.env.config import EnvConfig
+from fast_warp.kernels.action_delay import ActionDelay, delay_substeps
 from fast_warp.kernels.body_state import compute_body_velocities
 from fast_warp.kernels.com import compute_com
 from fast_warp.kernels.contacts import ContactSensor
@@ -196,6 +197,7 @@ class TrackingEnv(VecEnv):
             replace(cfg.randomization, pushes=cfg.randomization.pushes and cfg.randomize),
             sim.device,
         )
+        self.action_delay = self._make_action_delay()
         w = wp.from_torch
         self.wp_actions, self.wp_last_actions = w(self.actions), w(self.last_actions)
         self.wp_default_joint_pos = w(self.default_joint_pos)
@@ -374,12 +376,16 @@ class TrackingEnv(VecEnv):
         torch.logical_not(self._finite_actions, out=self._bad_actions)
         self.actions.masked_fill_(self._bad_actions.unsqueeze(1), 0.0)
         torch.mul(self.action_scale, self.actions, out=self._scaled_actions)
-        torch.add(self.default_joint_pos, self._scaled_actions, out=sim.ctrl)
+        # With an action delay the target waits in its buffer; the sim's before_substep applies it.
+        target = sim.ctrl if self.action_delay is None else self._delayed_target
+        torch.add(self.default_joint_pos, self._scaled_actions, out=target)
         self.randomizer.push(d.qpos, d.qvel, self.dt)
         if self._sim_graph_arg:
             sim.step(graph=not self.use_graph)  # inside the env's graph: no nested capture
         else:
             sim.step()
+        if self.action_delay is not None:
+            self.action_delay.end_step()
         # Data's kinematics are the last substep's start: bring every world to its post-step
         # qpos/qvel before anything reads them (rewards, terminations and observations: one state).
         self._refresh_kinematics()
@@ -498,6 +504,28 @@ class TrackingEnv(VecEnv):
             mask, r.body_pos_w, r.body_quat_w, r.body_lin_vel_w, r.body_ang_vel_w, r.joint_pos, r.joint_vel,
             d.qpos, d.qvel, noise=self.cfg.randomize,
         )  # fmt: skip
+        if self.action_delay is not None:
+            self.action_delay.reset(mask, d.qpos)
+
+    def _make_action_delay(self) -> ActionDelay | None:
+        """The per-world action delay of ``randomization.action_delay_ms`` (None when off, or with
+        ``randomize`` false like every randomisation); refused where the backend cannot act between
+        substeps."""
+        cfg, sim = self.cfg, self.sim
+        substeps = cfg.sim.substeps
+        lo, hi = delay_substeps(cfg.randomization.action_delay_ms, sim.dt / substeps, substeps)
+        if not (cfg.randomize and hi > 0):
+            return None
+        if not hasattr(sim, "before_substep"):
+            raise ValueError(
+                f"randomization.action_delay_ms {cfg.randomization.action_delay_ms}: backend {cfg.backend!r} "
+                "cannot change the PD target between substeps; use the mujoco_warp backend"
+            )
+        delay = ActionDelay(self.num_envs, lo, hi, cfg.randomization.seed, sim.device)
+        delay.ctrl = sim.data.ctrl
+        self._delayed_target = wp.to_torch(delay.target_new)
+        sim.before_substep = delay.apply
+        return delay
 
     def _measure_kinematic(self, mask: wp.array | None = None) -> None:
         """Body velocities, CoM and reference of the refreshed kinematics (after a reset).

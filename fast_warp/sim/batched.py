@@ -8,6 +8,7 @@ single graph launch. On the CPU the same kernels run eagerly (tests, CI).
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 
 import mujoco
 import mujoco_warp as mjw
@@ -71,6 +72,9 @@ class BatchedSim:
                 ) from e
         self._bind_views()
         self._graph = None
+        # Called with k before physics substep k (kernel launches only: captured into any graph of the
+        # step). Set it before the first step(): a recorded graph keeps the launches it saw then.
+        self.before_substep: Callable[[int], None] | None = None
         self.reset_to_default()
 
     # ----------------------------------------------------------------------------- views
@@ -98,7 +102,9 @@ class BatchedSim:
 
     # ------------------------------------------------------------------------- stepping
     def _substeps(self) -> None:
-        for _ in range(self.cfg.substeps):
+        for k in range(self.cfg.substeps):
+            if self.before_substep is not None:
+                self.before_substep(k)
             mjw.step(self.model, self.data)
 
     def step(self, graph: bool = True) -> None:
