@@ -75,3 +75,9 @@ def test_a_whole_step_of_delay_changes_the_motion(motion_dir):  # noqa: F811
     a.step(actions), b.step(actions)
     moved_a = (a.sim.qpos[:, 7:] - b.sim.qpos[:, 7:]).abs().max()
     assert moved_a > 1e-3
+
+
+def test_newton_backend_refuses_the_delay(motion_dir):  # noqa: F811
+    pytest.importorskip("newton")
+    with pytest.raises(ValueError, match="backend 'newton' cannot change the PD target between substeps"):
+        TrackingEnv(_cfg(motion_dir, (0.0, 20.0), backend="newton"))
