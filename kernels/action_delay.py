@@ -1,17 +1,18 @@
 """Action delay: the new PD target reaches the actuators a few physics substeps into the policy step.
 
-Not part of the paper's randomisation. A real G1 sees 10–20 ms between the observation a policy acts
-on and the PD target changing; in plain MuJoCo a 20 ms delay costs the shipped base 4 of performer M's
-20 clips (docs/deploy.md). Training with ``RandomizationConfig.action_delay_ms = (lo, hi)`` draws a
-delay of d substeps per world at every reset, d uniform over the multiples of the physics timestep in
-[lo, hi]. Within a policy step, substeps k < d keep the previous step's target and substeps k ≥ d apply
-the new one; d = substeps (a whole policy step) applies every target one step late. The sim2sim
-harness's ``action_delay_ms`` condition (``fast_warp.eval.conditions``) is the same model with one
-fixed d. At a reset the held target is the reset state's joint positions (the robot holds where it
-stands until its first target arrives).
+Not part of the paper's randomisation. In plain MuJoCo a 20 ms delay costs the shipped base 4 of
+performer M's 20 clips at 200 Hz (privileged, 70 → 50 %; 3 at 1 kHz; docs/deploy.md). Training with
+``RandomizationConfig.action_delay_ms = (lo, hi)`` draws a delay of d substeps per world at every reset,
+d uniform over the multiples of the physics timestep in [lo, hi]. Within a policy step, substeps k < d
+keep the previous step's target and substeps k ≥ d apply the new one; d = substeps (a whole policy step)
+applies every target one step late. The sim2sim harness's ``action_delay_ms`` condition
+(``fast_warp.eval.conditions``) is the same model with one fixed d. At a reset the held target is the
+reset state's joint positions (the robot holds where it stands until its first target arrives).
 
-The random stream is the randomisation module's (``world_rng``, salt 7, a device launch counter), so a
-captured CUDA graph draws fresh delays at every replay.
+The draws use the randomisation module's ``world_rng`` (salt 7) with a device launch counter of their
+own, so the other randomisation streams are the same with the delay on or off, and a captured CUDA
+graph draws fresh delays at every replay. The batched evaluation (``fast_warp.eval``) runs with
+``randomize`` off, so without a delay; the CPU sim2sim harness evaluates one.
 """
 
 from __future__ import annotations

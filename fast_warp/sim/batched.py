@@ -108,7 +108,8 @@ class BatchedSim:
             mjw.step(self.model, self.data)
 
     def step(self, graph: bool = True) -> None:
-        """Advance one policy step (``substeps`` physics steps) with the current ``ctrl``.
+        """Advance one policy step (``substeps`` physics steps) with the current ``ctrl`` (which
+        ``before_substep``, when set, may rewrite before each substep: the action delay).
 
         ``graph=False`` launches the substeps' kernels directly, never this sim's own CUDA graph:
         for a caller that captures a larger graph around the call (``TrackingEnv`` captures the

@@ -21,6 +21,7 @@ from torch.utils._python_dispatch import TorchDispatchMode
 
 from fast_warp.env import EnvConfig, TrackingEnv
 from fast_warp.env.tracking import SUCCESS_DECAY
+from fast_warp.kernels.randomization import RandomizationConfig
 from fast_warp.kernels.rewards import REWARD_TERMS
 
 from .test_tracking_env import NUM_WORLDS, motion_dir  # noqa: F401  (module fixture)
@@ -120,7 +121,17 @@ def traced(monkeypatch):
     return run
 
 
-_OBJECTS = ("", "sim", "randomizer", "sampler", "observer", "terminations", "rewards", "contacts")
+_OBJECTS = (
+    "",
+    "sim",
+    "randomizer",
+    "sampler",
+    "observer",
+    "terminations",
+    "rewards",
+    "contacts",
+    "action_delay",
+)
 
 
 def _python_state(env) -> dict:
@@ -128,6 +139,8 @@ def _python_state(env) -> dict:
     out = {}
     for path in _OBJECTS:
         obj = getattr(env, path) if path else env
+        if obj is None:  # an optional part that is off (action_delay)
+            continue
         for k, v in vars(obj).items():
             if isinstance(v, int | float | bool | str | type(None)) or (
                 isinstance(v, tuple) and all(isinstance(e, int | float | str) for e in v)
@@ -161,18 +174,22 @@ def test_capture_flag_is_cuda_only(motion_dir):  # noqa: F811
     assert env._graph is None and env.sim._graph is None
 
 
-@pytest.mark.parametrize("fast_reset", [True, False])
-def test_step_device_launches_are_fixed(motion_dir, traced, monkeypatch, fast_reset):  # noqa: F811
+@pytest.mark.parametrize("fast_reset,delay", [(True, False), (False, False), (True, True)])
+def test_step_device_launches_are_fixed(motion_dir, traced, monkeypatch, fast_reset, delay):  # noqa: F811
     """Two calls launch the same kernels/ops with the same arguments, change no Python state and
     allocate no torch tensors: replaying the first call's graph is the same as running the second.
-    Both reset paths (EnvConfig.fast_reset); the fast one never calls mujoco-warp's kinematics."""
-    env = _make(motion_dir, fast_reset=fast_reset)
+    Both reset paths (EnvConfig.fast_reset); the fast one never calls mujoco-warp's kinematics. With
+    the action delay on, its hook's launches between the substeps too."""
+    rand = RandomizationConfig(action_delay_ms=(0.0, 20.0) if delay else (0.0, 0.0))
+    env = _make(motion_dir, fast_reset=fast_reset, randomization=rand)
+    assert (env.action_delay is not None) == delay
     if fast_reset:
         for name in ("kinematics", "com_pos", "com_vel"):
             monkeypatch.setattr(mjw, name, lambda *a, _n=name, **k: pytest.fail(f"mjw.{_n} called"))
     gen = torch.Generator().manual_seed(0)
     env.action_in.copy_(torch.randn(NUM_WORLDS, env.num_actions, generator=gen))
     counters = (env.step_counter, env.randomizer.calls, env.sampler.draws)
+    counters += (env.action_delay.calls,) if delay else ()
     c0 = [int(c.numpy()[0]) for c in counters]
     state0 = _python_state(env)
     trace1, fresh1 = traced(env)
@@ -185,6 +202,7 @@ def test_step_device_launches_are_fixed(motion_dir, traced, monkeypatch, fast_re
     kernels = {e[1] for e in trace1 if e[0] == "launch"}
     expected = ["push_kernel", "reset_state_kernel", "sample_kernel", "actor_obs_kernel", "reward_kernel"]
     fused = ["body_kinematics_kernel", "reset_buffers_kernel"]
+    expected += ["delayed_target_kernel", "sample_delay_kernel", "hold_reset_pose_kernel"] * delay
     for k in expected + fused * fast_reset:
         assert any(k in str(name) for name in kernels), k  # the trace sees the task kernels
     if not fast_reset:
@@ -205,8 +223,12 @@ def test_step_device_launches_are_fixed(motion_dir, traced, monkeypatch, fast_re
     # The random streams moved on through their device counters: one env step, push + 4 reset
     # draws of the randomiser (randomize=True), one sampler draw.
     c2 = [int(c.numpy()[0]) for c in counters]
-    assert [b - a for a, b in zip(c0, c1, strict=True)] == [1, 5, 1]
-    assert [b - a for a, b in zip(c1, c2, strict=True)] == [1, 5, 1]
+    steps = [1, 5, 1] + [1] * delay  # the delay's own counter: one draw per reset pass
+    assert [b - a for a, b in zip(c0, c1, strict=True)] == steps
+    assert [b - a for a, b in zip(c1, c2, strict=True)] == steps
+    if delay:  # one hook launch per substep, each with its substep index
+        hook = [dict(e[3])["inputs"][0] for e in trace1 if e[0] == "launch" and "delayed_target" in str(e[1])]
+        assert hook == list(range(env.cfg.sim.substeps))
 
 
 def test_step_device_deterministic_and_equal_to_step(motion_dir):  # noqa: F811

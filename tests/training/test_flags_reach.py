@@ -31,6 +31,7 @@ STR_VALUES = {
     "env.termination_protocol": "base_comparison",
     "env.rewards.balance_shape": "exp",
     "env.randomization.friction_mode": "static",
+    "env.randomization.action_delay_ms": "0,20",  # multiples of the perturbed 4 ms timestep, <= 5 substeps
     "env.sim.scene.xml": os.path.relpath(G1_XML),  # the same model, a different (relative) path
     "env.sim.scene.contact_pairs": os.path.relpath(CONTACT_PAIRS_YAML),  # the same list, relative
     "env.device": "cpu",
