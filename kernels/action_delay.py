@@ -21,9 +21,10 @@ import math
 
 import warp as wp
 
+from fast_warp import robot
 from fast_warp.kernels.randomization import advance_counter, make_counter, world_rng
 
-NUM_JOINTS = wp.constant(29)
+NUM_JOINTS = wp.constant(robot.NUM_JOINTS)
 JOINT_QPOS = wp.constant(7)  # qpos of joint j is qpos[7 + j] (after the free root's 3 + 4)
 
 
@@ -108,8 +109,8 @@ class ActionDelay:
             raise ValueError(f"delay substeps ({lo}, {hi}): need 0 <= low <= high")
         self.num_worlds, self.lo, self.hi, self.seed, self.device = num_worlds, lo, hi, seed, device
         self.delay = wp.zeros(num_worlds, dtype=wp.int32, device=device)
-        self.target_prev = wp.zeros((num_worlds, 29), dtype=float, device=device)
-        self.target_new = wp.zeros((num_worlds, 29), dtype=float, device=device)
+        self.target_prev = wp.zeros((num_worlds, robot.NUM_JOINTS), dtype=float, device=device)
+        self.target_new = wp.zeros((num_worlds, robot.NUM_JOINTS), dtype=float, device=device)
         self.calls = make_counter(device)
         self.ctrl: wp.array | None = None  # the sim's ctrl, bound by the env
 
@@ -124,9 +125,8 @@ class ActionDelay:
     def apply(self, substep: int) -> None:
         """Write the sim's ctrl for physics substep ``substep``: held or new target, per world."""
         ins = [substep, self.delay, self.target_prev, self.target_new]
-        wp.launch(
-            delayed_target_kernel, (self.num_worlds, 29), inputs=ins, outputs=[self.ctrl], device=self.device
-        )
+        dim = (self.num_worlds, robot.NUM_JOINTS)
+        wp.launch(delayed_target_kernel, dim, inputs=ins, outputs=[self.ctrl], device=self.device)
 
     def end_step(self) -> None:
         """After the step's substeps: the new target becomes the held one."""
