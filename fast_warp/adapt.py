@@ -198,15 +198,20 @@ def base_policy(env: TrackingEnv, train: TrainConfig, data: dict) -> torch.nn.Mo
     return actor.to(env.device).eval()
 
 
+def known_protocol(flag: str, name: str) -> str:
+    """``name`` if it is a termination protocol (fast_warp.eval.protocols), else exit naming ``flag``."""
+    from fast_warp.eval.protocols import PROTOCOLS
+
+    if name not in PROTOCOLS:
+        raise SystemExit(f"{flag} {name!r}: choose one of {', '.join(PROTOCOLS)}")
+    return name
+
+
 def adapt_env_config(base: EnvConfig, args: AdaptRun) -> EnvConfig:
     """The base run's env settings with this command's device, seed, motion root (a corpus stored
     with the base names the training machine's folder; --motion_root points it at this machine's) and
     training terminations (--train_protocol, else the base run's)."""
-    from fast_warp.eval.protocols import PROTOCOLS
-
-    protocol = args.train_protocol or base.termination_protocol
-    if protocol not in PROTOCOLS:
-        raise SystemExit(f"--train_protocol {protocol!r}: choose one of {', '.join(PROTOCOLS)}")
+    protocol = known_protocol("--train_protocol", args.train_protocol or base.termination_protocol)
     return dataclasses.replace(
         base,
         device=args.device or base.device,
@@ -683,7 +688,6 @@ def run(args: AdaptRun) -> list[dict]:
     import torch
 
     from fast_warp.env.tracking import TrackingEnv
-    from fast_warp.eval.protocols import PROTOCOLS
     from fast_warp.first_run import announce_compile
     from fast_warp.motions.sets import motion_set_label
     from fast_warp.training.checkpoint import load_checkpoint
@@ -718,8 +722,7 @@ def run(args: AdaptRun) -> list[dict]:
     train_cfg = dataclasses.replace(
         env_cfg, motions=args.motions, num_worlds=args.num_worlds or preset["num_worlds"]
     )
-    if args.eval_protocol not in PROTOCOLS:
-        raise SystemExit(f"--eval_protocol {args.eval_protocol!r}: choose one of {', '.join(PROTOCOLS)}")
+    known_protocol("--eval_protocol", args.eval_protocol)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     announce_compile(env_cfg.device)  # the first env below compiles MuJoCo-Warp's kernels on a cold cache

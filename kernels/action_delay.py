@@ -99,20 +99,21 @@ def delay_substeps(range_ms: tuple[float, float], timestep_s: float, substeps: i
 class ActionDelay:
     """Per-world delay (substeps), the held and the new PD target, and their launchers.
 
-    ``TrackingEnv`` writes each step's target into ``target_new``; ``apply(k)`` runs before physics
-    substep k (``BatchedSim.before_substep``); ``end_step()`` makes the new target the held one;
+    ``ctrl`` is the sim's (N, 29) PD-target array, which ``apply`` writes. ``TrackingEnv`` writes each
+    step's target into ``target_new``; ``apply(k)`` runs before physics substep k
+    (``BatchedSim.before_substep``); ``end_step()`` makes the new target the held one;
     ``reset(mask, qpos)`` draws the reset worlds' delays and holds their reset pose.
     """
 
-    def __init__(self, num_worlds: int, lo: int, hi: int, seed: int, device: wp.context.Device):
+    def __init__(self, ctrl: wp.array, lo: int, hi: int, seed: int):
         if not 0 <= lo <= hi:
             raise ValueError(f"delay substeps ({lo}, {hi}): need 0 <= low <= high")
-        self.num_worlds, self.lo, self.hi, self.seed, self.device = num_worlds, lo, hi, seed, device
+        self.ctrl, self.lo, self.hi, self.seed = ctrl, lo, hi, seed
+        self.num_worlds, self.device = num_worlds, device = ctrl.shape[0], ctrl.device
         self.delay = wp.zeros(num_worlds, dtype=wp.int32, device=device)
         self.target_prev = wp.zeros((num_worlds, robot.NUM_JOINTS), dtype=float, device=device)
         self.target_new = wp.zeros((num_worlds, robot.NUM_JOINTS), dtype=float, device=device)
         self.calls = make_counter(device)
-        self.ctrl: wp.array | None = None  # the sim's ctrl, bound by the env
 
     def reset(self, mask: wp.array, qpos: wp.array) -> None:
         """Masked worlds: a fresh delay, and their reset joint positions as the held target."""

@@ -521,8 +521,7 @@ class TrackingEnv(VecEnv):
                 f"randomization.action_delay_ms {cfg.randomization.action_delay_ms}: backend {cfg.backend!r} "
                 "cannot change the PD target between substeps; use the mujoco_warp backend"
             )
-        delay = ActionDelay(self.num_envs, lo, hi, cfg.randomization.seed, sim.device)
-        delay.ctrl = sim.data.ctrl
+        delay = ActionDelay(sim.data.ctrl, lo, hi, cfg.randomization.seed)
         self._delayed_target = wp.to_torch(delay.target_new)
         sim.before_substep = delay.apply
         return delay

@@ -29,11 +29,10 @@ def test_delay_substeps_converts_and_refuses():
 
 
 def test_apply_is_held_target_before_the_delay_then_the_new_one(rng):
-    delay = ActionDelay(N, 0, 4, seed=3, device=wp.get_device("cpu"))
+    delay = ActionDelay(wp.zeros((N, 29), dtype=float, device="cpu"), 0, 4, seed=3)
     d = rng.integers(0, 5, N).astype(np.int32)
     prev, new = rng.normal(size=(N, 29)), rng.normal(size=(N, 29))
     delay.delay, delay.target_prev, delay.target_new = _arr(d, wp.int32), _arr(prev), _arr(new)
-    delay.ctrl = wp.zeros((N, 29), dtype=float, device="cpu")
     for k in range(4):
         delay.apply(k)
         expect = np.where((k < d)[:, None], prev, new)  # float64 reference
@@ -46,7 +45,7 @@ def test_reset_draws_masked_delays_in_range_and_holds_the_reset_pose(rng):
     dev = wp.get_device("cpu")
     mask = rng.random(N) < 0.5
     qpos = rng.normal(size=(N, 36))
-    first = ActionDelay(N, 1, 3, seed=11, device=dev)
+    first = ActionDelay(wp.zeros((N, 29), dtype=float, device=dev), 1, 3, seed=11)
     held_before = rng.normal(size=(N, 29))
     first.target_prev = _arr(held_before)
     first.reset(_arr(mask, wp.bool), _arr(qpos))
@@ -56,13 +55,13 @@ def test_reset_draws_masked_delays_in_range_and_holds_the_reset_pose(rng):
     np.testing.assert_allclose(first.target_prev.numpy(), expect, rtol=0, atol=1e-6)
 
     everyone = _arr(np.ones(4096, bool), wp.bool)
-    draws = ActionDelay(4096, 0, 4, seed=11, device=dev)
+    draws = ActionDelay(wp.zeros((4096, 29), dtype=float, device=dev), 0, 4, seed=11)
     draws.reset(everyone, _arr(np.zeros((4096, 36))))
     a = draws.delay.numpy().copy()  # numpy() shares the CPU array's memory
     counts = np.bincount(a, minlength=5)
     assert len(counts) == 5 and np.all(np.abs(counts / 4096 - 0.2) < 0.03), counts  # uniform over 0..4
     draws.reset(everyone, _arr(np.zeros((4096, 36))))
     assert not np.array_equal(draws.delay.numpy(), a)  # a fresh draw per reset
-    again = ActionDelay(4096, 0, 4, seed=11, device=dev)
+    again = ActionDelay(wp.zeros((4096, 29), dtype=float, device=dev), 0, 4, seed=11)
     again.reset(everyone, _arr(np.zeros((4096, 36))))
     np.testing.assert_array_equal(again.delay.numpy(), a)  # reproducible from the seed
