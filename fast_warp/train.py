@@ -111,6 +111,10 @@ def check_args(cfg: RunConfig) -> None:
                    "--init_from warm-starts a new one)")  # fmt: skip
     if bad:
         fail(PROG, "; ".join(bad))
+    from fast_warp.motions.sets import find_motion_files
+
+    with user_errors(PROG):  # a missing or empty motion source: before minutes go into compiling
+        find_motion_files(cfg.env.motions, cfg.env.motion_root)
     for path in (cfg.resume, cfg.init_from):
         if path:
             from fast_warp.training.checkpoint import load_checkpoint

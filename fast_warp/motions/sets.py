@@ -13,7 +13,14 @@ import zipfile
 from pathlib import Path
 
 from fast_warp.motions.convert import clip_name, convert_file
-from fast_warp.motions.corpus import CLIP_SUFFIXES, is_corpus_spec, load_corpus, load_manifest
+from fast_warp.motions.corpus import (
+    CLIP_SUFFIXES,
+    is_corpus_spec,
+    load_corpus,
+    load_manifest,
+    select_files,
+)
+from fast_warp.motions.corpus import motion_root as corpus_motion_root
 from fast_warp.motions.format import Motion, MotionFormatError, load_motion
 
 BUNDLED_PREFIX = "bundled:"
@@ -52,6 +59,16 @@ def motion_files(spec: str) -> list[Path]:
             f"motion set {spec!r}: several files hold the clip(s) {dupes} (e.g. npz and csv)"
         )
     return files
+
+
+def find_motion_files(spec: str, motion_root: str | None = None) -> list[Path]:
+    """The clip files ``spec`` names, corpus sources included, without reading any clip: a CLI checks
+    this before it builds the simulator, so a missing or empty source fails in a second, not after the
+    kernel compilation."""
+    if is_corpus_spec(spec):
+        corpus = load_manifest(spec)
+        return [p for p, _ in select_files(corpus, corpus_motion_root(corpus, motion_root))]
+    return motion_files(spec)
 
 
 def _load_file(path: Path) -> Motion:

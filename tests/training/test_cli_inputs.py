@@ -117,3 +117,22 @@ def test_config_changes_name_what_a_resumed_run_trains_differently():
     changes = train_cli.config_changes(stored, train_cli.cc.to_dict(run))
     assert changes == ["env.rewards.sigma_anchor_pos: 1.0 in the checkpoint, 0.3 here"]
     assert train_cli.config_changes(stored, stored) == []
+
+
+def test_train_names_a_missing_corpus_source_before_building_the_env(tmp_path, capsys, monkeypatch):
+    """The source check runs before the simulator (whose first build compiles for minutes)."""
+    from fast_warp.motions.sets import find_motion_files
+
+    clips = tmp_path / "motions" / "here"
+    clips.mkdir(parents=True)
+    (clips / "a.csv").write_text("")  # selected, not read: the check opens no clip
+    manifest = tmp_path / "c.yaml"
+    manifest.write_text("sources:\n  - path: here\n  - path: missing/walks\n")
+    monkeypatch.setattr(train_cli, "make_env", lambda cfg: pytest.fail("the env was built"))
+    argv = ["--out", str(tmp_path / "runs"), "--env.motions", str(manifest),
+            "--env.motion_root", str(tmp_path / "motions")]  # fmt: skip
+    _fails(capsys, train_cli.main, argv, "sources[1] 'missing/walks': no clips at")
+    assert not (tmp_path / "runs").exists()
+    manifest.write_text("sources:\n  - path: here\n")
+    assert find_motion_files(str(manifest), str(tmp_path / "motions")) == [clips / "a.csv"]
+    assert find_motion_files(str(clips)) == [clips / "a.csv"]

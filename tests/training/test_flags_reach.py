@@ -211,7 +211,10 @@ def test_motion_root_without_a_corpus_is_refused(capsys):
     with pytest.raises(SystemExit):
         train.check_args(parse_one("env.motion_root", "/data"))
     assert "--env.motion_root is only read for a corpus" in capsys.readouterr().err
-    train.check_args(train.parse(["--env.motions", "corpus:g1moves_train", "--env.motion_root", "/data"]))
+    with pytest.raises(SystemExit):  # allowed with a corpus, but /data holds none of its sources
+        train.check_args(train.parse(["--env.motions", "corpus:g1moves_train", "--env.motion_root", "/data"]))
+    err = capsys.readouterr().err
+    assert "only read for a corpus" not in err and "sources[0] 'g1moves': no clips at /data/g1moves" in err
 
 
 def test_contact_pairs_without_corpus_collisions_is_refused(tmp_path, capsys):
