@@ -148,14 +148,41 @@ adaptreal() {
   # and seeds can be split over several runs (ADAPT_VARIANTS=fast,residual ADAPT_SEEDS=0,1,2 ...);
   # ADAPT_ARGS="--eval_interval 10" adds the target-success-per-iteration curve; "--eval_segment_s 10"
   # evaluates in 10-s pieces (the train split's longest clip otherwise sets every evaluation's length).
+  # ADAPT_PROCS=N runs N processes side by side on the GPU, the seeds dealt out among them, each resuming
+  # its own part folder ($RUNS/adapt_<target>.pK); $RUNS/adapt_<target> is then merged from the parts
+  # (`fast_warp.adapt --merge`). ADAPT_ARGS="--max_minutes M" stops each before a run it cannot finish.
   base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real/model_*.pt 2>/dev/null | head -1 || true)}
   base=${base:-$RESULTS/base_real.pt}
+  IFS=, read -ra seeds <<< "${ADAPT_SEEDS:-0}"
+  procs=${ADAPT_PROCS:-1}
+  if [ "$procs" -gt "${#seeds[@]}" ]; then procs=${#seeds[@]}; fi
   for target in ${ADAPT_TARGETS:-asap_video g1moves_m}; do
     dir="$RUNS/adapt_$target"
-    "$PYTHON" -m fast_warp.adapt --preset gpu --base "$base" --motions "corpus:$target" \
-      --source corpus:g1moves_bj --motion_root "${MOTIONS:?set MOTIONS}" --variant "$ADAPT_VARIANTS" \
-      --budget "$ADAPT_ITERS" --seeds "${ADAPT_SEEDS:-0}" --resume true --out "$dir" ${ADAPT_ARGS:-} 2>&1 \
-      | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/adaptreal.log"
+    args=(--preset gpu --base "$base" --motions "corpus:$target" --source corpus:g1moves_bj
+          --motion_root "${MOTIONS:?set MOTIONS}" --variant "$ADAPT_VARIANTS" --budget "$ADAPT_ITERS"
+          --resume true)
+    if [ "$procs" -le 1 ]; then
+      "$PYTHON" -m fast_warp.adapt "${args[@]}" --seeds "${ADAPT_SEEDS:-0}" --out "$dir" ${ADAPT_ARGS:-} 2>&1 \
+        | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/adaptreal.log"
+    else
+      parts=() pids=()
+      for k in $(seq 0 $((procs - 1))); do
+        mine=()
+        for i in "${!seeds[@]}"; do if [ $((i % procs)) -eq "$k" ]; then mine+=("${seeds[$i]}"); fi; done
+        parts+=("$dir.p$k")
+        "$PYTHON" -m fast_warp.adapt "${args[@]}" --seeds "$(IFS=,; echo "${mine[*]}")" --out "$dir.p$k" \
+          ${ADAPT_ARGS:-} > "$dir.p$k.log" 2>&1 &
+        pids+=($!)
+      done
+      for pid in "${pids[@]}"; do wait "$pid" || echo "a part of $target stopped with status $?"; done
+      for k in "${!parts[@]}"; do
+        tr '\r' '\n' < "${parts[$k]}.log" | { grep -v "^train: " || true; } | sed "s/^/[part $k] /" \
+          >> "$RESULTS/adaptreal.log"
+      done
+      rm -rf "$dir"  # rebuilt from the parts, which hold the resumable state
+      "$PYTHON" -m fast_warp.adapt --merge "$(IFS=,; echo "${parts[*]}")" --out "$dir" 2>&1 \
+        | tee -a "$RESULTS/adaptreal.log" || { echo "merging $target's parts failed"; continue; }
+    fi
     cp "$dir/comparison.md" "$RESULTS/adapt_$target.md"
     cp "$dir/results.json" "$RESULTS/adapt_$target.json"
     # the evaluated target success per iteration (ADAPT_ARGS="--eval_interval 10") when there is one,

@@ -112,6 +112,12 @@ class AdaptRun(AdaptConfig):
     device: str | None = None  # none: CUDA when available, else CPU
     out: str = "logs/adapt"  # output folder
     resume: bool = False  # keep the runs already in OUT/results.json (same settings), run the rest
+    # wall-clock budget: start no run that would end past it, judged by this call's longest run so far
+    # (the first run always starts); what is left waits for --resume true
+    max_minutes: float | None = None
+    # DIR,DIR,...: combine the results.json of one comparison split over processes or machines (same
+    # settings, different runs) into --out, run folders included; trains and evaluates nothing
+    merge: str | None = None
     verbose: bool = False  # also print rsl-rl's actor/critic module trees as each variant's are built
 
 
@@ -643,15 +649,14 @@ def run_settings(
     }
 
 
-def resumed_rows(args: AdaptRun, settings: dict, path: Path) -> list[dict]:
-    """Rows of an earlier run in ``path`` (results.json) with the same settings; [] if there is none."""
+def read_results(path: Path, flag: str) -> tuple[dict, list[dict]]:
+    """(settings, rows) of a results.json written by ``write_results``, the rows' results parsed; ``flag``
+    (--resume, --merge) names the option in the error for any other file."""
     from fast_warp.eval.metrics import MotionSetResult
 
-    if not args.resume or not path.exists():
-        return []
     try:
         saved = json.loads(path.read_text())
-        old, rows = saved["settings"], list(saved["rows"])
+        settings, rows = saved["settings"], list(saved["rows"])
         names = [r["variant"] for r in rows]
         known = names[:1] == [BASE_ROW] and set(names[1:]) <= set(ALL_VARIANTS)
         keys = [run_key(r) for r in rows]
@@ -661,8 +666,22 @@ def resumed_rows(args: AdaptRun, settings: dict, path: Path) -> list[dict]:
             for split in ("target", "source"):
                 r[split] = MotionSetResult(**r[split])
     except (ValueError, KeyError, TypeError, AttributeError) as e:
-        raise SystemExit(f"--resume: {path} is not a results file of fast_warp.adapt ({e!r})") from e
-    wrong = [f"{k}: {old.get(k)!r} there, {v!r} now" for k, v in settings.items() if old.get(k) != v]
+        raise SystemExit(f"{flag}: {path} is not a results file of fast_warp.adapt ({e!r})") from e
+    return settings, rows
+
+
+def settings_differ(there: dict, now: dict, here: str = "now") -> list[str]:
+    """The settings that differ, as 'key: THERE there, NOW now' (``here`` names the second)."""
+    return [f"{k}: {there.get(k)!r} there, {now.get(k)!r} {here}" for k in {**there, **now}
+            if there.get(k) != now.get(k)]  # fmt: skip
+
+
+def resumed_rows(args: AdaptRun, settings: dict, path: Path) -> list[dict]:
+    """Rows of an earlier run in ``path`` (results.json) with the same settings; [] if there is none."""
+    if not args.resume or not path.exists():
+        return []
+    old, rows = read_results(path, "--resume")
+    wrong = settings_differ(old, settings)
     if wrong:
         raise SystemExit(f"--resume: {path} was made with other settings ({'; '.join(wrong)})")
     return rows
@@ -692,6 +711,11 @@ def run(args: AdaptRun) -> list[dict]:
     from fast_warp.motions.sets import motion_set_label
     from fast_warp.training.checkpoint import load_checkpoint
 
+    if args.merge is not None:
+        from fast_warp.adapt_merge import merge_results
+
+        return merge_results(args)
+    started = time.time()
     preset = PRESET_SIZES[args.preset]
     variants = parse_variants(args.variant)
     check_method_flags(args, variants)
@@ -709,6 +733,8 @@ def run(args: AdaptRun) -> list[dict]:
         raise SystemExit(
             f"python -m fast_warp.adapt: error: --eval_interval {args.eval_interval}: must be >= 0"
         )
+    if args.max_minutes is not None and not args.max_minutes > 0:
+        raise SystemExit(f"python -m fast_warp.adapt: error: --max_minutes {args.max_minutes}: must be > 0")
     with user_errors("python -m fast_warp.adapt"):
         data = load_checkpoint(base_path)
     train, env_cfg = base_configs(data, args.preset)
@@ -763,12 +789,20 @@ def run(args: AdaptRun) -> list[dict]:
     report(BASE_ROW, before)
     method = {f.name: getattr(args, f.name) for f in dataclasses.fields(AdaptConfig)} | coefs
     # seed-major: a comparison stopped part-way has every variant at its first seeds
-    for seed, variant, value in itertools.product(seeds, variants, sweep_values):
+    planned = list(itertools.product(seeds, variants, sweep_values))
+    run_seconds: list[float] = []  # this call's runs, for --max_minutes
+    for i, (seed, variant, value) in enumerate(planned):
         key = (variant, value, seed)
         name = run_name(variant, sweep_field, value, seed)
         if key in done:
             report(name, next(r for r in rows if run_key(r) == key))
             continue
+        if args.max_minutes is not None and run_seconds:
+            if time.time() - started + max(run_seconds) > 60.0 * args.max_minutes:
+                left = sum((v, x, s) not in done for s, v, x in planned[i:])
+                print(f"--max_minutes {args.max_minutes:g}: {left} run(s) not started (the longest so far "
+                      f"took {max(run_seconds):.0f} s); rerun with --resume true to finish them")  # fmt: skip
+                break
         setting = {} if sweep_field is None else {sweep_field: value}
         adapt = AdaptConfig(**{**method, "variant": variant, "budget": budget, "seed": seed, **setting})
         start = time.time()
@@ -796,10 +830,11 @@ def run(args: AdaptRun) -> list[dict]:
                 row["target_curve"] = [*curve, curve_point(budget, after["target"])]
                 row["probe_s"] = sum(p.pop("seconds") for p in curve)  # included in wall_s
         row["wall_s"] = time.time() - start
+        run_seconds.append(row["wall_s"])
         rows.append(row)
         report(name, after)
         write_results(args, settings, rows, out / "results.json")
-    write_outputs(rows, out, sweep_field, coefs)
+    write_outputs(rows, out, sweep_field)
     return rows
 
 
@@ -818,7 +853,7 @@ def regulariser_stats(run_dir: Path) -> dict:
     }
 
 
-def write_outputs(rows: list[dict], out: Path, sweep_field: str | None, coefs: dict[str, float]) -> None:
+def write_outputs(rows: list[dict], out: Path, sweep_field: str | None) -> None:
     """comparison.md, per_motion.csv, and (several groups) radar.png, pareto.png, curves_success.png."""
     from fast_warp.eval.report import plot_radar, write_per_motion_csv
 

@@ -51,3 +51,32 @@ def test_a_failed_run_is_not_slimmed(tmp_path):
     done, results = run_pretrain(tmp_path, 1)
     assert done.returncode == 1
     assert not (results / "base_real.pt").exists()
+
+
+ADAPT_STUB = """#!/usr/bin/env bash
+# stand-in for python: `-m fast_warp.adapt ...` appends its arguments to $CALLS and writes --out's files
+echo "$*" >> "$CALLS"
+while [ $# -gt 0 ]; do case $1 in --out) out=$2 ;; esac; shift; done
+mkdir -p "$out" && echo "{}" > "$out/results.json" && echo "table" > "$out/comparison.md"
+"""
+
+
+def test_adaptreal_deals_the_seeds_to_parallel_parts_and_merges_them(tmp_path):
+    """ADAPT_PROCS=2 with seeds 0,1,2: one process with seeds 0,2 and one with seed 1, side by side, each
+    in its own part folder, then one --merge of both parts into the target's folder."""
+    stub, calls, runs = tmp_path / "python", tmp_path / "calls.txt", tmp_path / "runs"
+    stub.write_text(ADAPT_STUB)
+    stub.chmod(0o755)
+    env = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "MOTIONS": str(tmp_path),
+           "RESULTS": str(tmp_path / "results"), "RUNS": str(runs), "ADAPT_TARGETS": "g1moves_m",
+           "ADAPT_SEEDS": "0,1,2", "ADAPT_PROCS": "2", "ADAPT_ARGS": "--max_minutes 8"}  # fmt: skip
+    done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "adaptreal"], env=env,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    lines = calls.read_text().splitlines()
+    dest = runs / "adapt_g1moves_m"
+    parts = sorted(line for line in lines if "--merge" not in line)
+    assert len(parts) == 2 and all("--max_minutes 8" in p and "--resume true" in p for p in parts)
+    assert f"--seeds 0,2 --out {dest}.p0" in parts[0] and f"--seeds 1 --out {dest}.p1" in parts[1]
+    assert lines[-1] == f"-m fast_warp.adapt --merge {dest}.p0,{dest}.p1 --out {dest}"
+    assert (tmp_path / "results" / "adapt_g1moves_m.md").read_text() == "table\n"

@@ -102,6 +102,10 @@ class TrackingEnv(VecEnv):
         self.cfg = cfg = (cfg or EnvConfig()).resolved()
         if cfg.num_worlds < 1:
             raise ValueError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
+        if not isinstance(motions, MotionLibrary) and not motions:
+            # None or []: cfg.motions, read before the simulator is built (and its kernels compiled), so a
+            # missing or bad motion source fails in seconds
+            motions = load_motions(cfg.motions, cfg.motion_root)
         self.sim = sim = make_sim(cfg.sim, cfg.backend)
         if abs(sim.dt - cfg.rewards.dt) > 1e-9:
             raise ValueError(f"backend {cfg.backend!r}: policy step {sim.dt} s, not timestep × substeps")
@@ -112,8 +116,8 @@ class TrackingEnv(VecEnv):
             # buffers, so they must be ordered; Warp's stream (not the legacy default stream) also
             # allows the physics graph capture.
             torch.cuda.set_stream(wp.stream_to_torch(sim.device.stream))
-        if not isinstance(motions, MotionLibrary):  # None: cfg.motions; a list of Motion: those
-            motions = MotionLibrary(motions or load_motions(cfg.motions, cfg.motion_root), str(sim.device))
+        if not isinstance(motions, MotionLibrary):  # a list of Motion: onto the simulator's device
+            motions = MotionLibrary(motions, str(sim.device))
         self.motions = motions
         n = self.num_envs = cfg.num_worlds
         self.num_actions = robot.NUM_JOINTS

@@ -155,6 +155,19 @@ def test_bad_configurations(motion_dir, tmp_path):
         env.step(torch.zeros(NUM_WORLDS, 12))
 
 
+def test_a_missing_motion_source_fails_before_the_simulator_is_built(tmp_path, monkeypatch):
+    """The motions are read first: every CLI (train, eval, adapt) names a bad source in seconds, not
+    after the simulator is built and its kernels compiled."""
+    import fast_warp.env.tracking as tracking
+
+    def no_sim(*_args, **_kwargs):
+        raise AssertionError("the simulator was built before the motions were read")
+
+    monkeypatch.setattr(tracking, "make_sim", no_sim)
+    with pytest.raises(MotionFormatError, match="does not exist"):
+        make_env(tmp_path / "nope")
+
+
 def test_reset_to_clip_starts(env):
     clips = torch.arange(NUM_WORLDS) % env.motions.num_clips
     obs = env.reset_to(clips)

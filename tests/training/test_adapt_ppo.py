@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -467,6 +468,13 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     assert saved["rows"][3] == resumed[2]
     table = (out / "comparison.md").read_text()
     assert "| frozen | 2 |" in table and "| fast | 1 |" in table and (out / "pareto.png").stat().st_size > 0
+    # --max_minutes: the first run always starts; a next one that would end past the budget does not
+    budgeted = ["--variant", "frozen", "--seeds", "2,3", "--max_minutes", "1e-6", "--resume", "true"]
+    adapt.main(common + budgeted)
+    keys = [(r["variant"], r["seed"]) for r in json.loads((out / "results.json").read_text())["rows"]]
+    assert ("frozen", 2) in keys and ("frozen", 3) not in keys
+    with pytest.raises(SystemExit, match="--max_minutes 0.0: must be > 0"):
+        adapt.main(common + ["--max_minutes", "0"])
     # a sweep of one coefficient is its own results file: a comparison's is refused
     with pytest.raises(SystemExit, match="sweep: None there, 'kl_coef' now"):
         adapt.main(common + ["--variant", "kl", "--sweep", "kl=1e-3,1e-2", "--resume", "true"])
@@ -569,3 +577,61 @@ def test_iterations_to_reach_the_residuals_final_success(tmp_path):
     assert adapt.iterations_to_reach(adapt.seed_groups(rows[:1], None)) is None
     path = adapt.plot_curves(adapt.seed_eval_curves(groups), tmp_path / "c.png", "t", "y")
     assert path.stat().st_size > 5_000
+
+
+def test_merge_combines_parts_of_one_comparison(tmp_path, capsys):
+    """--merge: parts split over processes become one results.json (runs sorted, run folders copied, the
+    checkpoint path following them); parts measured differently, a run in two parts and flags that would
+    not take effect are refused."""
+    import json
+
+    from fast_warp import adapt
+    from fast_warp.eval.metrics import MotionSetResult
+
+    def res(succ: float, split: str, frames: int = 10) -> MotionSetResult:
+        mean = {k: 0.1 for k in adapt.EVAL_METRICS}
+        return MotionSetResult("m", f"{split} set", "train", 4, succ, mean, dict(mean), frames, 20)
+
+    def part(name: str, seed: int, settings: dict, base_frames: int = 10) -> Path:
+        d = tmp_path / name
+        rows = [{"variant": "base (before)", "seed": None, "target": res(25, "target", base_frames),
+                 "source": res(100, "source")}]  # fmt: skip
+        for variant, succ in (("residual", 50.0 + seed), ("fast", 75.0 - seed)):
+            run = d / f"{variant}_s{seed}"
+            run.mkdir(parents=True)
+            (run / "adapted.pt").write_bytes(b"weights")
+            rows.append({"variant": variant, "seed": seed, "run": run.name,
+                         "checkpoint": str(run / "adapted.pt"), "target": res(succ, "target"),
+                         "source": res(100, "source"), "wall_s": 1.0})  # fmt: skip
+        adapt.write_results(adapt.AdaptRun(), settings, rows, d / "results.json")
+        return d
+
+    settings = {"motions": "corpus:m", "budget": 50, "sweep": None, "base_sha256": "ab"}
+    a, b = part("a", 0, settings), part("b", 1, settings, base_frames=11)
+    out = tmp_path / "merged"
+    adapt.main(["--merge", f"{a},{b}", "--out", str(out)])
+    saved = json.loads((out / "results.json").read_text())
+    keys = [(r["variant"], r["seed"]) for r in saved["rows"]]
+    assert keys == [("base (before)", None), ("residual", 0), ("residual", 1), ("fast", 0), ("fast", 1)]
+    assert saved["settings"] == settings and saved["rows"][0]["target"]["frames_tracked"] == 10  # a's base
+    assert "b's base row differs" in capsys.readouterr().out.replace(str(tmp_path) + "/", "")
+    for r in saved["rows"][1:]:
+        assert Path(r["checkpoint"]) == out / r["run"] / "adapted.pt"
+        assert Path(r["checkpoint"]).read_bytes() == b"weights"
+    table = (out / "comparison.md").read_text()
+    assert "| residual | 2 | 50.5 ± 0.5 |" in table and "| fast | 2 | 74.5 ± 0.5 |" in table
+    assert (out / "radar.png").stat().st_size > 0 and (out / "pareto.png").stat().st_size > 0
+
+    other = part("c", 2, {**settings, "budget": 20})
+    with pytest.raises(SystemExit, match="other settings than .*budget: 20 there, 50 in"):
+        adapt.main(["--merge", f"{a},{other}", "--out", str(tmp_path / "m2")])
+    with pytest.raises(SystemExit, match="run residual_s0 is in both"):
+        adapt.main(["--merge", f"{a},{out}", "--out", str(tmp_path / "m3")])
+    with pytest.raises(SystemExit, match="exists and is not one of the merged parts"):
+        adapt.main(["--merge", f"{a},{b}", "--out", str(other)])
+    with pytest.raises(SystemExit, match="--merge takes only --out: --budget, --seeds would not take effect"):
+        adapt.main(["--merge", f"{a},{b}", "--out", str(out), "--budget", "3", "--seeds", "1"])
+    with pytest.raises(SystemExit, match="no results of fast_warp.adapt at .*nope/results.json"):
+        adapt.main(["--merge", f"{a},{tmp_path / 'nope'}", "--out", str(out)])
+    with pytest.raises(SystemExit, match="expected distinct folders"):
+        adapt.main(["--merge", f"{a},{a}", "--out", str(out)])
