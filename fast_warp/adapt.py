@@ -7,6 +7,8 @@
     python -m fast_warp.adapt --variant all --seeds 0,1,2              # mean ± std over seeds
     python -m fast_warp.adapt --variant kl --sweep kl_coef=1e-4,1e-3,1e-2,1e-1,1,10 --out DIR  # + pareto.png
     python -m fast_warp.adapt --variant fast,residual --eval_interval 10  # + target success vs iteration
+    python -m fast_warp.adapt --variant all --seeds 1 --max_minutes 9 --resume true --out PART1  # a part
+    python -m fast_warp.adapt --merge PART0,PART1,PART2 --out DIR      # the parts as one comparison
 
 Every variant trains on the target motions for the same number of PPO iterations from the same seed.
 Target performance and retention on the source motions are measured before (the base) and after with
@@ -103,6 +105,9 @@ class AdaptRun(AdaptConfig):
     # clip succeeds when all its segments do); none: whole clips from frame 0
     eval_segment_s: float | None = None
     eval_protocol: str = "train"  # evaluation terminations (fast_warp.eval.protocols)
+    # evaluate with MuJoCo-Warp's deterministic mode (sim.deterministic): on a GPU the same policy then
+    # gives the same result every time (without it, one clip can differ); training is unchanged
+    eval_deterministic: bool = False
     # training terminations while adapting; none: the base run's (its env.termination_protocol)
     train_protocol: str | None = None
     # also evaluate the target every N iterations while adapting (the success-vs-iteration curve,
@@ -628,8 +633,10 @@ def resolved_coefs(args: AdaptRun) -> dict[str, float]:
 # Flags that decide what a row measured (besides the resolved sizes, base file and device in run_settings).
 # The seed is not one: each row carries its own, so seeds can be split over calls.
 RESUME_KEYS = ("motions", "source", "preset", "eval_steps", "eval_segment_s", "eval_protocol",
-               "train_protocol", "learning_rate", "parseval_coef", "parseval_scale", "kl_coef",
-               "residual_hidden_dims", "std_mode", "residual_init")  # fmt: skip
+               "eval_deterministic", "train_protocol", "learning_rate", "parseval_coef", "parseval_scale",
+               "kl_coef", "residual_hidden_dims", "std_mode", "residual_init")  # fmt: skip
+# Keys added to RESUME_KEYS later, with the value that results files written before them were made with.
+LATER_KEYS = {"eval_deterministic": False}
 
 
 def run_settings(
@@ -656,7 +663,7 @@ def read_results(path: Path, flag: str) -> tuple[dict, list[dict]]:
 
     try:
         saved = json.loads(path.read_text())
-        settings, rows = saved["settings"], list(saved["rows"])
+        settings, rows = {**LATER_KEYS, **saved["settings"]}, list(saved["rows"])
         names = [r["variant"] for r in rows]
         known = names[:1] == [BASE_ROW] and set(names[1:]) <= set(ALL_VARIANTS)
         keys = [run_key(r) for r in rows]
@@ -754,9 +761,10 @@ def run(args: AdaptRun) -> list[dict]:
     announce_compile(env_cfg.device)  # the first env below compiles MuJoCo-Warp's kernels on a cold cache
     # fast_warp.eval's evaluation of the target (adaptation) and source (retention) sets, with the base
     # run's env settings (CoM terms, gains) and the evaluation physics (deterministic: no seed).
+    eval_cfg = dataclasses.replace(env_cfg, sim=dataclasses.replace(env_cfg.sim, deterministic=True))
     evaluators = {
         split: MotionSetEvaluator(
-            env_cfg,
+            eval_cfg if args.eval_deterministic else env_cfg,
             eval_motions(spec, args.eval_steps, env_cfg.motion_root),
             f"{split} {motion_set_label(spec)}",
             args.eval_protocol,

@@ -60,6 +60,7 @@ class BatchedSim:
                 self.model.opt.warn_overflow &= ~(
                     int(mjw.OverflowType.ITERATIONS) | int(mjw.OverflowType.LS_ITERATIONS)
                 )
+                self.model.opt.deterministic = int(mjw.DeterminismType.ALL if cfg.deterministic else 0)
                 self.data = mjw.make_data(
                     self.mjm, nworld=cfg.num_worlds, nconmax=cfg.nconmax, njmax=cfg.njmax
                 )

@@ -17,6 +17,10 @@ class SimConfig:
     njmax: int = 256  # constraint rows per world (pyramidal cones: 4 rows per condim-3 contact)
     use_graph: bool = True  # capture the substep loop as a CUDA graph
     per_world_model: bool = True  # give RANDOMISED_MODEL_FIELDS a world dimension
+    # MuJoCo-Warp's run-to-run deterministic mode (contacts sorted, constraint rows in a fixed order,
+    # order-invariant atomic sums): the same inputs give the same bits on a GPU, at a cost in time. On the
+    # CPU the step is deterministic either way.
+    deterministic: bool = False
     scene: SceneConfig = field(default_factory=SceneConfig)
 
     def __post_init__(self) -> None:

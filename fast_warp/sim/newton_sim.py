@@ -86,6 +86,7 @@ class NewtonSim:
             self.model.opt.warn_overflow &= ~(
                 int(mjw.OverflowType.ITERATIONS) | int(mjw.OverflowType.LS_ITERATIONS)
             )
+            self.model.opt.deterministic = int(mjw.DeterminismType.ALL if cfg.deterministic else 0)
             self._state, self._state_next = self.newton_model.state(), self.newton_model.state()
             self._control = self.newton_model.control()
             self._control.mujoco.ctrl = self.data.ctrl.flatten()  # CTRL_DIRECT reads data.ctrl itself

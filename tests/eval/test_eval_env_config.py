@@ -64,6 +64,7 @@ def test_sim_overrides_reach_the_env_config(tmp_path, capsys):
     assert (cfg.sim.scene.collisions, cfg.sim.scene.iterations, cfg.sim.substeps) == ("corpus", 5, 2)
     assert cfg.rewards.dt == pytest.approx(0.02)  # derived fields follow
     assert env_config_of(parse(["--policy", path])).sim.scene.collisions == "full"  # the checkpoint's
+    assert env_config_of(parse(["--policy", path, "--sim", "deterministic=true"])).sim.deterministic is True
 
 
 def test_a_timestep_typed_to_six_digits_keeps_the_policy_step(tmp_path, capsys):

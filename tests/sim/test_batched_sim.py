@@ -107,3 +107,23 @@ def test_out_of_memory_names_the_world_count(monkeypatch):
     monkeypatch.setattr(mjw, "make_data", fail)
     with pytest.raises(MemoryError, match="7 worlds .* lower --env.num_worlds"):
         BatchedSim(SimConfig(num_worlds=7, device="cpu"))
+
+
+def test_deterministic_mode_reaches_the_solver_and_keeps_the_physics(sim):
+    """sim.deterministic switches on every MuJoCo-Warp determinism feature (contact sort, constraint row
+    order, order-invariant atomics). The CPU step is deterministic already, so it changes no bit here;
+    what it buys is repeatability on a GPU."""
+    import mujoco_warp as mjw
+
+    det = BatchedSim(SimConfig(num_worlds=NUM_WORLDS, device="cpu", deterministic=True))
+    assert det.model.opt.deterministic == int(mjw.DeterminismType.ALL) and sim.model.opt.deterministic == 0
+    states = []
+    for s in (sim, det):
+        s.reset_to_default()
+        for k in range(40):  # swinging joints, feet on the floor: contacts every step
+            s.ctrl[:] = 0.3 * torch.sin(torch.arange(29.0) + 0.1 * k)
+            s.step()
+        assert int(s.nacon.sum()) > 0
+        states.append(s.qpos.clone())
+    assert torch.equal(states[0], states[1])
+    sim.reset_to_default()

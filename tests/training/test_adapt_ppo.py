@@ -613,7 +613,9 @@ def test_merge_combines_parts_of_one_comparison(tmp_path, capsys):
     saved = json.loads((out / "results.json").read_text())
     keys = [(r["variant"], r["seed"]) for r in saved["rows"]]
     assert keys == [("base (before)", None), ("residual", 0), ("residual", 1), ("fast", 0), ("fast", 1)]
-    assert saved["settings"] == settings and saved["rows"][0]["target"]["frames_tracked"] == 10  # a's base
+    # a's base row; a results file from before a setting existed reads as made with that setting's default
+    assert saved["settings"] == {**settings, "eval_deterministic": False}
+    assert saved["rows"][0]["target"]["frames_tracked"] == 10
     assert "b's base row differs" in capsys.readouterr().out.replace(str(tmp_path) + "/", "")
     for r in saved["rows"][1:]:
         assert Path(r["checkpoint"]) == out / r["run"] / "adapted.pt"
@@ -635,3 +637,28 @@ def test_merge_combines_parts_of_one_comparison(tmp_path, capsys):
         adapt.main(["--merge", f"{a},{tmp_path / 'nope'}", "--out", str(out)])
     with pytest.raises(SystemExit, match="expected distinct folders"):
         adapt.main(["--merge", f"{a},{a}", "--out", str(out)])
+
+
+class BuiltEvaluators(Exception):
+    pass
+
+
+@pytest.mark.parametrize("flag", [False, True])
+def test_eval_deterministic_reaches_the_evaluators(tmp_path, monkeypatch, flag):
+    """--eval_deterministic builds both evaluation envs with sim.deterministic; training envs keep the base
+    run's physics. The flag is part of the settings a resumed or merged row must share."""
+    from fast_warp import adapt
+
+    seen = []
+
+    class Recorder:
+        def __init__(self, base_cfg, *args, **kwargs):
+            seen.append(base_cfg.sim.deterministic)
+            if len(seen) == 2:
+                raise BuiltEvaluators
+
+    monkeypatch.setattr(adapt, "MotionSetEvaluator", Recorder)
+    with pytest.raises(BuiltEvaluators):
+        adapt.main(["--out", str(tmp_path), "--eval_deterministic", str(flag).lower()])
+    assert seen == [flag, flag]
+    assert "eval_deterministic" in adapt.RESUME_KEYS
