@@ -149,8 +149,9 @@ adaptreal() {
   # ADAPT_ARGS="--eval_interval 10" adds the target-success-per-iteration curve; "--eval_segment_s 10"
   # evaluates in 10-s pieces (the train split's longest clip otherwise sets every evaluation's length).
   # ADAPT_PROCS=N runs N processes side by side on the GPU, the seeds dealt out among them, each resuming
-  # its own part folder ($RUNS/adapt_<target>.pK); $RUNS/adapt_<target> is then merged from the parts
-  # (`fast_warp.adapt --merge`). ADAPT_ARGS="--max_minutes M" stops each before a run it cannot finish.
+  # its own part folder ($RUNS/adapt_<target>.pK); the parts are then merged into $RUNS/adapt_<target>
+  # (`fast_warp.adapt --merge`, which keeps the runs already there). Keep N the same across calls: a part
+  # resumes only its own seeds. ADAPT_ARGS="--max_minutes M" stops each before a run it cannot finish.
   base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real/model_*.pt 2>/dev/null | head -1 || true)}
   base=${base:-$RESULTS/base_real.pt}
   IFS=, read -ra seeds <<< "${ADAPT_SEEDS:-0}"
@@ -179,7 +180,9 @@ adaptreal() {
         tr '\r' '\n' < "${parts[$k]}.log" | { grep -v "^train: " || true; } | sed "s/^/[part $k] /" \
           >> "$RESULTS/adaptreal.log"
       done
-      rm -rf "$dir"  # rebuilt from the parts, which hold the resumable state
+      # the target's folder is a part too when it exists: an earlier merge (its runs are the parts' and
+      # are kept once) or runs made without ADAPT_PROCS, which are kept
+      if [ -f "$dir/results.json" ]; then parts=("$dir" "${parts[@]}"); fi
       "$PYTHON" -m fast_warp.adapt --merge "$(IFS=,; echo "${parts[*]}")" --out "$dir" 2>&1 \
         | tee -a "$RESULTS/adaptreal.log" || { echo "merging $target's parts failed"; continue; }
     fi

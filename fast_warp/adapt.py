@@ -105,8 +105,9 @@ class AdaptRun(AdaptConfig):
     # clip succeeds when all its segments do); none: whole clips from frame 0
     eval_segment_s: float | None = None
     eval_protocol: str = "train"  # evaluation terminations (fast_warp.eval.protocols)
-    # evaluate with MuJoCo-Warp's deterministic mode (sim.deterministic): on a GPU the same policy then
-    # gives the same result every time (without it, one clip can differ); training is unchanged
+    # evaluate with MuJoCo-Warp's deterministic mode (sim.deterministic), meant to make a GPU evaluation
+    # repeatable (without it one clip can differ; its effect and cost on a GPU are not yet measured);
+    # training keeps the base run's physics
     eval_deterministic: bool = False
     # training terminations while adapting; none: the base run's (its env.termination_protocol)
     train_protocol: str | None = None
@@ -117,8 +118,8 @@ class AdaptRun(AdaptConfig):
     device: str | None = None  # none: CUDA when available, else CPU
     out: str = "logs/adapt"  # output folder
     resume: bool = False  # keep the runs already in OUT/results.json (same settings), run the rest
-    # wall-clock budget: start no run that would end past it, judged by this call's longest run so far
-    # (the first run always starts); what is left waits for --resume true
+    # wall-clock budget: start no run that would end past it, judged by the longest run so far (this
+    # call's, or the resumed rows'; a fresh call's first run always starts); the rest waits for --resume
     max_minutes: float | None = None
     # DIR,DIR,...: combine the results.json of one comparison split over processes or machines (same
     # settings, different runs) into --out, run folders included; trains and evaluates nothing
@@ -761,10 +762,13 @@ def run(args: AdaptRun) -> list[dict]:
     announce_compile(env_cfg.device)  # the first env below compiles MuJoCo-Warp's kernels on a cold cache
     # fast_warp.eval's evaluation of the target (adaptation) and source (retention) sets, with the base
     # run's env settings (CoM terms, gains) and the evaluation physics (deterministic: no seed).
-    eval_cfg = dataclasses.replace(env_cfg, sim=dataclasses.replace(env_cfg.sim, deterministic=True))
+    # the flag decides both ways (a base trained with sim.deterministic is evaluated without it on false)
+    eval_cfg = dataclasses.replace(
+        env_cfg, sim=dataclasses.replace(env_cfg.sim, deterministic=args.eval_deterministic)
+    )
     evaluators = {
         split: MotionSetEvaluator(
-            eval_cfg if args.eval_deterministic else env_cfg,
+            eval_cfg,
             eval_motions(spec, args.eval_steps, env_cfg.motion_root),
             f"{split} {motion_set_label(spec)}",
             args.eval_protocol,
@@ -798,7 +802,8 @@ def run(args: AdaptRun) -> list[dict]:
     method = {f.name: getattr(args, f.name) for f in dataclasses.fields(AdaptConfig)} | coefs
     # seed-major: a comparison stopped part-way has every variant at its first seeds
     planned = list(itertools.product(seeds, variants, sweep_values))
-    run_seconds: list[float] = []  # this call's runs, for --max_minutes
+    # for --max_minutes: the resumed runs' times (their wall clock ran elsewhere), then this call's
+    run_seconds = [r["wall_s"] for r in rows if r.get("run") and r.get("wall_s")]
     for i, (seed, variant, value) in enumerate(planned):
         key = (variant, value, seed)
         name = run_name(variant, sweep_field, value, seed)
@@ -900,15 +905,15 @@ def write_outputs(rows: list[dict], out: Path, sweep_field: str | None) -> None:
     print(table)
 
 
-def write_results(args: AdaptRun, settings: dict, rows: list[dict], path: Path) -> None:
+def write_results(args: AdaptRun | dict, settings: dict, rows: list[dict], path: Path) -> None:
     """results.json (atomically): base first, then ALL_VARIANTS' order, settings, seeds; ``args`` are the
-    latest call's (the rows may come from several ``--resume`` calls), ``settings`` what every row was
-    measured with."""
+    latest call's (the rows may come from several ``--resume`` calls; a merge's: its parts and OUT),
+    ``settings`` what every row was measured with."""
     from fast_warp.eval.metrics import MotionSetResult
 
     rows.sort(key=_sort_key)
     serial = [{k: v.to_dict() if isinstance(v, MotionSetResult) else v for k, v in r.items()} for r in rows]
-    saved = {"args": to_dict(args), "settings": settings, "rows": serial}
+    saved = {"args": args if isinstance(args, dict) else to_dict(args), "settings": settings, "rows": serial}
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(saved, indent=2, default=_json_default) + "\n")
     tmp.replace(path)

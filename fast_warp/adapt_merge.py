@@ -2,8 +2,9 @@
 
 A comparison of many variants, seeds or swept values can be split over processes sharing a GPU, or over
 machines, each with its own ``--out``. Merging checks that every part was measured with the same settings
-(base file, motions, sizes, coefficients: ``run_settings``) and that no run appears twice, copies the run
-folders (logs, ``adapted.pt``) into OUT, and writes OUT's results.json, comparison.md and plots as one call
+(base file, motions, sizes, coefficients: ``run_settings``) and that no run was measured differently in
+two parts (the same results twice, as in OUT after an earlier merge, are kept once). It copies the run
+folders (logs, ``adapted.pt``) into OUT and writes OUT's results.json, comparison.md and plots as one call
 with all the runs would have. Nothing is trained or evaluated.
 """
 
@@ -50,20 +51,33 @@ def check_merge_flags(args: AdaptRun) -> None:
 
 
 def moved_row(row: dict, src: Path, out: Path) -> dict:
-    """``row`` with its run folder copied from ``src`` into ``out`` and its checkpoint path following it."""
+    """``row`` with its run folder copied from ``src`` into ``out``, and its checkpoint path following it
+    (also when the part was made under another path or on another machine: the path is rebuilt from the
+    run's folder name)."""
     name = row.get("run")
     if not name or src.resolve() == out.resolve() or not (src / name).is_dir():
         return row
     shutil.rmtree(out / name, ignore_errors=True)  # a stale copy from an earlier merge
     shutil.copytree(src / name, out / name)
-    ckpt, run_dir = row.get("checkpoint"), (src / name).resolve()
-    if ckpt and Path(ckpt).resolve().is_relative_to(run_dir):
-        row = {**row, "checkpoint": str(out / name / Path(ckpt).resolve().relative_to(run_dir))}
+    parts = Path(row.get("checkpoint") or "").parts
+    if name in parts:  # .../<run>/adapted.pt -> OUT/<run>/adapted.pt
+        inside = parts[len(parts) - 1 - parts[::-1].index(name) + 1 :]
+        row = {**row, "checkpoint": str(out.joinpath(name, *inside))}
     return row
 
 
-def frames(row: dict) -> tuple[int, int]:
-    return row["target"].frames_tracked, row["source"].frames_tracked
+def same_measurement(a: dict, b: dict) -> bool:
+    """Two rows of one run with the same results: a part and an earlier merge that copied it."""
+    return all(a[split] == b[split] for split in ("target", "source"))
+
+
+def tracked(row: dict) -> tuple:
+    """What a base row tracked: (Succ, frames) of the target and of the source."""
+    return tuple((row[s].succ, row[s].frames_tracked) for s in ("target", "source"))
+
+
+def describe(row: dict) -> str:
+    return ", ".join(f"{succ:.2f} % in {frames} frames" for succ, frames in tracked(row))
 
 
 def merge_results(args: AdaptRun) -> list[dict]:
@@ -86,18 +100,20 @@ def merge_results(args: AdaptRun) -> list[dict]:
             if row["variant"] == BASE_ROW:
                 if base is None:
                     base = row
-                elif frames(row) != frames(base):  # same policy, physics; GPU contact order can differ
-                    print(f"--merge: note: {d}'s base row differs from {dirs[0]}'s "
-                          f"(target frames {row['target'].frames_tracked} against "
-                          f"{base['target'].frames_tracked}); keeping {dirs[0]}'s")  # fmt: skip
+                elif tracked(row) != tracked(base):  # same policy and physics; a GPU's sums can differ
+                    print(f"--merge: note: {d}'s base row differs from {dirs[0]}'s (target, source: "
+                          f"{describe(row)} against {describe(base)}); keeping {dirs[0]}'s")  # fmt: skip
                 continue
             key = run_key(row)
             if key in origin:
-                raise SystemExit(f"--merge: run {row.get('run') or key} is in both {origin[key]} and {d}")
-            origin[key] = d
+                if same_measurement(runs[origin[key][1]], row):
+                    continue  # OUT merged from these parts before: the same run, kept once
+                raise SystemExit(f"--merge: run {row.get('run') or key} is in both {origin[key][0]} and {d}, "
+                                 "with different results")  # fmt: skip
+            origin[key] = (d, len(runs))
             runs.append(moved_row(row, d, out))
     rows = [base, *runs]
-    write_results(args, settings, rows, out / "results.json")
+    write_results({"merge": args.merge, "out": args.out}, settings, rows, out / "results.json")
     print(f"merged {len(runs)} runs from {len(dirs)} parts into {out / 'results.json'}")
     write_outputs(rows, out, settings.get("sweep"))
     return rows

@@ -70,13 +70,16 @@ def test_adaptreal_deals_the_seeds_to_parallel_parts_and_merges_them(tmp_path):
     env = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "MOTIONS": str(tmp_path),
            "RESULTS": str(tmp_path / "results"), "RUNS": str(runs), "ADAPT_TARGETS": "g1moves_m",
            "ADAPT_SEEDS": "0,1,2", "ADAPT_PROCS": "2", "ADAPT_ARGS": "--max_minutes 8"}  # fmt: skip
-    done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "adaptreal"], env=env,
-                          capture_output=True, text=True, timeout=60)  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    lines = calls.read_text().splitlines()
+    for _ in range(2):  # the second call: the target's folder (merged by the first) is a part too
+        done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "adaptreal"], env=env,
+                              capture_output=True, text=True, timeout=60)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+    lines = calls.read_text().splitlines()[:3]
     dest = runs / "adapt_g1moves_m"
     parts = sorted(line for line in lines if "--merge" not in line)
     assert len(parts) == 2 and all("--max_minutes 8" in p and "--resume true" in p for p in parts)
     assert f"--seeds 0,2 --out {dest}.p0" in parts[0] and f"--seeds 1 --out {dest}.p1" in parts[1]
     assert lines[-1] == f"-m fast_warp.adapt --merge {dest}.p0,{dest}.p1 --out {dest}"
     assert (tmp_path / "results" / "adapt_g1moves_m.md").read_text() == "table\n"
+    again = calls.read_text().splitlines()[3:]
+    assert again[-1] == f"-m fast_warp.adapt --merge {dest},{dest}.p0,{dest}.p1 --out {dest}"

@@ -44,7 +44,9 @@ def test_every_script_exits_with_a_status():
 def test_no_library_module_imports_a_cli():
     """CLIs sit on top: a library module importing one (even for type hints) makes an import circle."""
     # entry-only modules (training.checkpoint and eval.curves are libraries with a CLI as well)
-    clis = {m for m in cli_modules() if m.endswith(".__main__")} | {"fast_warp.train", "fast_warp.adapt"}
+    # (adapt_merge is the adapt CLI's --merge, loaded by it on demand: CLI code, on top like it)
+    clis = {m for m in cli_modules() if m.endswith(".__main__")} | {
+        "fast_warp.train", "fast_warp.adapt", "fast_warp.adapt_merge"}  # fmt: skip
     for folder, package in SOURCES.items():
         for path in (ROOT / folder).rglob("*.py"):
             rel = path.relative_to(ROOT / folder).with_suffix("")

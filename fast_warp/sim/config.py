@@ -18,8 +18,8 @@ class SimConfig:
     use_graph: bool = True  # capture the substep loop as a CUDA graph
     per_world_model: bool = True  # give RANDOMISED_MODEL_FIELDS a world dimension
     # MuJoCo-Warp's run-to-run deterministic mode (contacts sorted, constraint rows in a fixed order,
-    # order-invariant atomic sums): the same inputs give the same bits on a GPU, at a cost in time. On the
-    # CPU the step is deterministic either way.
+    # order-invariant atomic sums), meant to give the same bits for the same inputs on a GPU at a cost in
+    # time (neither measured here yet). On the CPU the step is deterministic either way.
     deterministic: bool = False
     scene: SceneConfig = field(default_factory=SceneConfig)
 

@@ -468,11 +468,23 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     assert saved["rows"][3] == resumed[2]
     table = (out / "comparison.md").read_text()
     assert "| frozen | 2 |" in table and "| fast | 1 |" in table and (out / "pareto.png").stat().st_size > 0
-    # --max_minutes: the first run always starts; a next one that would end past the budget does not
+    # --max_minutes: a fresh call's first run always starts, a next one that would end past the budget
+    # does not; a resumed call judges its first run by the resumed runs' times already
     budgeted = ["--variant", "frozen", "--seeds", "2,3", "--max_minutes", "1e-6", "--resume", "true"]
-    adapt.main(common + budgeted)
-    keys = [(r["variant"], r["seed"]) for r in json.loads((out / "results.json").read_text())["rows"]]
+    fresh = (
+        common[: common.index("--out")]
+        + ["--out", str(tmp_path / "fresh")]
+        + common[common.index("--out") + 2 :]
+    )
+    adapt.main(fresh + budgeted)
+    keys = [
+        (r["variant"], r["seed"])
+        for r in json.loads((tmp_path / "fresh" / "results.json").read_text())["rows"]
+    ]
     assert ("frozen", 2) in keys and ("frozen", 3) not in keys
+    adapt.main(common + budgeted)  # fast_s0 took seconds: neither fits
+    keys = [(r["variant"], r["seed"]) for r in json.loads((out / "results.json").read_text())["rows"]]
+    assert ("frozen", 2) not in keys and ("frozen", 3) not in keys
     with pytest.raises(SystemExit, match="--max_minutes 0.0: must be > 0"):
         adapt.main(common + ["--max_minutes", "0"])
     # a sweep of one coefficient is its own results file: a comparison's is refused
@@ -616,7 +628,10 @@ def test_merge_combines_parts_of_one_comparison(tmp_path, capsys):
     # a's base row; a results file from before a setting existed reads as made with that setting's default
     assert saved["settings"] == {**settings, "eval_deterministic": False}
     assert saved["rows"][0]["target"]["frames_tracked"] == 10
-    assert "b's base row differs" in capsys.readouterr().out.replace(str(tmp_path) + "/", "")
+    note = capsys.readouterr().out.replace(str(tmp_path) + "/", "")
+    assert (
+        "b's base row differs from a's (target, source: 25.00 % in 11 frames, 100.00 % in 10 frames" in note
+    )
     for r in saved["rows"][1:]:
         assert Path(r["checkpoint"]) == out / r["run"] / "adapted.pt"
         assert Path(r["checkpoint"]).read_bytes() == b"weights"
@@ -627,8 +642,26 @@ def test_merge_combines_parts_of_one_comparison(tmp_path, capsys):
     other = part("c", 2, {**settings, "budget": 20})
     with pytest.raises(SystemExit, match="other settings than .*budget: 20 there, 50 in"):
         adapt.main(["--merge", f"{a},{other}", "--out", str(tmp_path / "m2")])
-    with pytest.raises(SystemExit, match="run residual_s0 is in both"):
-        adapt.main(["--merge", f"{a},{out}", "--out", str(tmp_path / "m3")])
+    # OUT merged before and merged again with its parts: each run once; the same run measured differently
+    # in two parts is refused
+    adapt.main(["--merge", f"{out},{a},{b}", "--out", str(out)])
+    assert len(json.loads((out / "results.json").read_text())["rows"]) == 5
+    clash = part("d", 0, settings)
+    saved_d = json.loads((clash / "results.json").read_text())
+    saved_d["rows"][1]["target"]["succ"] = 10.0
+    (clash / "results.json").write_text(json.dumps(saved_d))
+    with pytest.raises(SystemExit, match="run residual_s0 is in both .* with different results"):
+        adapt.main(["--merge", f"{a},{clash}", "--out", str(tmp_path / "m3")])
+    # a part made on another machine: its checkpoint path is rebuilt under OUT from the run's folder name
+    remote = json.loads((b / "results.json").read_text())
+    for r in remote["rows"][1:]:
+        r["checkpoint"] = f"/elsewhere/runs/b/{r['run']}/adapted.pt"
+    (b / "results.json").write_text(json.dumps(remote))
+    adapt.main(["--merge", f"{a},{b}", "--out", str(tmp_path / "m4")])
+    for r in json.loads((tmp_path / "m4" / "results.json").read_text())["rows"][1:]:
+        assert r["checkpoint"] == str(tmp_path / "m4" / r["run"] / "adapted.pt")
+    assert json.loads((tmp_path / "m4" / "results.json").read_text())["args"] == {
+        "merge": f"{a},{b}", "out": str(tmp_path / "m4")}  # fmt: skip
     with pytest.raises(SystemExit, match="exists and is not one of the merged parts"):
         adapt.main(["--merge", f"{a},{b}", "--out", str(other)])
     with pytest.raises(SystemExit, match="--merge takes only --out: --budget, --seeds would not take effect"):
