@@ -311,8 +311,8 @@ def periodic_eval(
     appending {iteration, succ, frames, mpjpe, seconds} to ``curve`` and logging ``Eval/target_success``
     at step k. The torch RNG is saved and restored around it (the evaluation draws none today; this keeps
     it so), so the run trains exactly as it would without the probes. ``start``, when given, is the
-    k = 0 point, not re-evaluated: a residual variant starts as exactly the base (its last layer is zero),
-    whose evaluation the comparison already has."""
+    k = 0 point, not re-evaluated: a residual variant (last layer zero) and finetune (the base's weights)
+    start as exactly the base, whose evaluation the comparison already has."""
     import torch
 
     def probe(runner: FastRunner, k: int) -> None:
@@ -832,7 +832,8 @@ def run(args: AdaptRun) -> list[dict]:
             curve: list[dict] = []
             hook = None
             if args.eval_interval:
-                at_start = before["target"] if adapt.is_residual else None  # the base, exactly
+                starts_as_base = adapt.is_residual or variant == "finetune"  # zero last layer; base weights
+                at_start = before["target"] if starts_as_base else None
                 hook = periodic_eval(evaluators["target"], args.eval_interval, budget, name, curve, at_start)
             runner = adapt_variant(env, train, adapt, base_path, out / name, args.verbose, hook)
             ckpt = str(out / name / "adapted.pt")
@@ -866,6 +867,21 @@ def regulariser_stats(run_dir: Path) -> dict:
     }
 
 
+def radar_methods(means: dict[str, dict[str, MotionSetResult]]) -> tuple[list[str], list[str]]:
+    """The methods the radar compares, and why the others are left out: ``frozen`` is the base row again,
+    and a method that tracks no clip of either set has errors over only the frames before its falls,
+    which would look better than any tracker's."""
+    shown, left_out = [], []
+    for label, m in means.items():
+        if label.split(" ")[0] == "frozen" and BASE_ROW in means:
+            left_out.append(f"{label} (the base)")
+        elif label != BASE_ROW and m["target"].succ == 0 and m["source"].succ == 0:
+            left_out.append(f"{label} (tracks no clip)")
+        else:
+            shown.append(label)
+    return shown, left_out
+
+
 def write_outputs(rows: list[dict], out: Path, sweep_field: str | None) -> None:
     """comparison.md, per_motion.csv, and (several groups) radar.png, pareto.png, curves_success.png."""
     from fast_warp.eval.report import plot_radar, write_per_motion_csv
@@ -879,8 +895,12 @@ def write_outputs(rows: list[dict], out: Path, sweep_field: str | None) -> None:
             label: {s: mean_over_seeds(label, g, s) for s in ("target", "source")}
             for label, g in groups.items()
         }
-        plot_radar({k: v["target"] for k, v in means.items()}, {k: v["source"] for k, v in means.items()},
-                   out / "radar.png")  # fmt: skip
+        shown, left_out = radar_methods(means)
+        title = "Adaptation (target set) vs retention (source set)"
+        if left_out:
+            title += f"\nleft out: {'; '.join(left_out)}"
+        plot_radar({k: means[k]["target"] for k in shown}, {k: means[k]["source"] for k in shown},
+                   out / "radar.png", title)  # fmt: skip
     if len(groups) > 1:
         marked = set()
         if sweep_field in PAPER_COEFS:

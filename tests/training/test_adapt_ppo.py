@@ -561,6 +561,13 @@ def test_seed_table_and_pareto_plot(tmp_path):
     assert mean.succ == 62.5 and mean.mean["mpjpe"] == pytest.approx(0.6) and mean.std["mpjpe"] == 0.5
     path = adapt.plot_pareto(groups, tmp_path / "pareto.png", "sweep", {"kl kl_coef=0.0001"})
     assert path.stat().st_size > 10_000
+    # the radar leaves out frozen (the base again) and a method that tracks no clip of either set
+    succ = {adapt.BASE_ROW: 25, "frozen": 25, "scratch": 0, "fast": 50}
+    means = {label: {s: res(v, 0.1, s) for s in ("target", "source")} for label, v in succ.items()}
+    assert adapt.radar_methods(means) == (
+        ["base (before)", "fast"],
+        ["frozen (the base)", "scratch (tracks no clip)"],
+    )
 
 
 def test_iterations_to_reach_the_residuals_final_success(tmp_path):
@@ -695,3 +702,38 @@ def test_eval_deterministic_reaches_the_evaluators(tmp_path, monkeypatch, flag):
         adapt.main(["--out", str(tmp_path), "--eval_deterministic", str(flag).lower()])
     assert seen == [flag, flag]
     assert "eval_deterministic" in adapt.RESUME_KEYS
+
+
+def test_finetune_starts_as_exactly_the_base(tmp_path):
+    """finetune loads the base's whole actor: at iteration 0 its actions are the base's, bit for bit. This
+    is why --eval_interval reuses the base row as finetune's iteration-0 point, as for a residual."""
+    from fast_warp import adapt
+    from fast_warp.config_cli import to_dict
+    from fast_warp.env import EnvConfig, TrackingEnv
+    from fast_warp.training.checkpoint import load_checkpoint
+    from fast_warp.training.ppo import FastRunner, build_train_cfg, train_preset
+
+    torch.manual_seed(0)
+    train, env_cfg = train_preset("cpu"), EnvConfig(num_worlds=8, device="cpu")
+    env = TrackingEnv(env_cfg)
+    runner = FastRunner(
+        env, build_train_cfg(train), None, "cpu", {"train": to_dict(train), "env": to_dict(env_cfg)}
+    )
+    with torch.no_grad():  # a base unlike a fresh init of the same seed
+        for p in runner.alg.actor.parameters():
+            p.add_(0.05 * torch.randn_like(p))
+    base_path = tmp_path / "base.pt"
+    runner.save(str(base_path))
+    base = adapt.base_policy(env, train, load_checkpoint(str(base_path)))
+    obs = env.get_observations()
+    seen = []
+
+    def at_start(r, k: int) -> None:
+        if k == 0:
+            with torch.no_grad():
+                seen.append(torch.equal(r.alg.get_policy().eval()(obs), base(obs)))
+            r.alg.train_mode()
+
+    adapt.adapt_variant(env, train, AdaptConfig(variant="finetune", budget=1), str(base_path), None,
+                        on_iteration=at_start)  # fmt: skip
+    assert seen == [True]
