@@ -109,6 +109,10 @@ class AdaptRun(AdaptConfig):
     # repeatable (without it one clip can differ; its effect and cost on a GPU are not yet measured);
     # training keeps the base run's physics
     eval_deterministic: bool = False
+    # also evaluate K noisy copies of every clip (fast_warp.eval --repeats): Succ finer than one clip, and
+    # how much it hangs on marginal clips, in results.json ("perturbed") and comparison.md; 1: off
+    eval_repeats: int = 1
+    eval_repeat_noise: float | None = None  # the copies' noise x the training noise (with K > 1); none: 0.1
     # training terminations while adapting; none: the base run's (its env.termination_protocol)
     train_protocol: str | None = None
     # also evaluate the target every N iterations while adapting (the success-vs-iteration curve,
@@ -160,15 +164,24 @@ class MotionSetEvaluator:
         protocol: str,
         max_worlds: int,
         segment_s: float | None = None,
+        repeats: int = 1,
+        noise_scale: float = 0.1,
     ):
         from fast_warp.env.tracking import TrackingEnv
+        from fast_warp.eval.perturbed import copies_of, with_noise
         from fast_warp.eval.rollout_runner import eval_env_config, make_plan
         from fast_warp.motions.library import TARGET_FPS
 
         jobs = len(make_plan(np.array([m.num_frames for m in motions]), TARGET_FPS, segment_s).clip)
         cfg = eval_env_config(base_cfg, label, protocol, max(1, min(max_worlds, jobs)), base_cfg.device)
         self.env, self.label, self.protocol = TrackingEnv(cfg, motions), label, protocol
-        self.segment_s = segment_s
+        self.segment_s, self.motions = segment_s, motions
+        self.repeats, self.noise_scale = repeats, noise_scale
+        self.copies_env = None
+        if repeats > 1:  # the noisy copies, in their own env (observation noise on)
+            worlds = max(1, min(max_worlds, repeats * jobs))
+            copies_cfg = with_noise(dataclasses.replace(cfg, num_worlds=worlds), noise_scale)
+            self.copies_env = TrackingEnv(copies_cfg, copies_of(motions, repeats))
 
     def __call__(self, policy: torch.nn.Module, method: str) -> MotionSetResult:
         from fast_warp.eval.metrics import summarize
@@ -178,6 +191,20 @@ class MotionSetEvaluator:
         bar = f"eval {method} on {self.label}"
         res = evaluate_in_env(TorchPolicy(policy, method), self.env, self.segment_s, progress=bar)
         return summarize(res.per_motion, res.names, res.frames_total, method, self.label, self.protocol)
+
+    def perturbed(self, policy: torch.nn.Module, method: str, succ_noise_free: float) -> dict | None:
+        """The noisy copies' outcome (``fast_warp.eval.perturbed.copies_summary``); None without copies.
+        The noise stream restarts for every policy, so every policy meets the same draws at each step."""
+        from fast_warp.eval.perturbed import copies_summary
+        from fast_warp.eval.policies import TorchPolicy
+        from fast_warp.eval.rollout_runner import evaluate_in_env
+
+        if self.copies_env is None:
+            return None
+        self.copies_env.step_counter.zero_()
+        bar = f"eval {method} on {self.label}, {self.repeats} noisy copies"
+        res = evaluate_in_env(TorchPolicy(policy, method), self.copies_env, self.segment_s, progress=bar)
+        return copies_summary(res.per_motion, self.motions, self.repeats, self.noise_scale, succ_noise_free)
 
 
 def result_line(r: MotionSetResult) -> str:
@@ -634,10 +661,20 @@ def resolved_coefs(args: AdaptRun) -> dict[str, float]:
 # Flags that decide what a row measured (besides the resolved sizes, base file and device in run_settings).
 # The seed is not one: each row carries its own, so seeds can be split over calls.
 RESUME_KEYS = ("motions", "source", "preset", "eval_steps", "eval_segment_s", "eval_protocol",
-               "eval_deterministic", "train_protocol", "learning_rate", "parseval_coef", "parseval_scale",
-               "kl_coef", "residual_hidden_dims", "std_mode", "residual_init")  # fmt: skip
+               "eval_deterministic", "eval_repeats", "eval_repeat_noise", "train_protocol", "learning_rate",
+               "parseval_coef", "parseval_scale", "kl_coef", "residual_hidden_dims", "std_mode",
+               "residual_init")  # fmt: skip
 # Keys added to RESUME_KEYS later, with the value that results files written before them were made with.
-LATER_KEYS = {"eval_deterministic": False}
+LATER_KEYS = {"eval_deterministic": False, "eval_repeats": 1, "eval_repeat_noise": None}
+
+
+def repeat_noise(args: AdaptRun) -> float | None:
+    """The noisy copies' noise scale: --eval_repeat_noise, else the default; None without copies."""
+    from fast_warp.eval.perturbed import REPEAT_NOISE
+
+    if args.eval_repeats == 1:
+        return None
+    return REPEAT_NOISE if args.eval_repeat_noise is None else args.eval_repeat_noise
 
 
 def run_settings(
@@ -645,7 +682,8 @@ def run_settings(
 ) -> dict:
     """Everything a row of results.json depends on, resolved: ``--resume`` reuses rows only if equal.
     A sweep's field is per row (``setting``), so it is left out and the swept field recorded instead."""
-    preset, now = PRESET_SIZES[args.preset], {**to_dict(args), **resolved_coefs(args)}
+    preset = PRESET_SIZES[args.preset]
+    now = {**to_dict(args), **resolved_coefs(args), "eval_repeat_noise": repeat_noise(args)}
     return {
         **{k: now[k] for k in RESUME_KEYS if k != sweep_field},
         "sweep": sweep_field,
@@ -741,6 +779,13 @@ def run(args: AdaptRun) -> list[dict]:
         raise SystemExit(
             f"python -m fast_warp.adapt: error: --eval_interval {args.eval_interval}: must be >= 0"
         )
+    if args.eval_repeats < 1:
+        raise SystemExit(
+            f"python -m fast_warp.adapt: error: --eval_repeats {args.eval_repeats}: must be >= 1"
+        )
+    if args.eval_repeat_noise is not None and (args.eval_repeats == 1 or not args.eval_repeat_noise > 0):
+        raise SystemExit(f"python -m fast_warp.adapt: error: --eval_repeat_noise {args.eval_repeat_noise}: "
+                         "a scale > 0, read only with --eval_repeats K > 1")  # fmt: skip
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise SystemExit(f"python -m fast_warp.adapt: error: --max_minutes {args.max_minutes}: must be > 0")
     with user_errors("python -m fast_warp.adapt"):
@@ -774,16 +819,27 @@ def run(args: AdaptRun) -> list[dict]:
             args.eval_protocol,
             args.eval_worlds or preset["eval_worlds"],
             args.eval_segment_s,
+            args.eval_repeats,
+            repeat_noise(args) or 0.0,
         )
         for split, spec in (("target", args.motions), ("source", args.source))
     }
 
-    def measure(policy: torch.nn.Module, method: str) -> dict[str, MotionSetResult]:
-        return {split: evaluate(policy, method) for split, evaluate in evaluators.items()}
+    def measure(policy: torch.nn.Module, method: str) -> dict:
+        """The row's results: target and source, and with --eval_repeats their noisy copies'."""
+        res = {split: evaluate(policy, method) for split, evaluate in evaluators.items()}
+        if args.eval_repeats > 1:
+            res["perturbed"] = {split: ev.perturbed(policy, method, res[split].succ)
+                                for split, ev in evaluators.items()}  # fmt: skip
+        return res
 
     def report(name: str, res: dict) -> None:
+        from fast_warp.eval.perturbed import summary_line
+
         w = max(14, len(name) + 1)
         print(f"{name:{w}s}target {result_line(res['target'])}\n{'':{w}s}source {result_line(res['source'])}")
+        for split, copies in (res.get("perturbed") or {}).items():
+            print(f"{'':{w}s}{split} {summary_line(copies)}")
 
     budget = args.budget if args.budget is not None else preset["budget"]
     settings = run_settings(args, budget, base_path, evaluators["target"].env.device, sweep_field)
@@ -797,7 +853,7 @@ def run(args: AdaptRun) -> list[dict]:
         rows = [{"variant": BASE_ROW, "seed": None, **before}, *rows]
         write_results(args, settings, rows, out / "results.json")  # after every new row: resumable
     base_row = next(r for r in rows if r["variant"] == BASE_ROW)
-    before = {split: base_row[split] for split in ("target", "source")}
+    before = {k: base_row[k] for k in ("target", "source", "perturbed") if k in base_row}
     report(BASE_ROW, before)
     method = {f.name: getattr(args, f.name) for f in dataclasses.fields(AdaptConfig)} | coefs
     # seed-major: a comparison stopped part-way has every variant at its first seeds
@@ -822,8 +878,9 @@ def run(args: AdaptRun) -> list[dict]:
         row = {"variant": variant, "seed": seed}
         if sweep_field is not None:
             row["setting"] = value
-        if variant == "frozen":
-            after = {k: dataclasses.replace(v, method=name) for k, v in before.items()}
+        if variant == "frozen":  # the base's results under this run's name
+            after = {k: v if k == "perturbed" else dataclasses.replace(v, method=name)
+                     for k, v in before.items()}  # fmt: skip
             row.update(after, checkpoint=base_path)
         else:
             # fresh env: the adaptive sampler must not carry another run's statistics
@@ -867,6 +924,28 @@ def regulariser_stats(run_dir: Path) -> dict:
     }
 
 
+def perturbed_table(groups: dict[str, list[dict]]) -> str | None:
+    """--eval_repeats: per group, Succ over the noisy copies (each run's mean over copies, then mean ± std
+    over seeds) and how many clips some copies track and others lose; None without copies."""
+    have = {label: [r["perturbed"] for r in g if r.get("perturbed")] for label, g in groups.items()}
+    have = {label: p for label, p in have.items() if p}
+    if not have:
+        return None
+    first = next(iter(have.values()))[0]["target"]
+    lines = [f"Succ over {first['repeats']} noisy copies of every clip (observation noise x"
+             f"{first['noise_scale']:g}; mean ± std over seeds of each run's mean over copies)", "",
+             "| method | n | target Succ (%) | target: clips that vary | source Succ (%) "
+             "| source: clips that vary |", "|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for label, runs in have.items():
+        cells = []
+        for split in ("target", "source"):
+            succ = np.array([p[split]["succ_mean"] for p in runs])
+            vary = np.mean([len(p[split]["clips_that_vary"]) for p in runs])
+            cells += [f"{succ.mean():.1f} ± {succ.std():.1f}", f"{vary:.1f}"]
+        lines.append(f"| {label} | {len(runs)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def radar_methods(means: dict[str, dict[str, MotionSetResult]]) -> tuple[list[str], list[str]]:
     """The methods the radar compares, and why the others are left out: ``frozen`` is the base row again,
     and a method that tracks no clip of either set has errors over only the frames before its falls,
@@ -887,6 +966,9 @@ def write_outputs(rows: list[dict], out: Path, sweep_field: str | None) -> None:
     from fast_warp.eval.report import plot_radar, write_per_motion_csv
 
     table = comparison_table(rows, sweep_field)
+    copies = perturbed_table(seed_groups(rows, sweep_field))
+    if copies:
+        table += "\n\n" + copies
     (out / "comparison.md").write_text(table + "\n")
     write_per_motion_csv([r[split] for r in rows for split in ("target", "source")], out / "per_motion.csv")
     groups = seed_groups(rows, sweep_field)

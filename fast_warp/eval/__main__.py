@@ -35,6 +35,7 @@ import numpy as np
 from fast_warp.cli_errors import deprecated_alias, fail, user_errors
 from fast_warp.eval.cpu_args import CPU_BACKEND, PHYSICS_HZ, check_cpu_args, cpu_policy
 from fast_warp.eval.metrics import MotionSetResult, failure_counts, summarize
+from fast_warp.eval.perturbed import REPEAT_NOISE
 from fast_warp.eval.policies import EXTERNAL_NAMES
 from fast_warp.eval.protocols import PROTOCOLS, describe
 from fast_warp.eval.report import write_report
@@ -47,7 +48,6 @@ if TYPE_CHECKING:
 
 
 PROG = "python -m fast_warp.eval"
-REPEAT_NOISE = 0.1  # --repeats' default observation noise, x the training noise (ObsNoiseConfig)
 
 
 def parse(argv: list[str] | None = None) -> argparse.Namespace:
@@ -293,33 +293,14 @@ def _held(args, env, policy):
 
 def run_perturbed(args, base: EnvConfig, motions: list, succ: float) -> dict:
     """``--repeats``: K copies of every clip in one batched evaluation with the actor's observation noise
-    at ``--repeat-noise`` x the training noise (every world draws its own stream, so the copies
-    differ); per copy the Succ, frames and mean E_mpjpe, and per clip the share of copies tracked."""
+    at ``--repeat-noise`` x the training noise (``fast_warp.eval.perturbed``)."""
+    from fast_warp.eval.perturbed import copies_of, copies_summary, scaled_noise, summary_line
+
     k, scale = args.repeats, args.repeat_noise
-    copies = [dataclasses.replace(m, name=f"{m.name}#{r}") for r in range(k) for m in motions]
-    noise = {f.name: getattr(base.noise, f.name) * scale for f in dataclasses.fields(base.noise)}
-    _, res = evaluate_batched(args, base, copies, noise=dataclasses.replace(base.noise, **noise),
+    _, res = evaluate_batched(args, base, copies_of(motions, k), noise=scaled_noise(base, scale),
                               progress=f"{k} perturbed copies")  # fmt: skip
-    ok = res.per_motion["success"].reshape(k, len(motions)).astype(bool)
-    frames = res.per_motion["frames"].reshape(k, len(motions))
-    mpjpe = res.per_motion["mpjpe"].reshape(k, len(motions))
-    per_copy = 100.0 * ok.mean(axis=1)
-    varies = [m.name for m, col in zip(motions, ok.T, strict=True) if 0 < col.sum() < k]
-    out = {
-        "repeats": k,
-        "noise_scale": scale,
-        "succ_noise_free": succ,
-        "succ_mean": float(per_copy.mean()),
-        "succ_std": float(per_copy.std()),
-        "succ_per_copy": per_copy.tolist(),
-        "frames_per_copy": frames.sum(axis=1).astype(int).tolist(),
-        "mpjpe_per_copy": [float(np.nanmean(row)) for row in mpjpe],
-        "clip_success_rate": {m.name: float(col.mean()) for m, col in zip(motions, ok.T, strict=True)},
-        "clips_that_vary": varies,
-    }
-    print(f"perturbed: {k} copies at noise x{scale:g}: Succ {out['succ_mean']:.2f} ± {out['succ_std']:.2f} % "
-          f"(range {per_copy.min():.2f}-{per_copy.max():.2f}; noise-free {succ:.2f} %); "
-          f"{len(varies)} clip(s) tracked by some copies only (perturbed.json)")  # fmt: skip
+    out = copies_summary(res.per_motion, motions, k, scale, succ)
+    print(f"perturbed: {summary_line(out)} (perturbed.json)")
     return out
 
 

@@ -487,6 +487,31 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
     assert ("frozen", 2) not in keys and ("frozen", 3) not in keys
     with pytest.raises(SystemExit, match="--max_minutes 0.0: must be > 0"):
         adapt.main(common + ["--max_minutes", "0"])
+    # --eval_repeats: every row also gets its noisy copies' outcome, and comparison.md their table
+    copies_out = tmp_path / "copies"
+    noisy = fresh[: fresh.index("--out")] + ["--out", str(copies_out)] + fresh[fresh.index("--out") + 2 :]
+    adapt.main(noisy + ["--variant", "frozen", "--eval_repeats", "2"])
+    saved = json.loads((copies_out / "results.json").read_text())
+    base_copies, frozen_copies = (r["perturbed"] for r in saved["rows"])
+    assert base_copies == frozen_copies and base_copies["target"]["repeats"] == 2
+    assert base_copies["target"]["noise_scale"] == 0.1 and len(base_copies["source"]["succ_per_copy"]) == 2
+    assert len(set(base_copies["target"]["mpjpe_per_copy"])) == 2  # the copies draw their own noise
+    assert base_copies["target"]["succ_noise_free"] == saved["rows"][0]["target"]["succ"]
+    without = json.loads((tmp_path / "fresh" / "results.json").read_text())["rows"][0]
+    assert {k: saved["rows"][0][k] for k in ("target", "source")} == {
+        k: without[k] for k in ("target", "source")
+    }
+    assert sorted(base_copies["target"]["clip_success_rate"]) == sorted(
+        m["motion"] for m in saved["rows"][0]["target"]["per_motion"])  # fmt: skip
+    assert (saved["settings"]["eval_repeats"], saved["settings"]["eval_repeat_noise"]) == (2, 0.1)
+    assert "Succ over 2 noisy copies of every clip" in (copies_out / "comparison.md").read_text()
+    with pytest.raises(SystemExit, match="eval_repeats: 2 there, 3 now"):
+        adapt.main(noisy + ["--variant", "frozen", "--eval_repeats", "3", "--resume", "true"])
+    refused = {"--eval_repeats 0: must be >= 1": ["--eval_repeats", "0"],
+               "read only with --eval_repeats K > 1": ["--eval_repeat_noise", "0.2"]}  # fmt: skip
+    for message, flags in refused.items():
+        with pytest.raises(SystemExit, match=message):
+            adapt.main(common + flags)
     # a sweep of one coefficient is its own results file: a comparison's is refused
     with pytest.raises(SystemExit, match="sweep: None there, 'kl_coef' now"):
         adapt.main(common + ["--variant", "kl", "--sweep", "kl=1e-3,1e-2", "--resume", "true"])
@@ -633,7 +658,7 @@ def test_merge_combines_parts_of_one_comparison(tmp_path, capsys):
     keys = [(r["variant"], r["seed"]) for r in saved["rows"]]
     assert keys == [("base (before)", None), ("residual", 0), ("residual", 1), ("fast", 0), ("fast", 1)]
     # a's base row; a results file from before a setting existed reads as made with that setting's default
-    assert saved["settings"] == {**settings, "eval_deterministic": False}
+    assert saved["settings"] == {**settings, **adapt.LATER_KEYS}
     assert saved["rows"][0]["target"]["frames_tracked"] == 10
     note = capsys.readouterr().out.replace(str(tmp_path) + "/", "")
     assert (
