@@ -23,6 +23,7 @@ import dataclasses
 import hashlib
 import itertools
 import json
+import math
 import shutil
 import time
 from collections.abc import Callable
@@ -194,16 +195,18 @@ class MotionSetEvaluator:
 
     def perturbed(self, policy: torch.nn.Module, method: str, succ_noise_free: float) -> dict | None:
         """The noisy copies' outcome (``fast_warp.eval.perturbed.copies_summary``); None without copies.
-        The noise stream restarts for every policy, so every policy meets the same draws at each step."""
+        The noise stream restarts with every batch of worlds, so every policy meets the same draws at the
+        same step of the same copy."""
         from fast_warp.eval.perturbed import copies_summary
         from fast_warp.eval.policies import TorchPolicy
         from fast_warp.eval.rollout_runner import evaluate_in_env
 
         if self.copies_env is None:
             return None
-        self.copies_env.step_counter.zero_()
         bar = f"eval {method} on {self.label}, {self.repeats} noisy copies"
-        res = evaluate_in_env(TorchPolicy(policy, method), self.copies_env, self.segment_s, progress=bar)
+        counter = self.copies_env.step_counter
+        res = evaluate_in_env(TorchPolicy(policy, method), self.copies_env, self.segment_s, progress=bar,
+                              before_batch=lambda: counter.zero_())  # fmt: skip
         return copies_summary(res.per_motion, self.motions, self.repeats, self.noise_scale, succ_noise_free)
 
 
@@ -783,9 +786,10 @@ def run(args: AdaptRun) -> list[dict]:
         raise SystemExit(
             f"python -m fast_warp.adapt: error: --eval_repeats {args.eval_repeats}: must be >= 1"
         )
-    if args.eval_repeat_noise is not None and (args.eval_repeats == 1 or not args.eval_repeat_noise > 0):
-        raise SystemExit(f"python -m fast_warp.adapt: error: --eval_repeat_noise {args.eval_repeat_noise}: "
-                         "a scale > 0, read only with --eval_repeats K > 1")  # fmt: skip
+    noise = args.eval_repeat_noise
+    if noise is not None and (args.eval_repeats == 1 or not (math.isfinite(noise) and noise > 0)):
+        raise SystemExit(f"python -m fast_warp.adapt: error: --eval_repeat_noise {noise}: a finite scale "
+                         "> 0, read only with --eval_repeats K > 1")  # fmt: skip
     if args.max_minutes is not None and not args.max_minutes > 0:
         raise SystemExit(f"python -m fast_warp.adapt: error: --max_minutes {args.max_minutes}: must be > 0")
     with user_errors("python -m fast_warp.adapt"):

@@ -11,6 +11,7 @@ last frame, so that terminal frame is not measured (the CPU harness does the sam
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -141,11 +142,14 @@ def evaluate_in_env(
     record: bool = False,
     make_policy=None,
     progress: str | None = None,
+    before_batch: Callable[[], None] | None = None,
 ) -> EnvEvalResult:
     """Run every job of the plan in batches of ``env.num_envs`` worlds; per-motion metrics.
 
     ``make_policy(env)`` builds the policy once the env exists (checkpoints need its observations).
     ``progress``: label of a tqdm bar over the policy steps (evaluations take minutes on a CPU).
+    ``before_batch()`` runs before each batch's worlds are reset (e.g. to restart a noise stream, so
+    that every policy meets the same draws whatever the length of the batches before).
     """
     policy = policy or make_policy(env)
     lib, n, dev = env.motions, env.num_envs, env.device
@@ -163,6 +167,8 @@ def evaluate_in_env(
         start = torch.as_tensor(plan.start[pad], dtype=torch.float32, device=dev)
         steps = torch.as_tensor(plan.steps[pad], device=dev)
         live = torch.arange(n, device=dev) < len(idx)
+        if before_batch is not None:
+            before_batch()
         reset_worlds_to(env, clip, start)
         policy.reset(torch.ones(n, dtype=torch.bool, device=dev))
         acc = MetricAccumulator(n, dev)

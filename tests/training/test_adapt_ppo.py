@@ -365,7 +365,7 @@ def test_sweep_helpers():
     assert [(r["variant"], r["setting"], r["seed"]) for r in rows] == order
 
 
-def test_end_to_end_adaptation_16_worlds(tmp_path):
+def test_end_to_end_adaptation_16_worlds(tmp_path, monkeypatch):
     """Pretrained-format base -> `python -m fast_warp.adapt` (FAST, 16 worlds, 2 iterations) -> checks."""
     import json
 
@@ -444,6 +444,21 @@ def test_end_to_end_adaptation_16_worlds(tmp_path):
         assert torch.equal(with_probes[k], v), k
     assert (curve_out / "curves_target_eval.png").stat().st_size > 0
     assert "first iteration at" not in (curve_out / "comparison.md").read_text()  # no residual group
+    # finetune starts as the base too: its iteration-0 point is the base row's, not evaluated again
+    evaluated = []
+    evaluate = adapt.MotionSetEvaluator.__call__
+
+    def counted(self, policy, method):
+        evaluated.append(method)
+        return evaluate(self, policy, method)
+
+    monkeypatch.setattr(adapt.MotionSetEvaluator, "__call__", counted)
+    adapt.main(args + ["--eval_steps", "30", "--out", str(tmp_path / "ft"), "--variant", "finetune",
+                       "--eval_interval", "1"])  # fmt: skip
+    monkeypatch.undo()
+    assert "finetune_s0 @1" in evaluated and "finetune_s0 @0" not in evaluated
+    ft = json.loads((tmp_path / "ft" / "results.json").read_text())["rows"]
+    assert ft[1]["target_curve"][0]["frames"] == ft[0]["target"]["frames_tracked"]
 
     # --resume keeps the rows already measured (no retraining, no re-evaluation) and adds the new variants
     common = args + ["--eval_steps", "30", "--out", str(out), "--residual_hidden_dims", "64,32,16"]
@@ -560,6 +575,41 @@ def test_segment_evaluation_runs_one_world_per_segment():
     assert res_cut.mean["mpkpe"] < 0.8 * res_whole.mean["mpkpe"]
     with pytest.raises(SystemExit, match="--eval_segment_s 0.0: must be > 0"):
         adapt.main(["--eval_segment_s", "0"])
+
+
+class Flail(torch.nn.Module):
+    """Large constant targets: the robot falls within a few steps (batches end early)."""
+
+    def forward(self, obs: TensorDict) -> torch.Tensor:
+        return torch.full((obs.batch_size[0], 29), 2.0)
+
+
+class Feedback(torch.nn.Module):
+    """Actions from the first observations: observation noise changes what it does."""
+
+    def forward(self, obs: TensorDict) -> torch.Tensor:
+        return 0.3 * torch.tanh(obs["policy"][:, :29])
+
+
+def test_noisy_copies_meet_the_same_draws_for_every_policy():
+    """--eval_repeats' copies: the noise stream restarts with every batch, so one policy evaluated before
+    and after another (which falls at once, so its batches end early) gets the same outcome."""
+    from fast_warp import adapt
+    from fast_warp.env import EnvConfig
+
+    cfg = EnvConfig(num_worlds=4, device="cpu")
+    motions = adapt.eval_motions("bundled:stable", 30)[:3]
+    ev = adapt.MotionSetEvaluator(cfg, motions, "stable", "train", 4, repeats=2, noise_scale=0.5)
+    assert ev.copies_env.num_envs == 4  # 6 copies: two batches
+    first = ev.perturbed(Feedback(), "feedback", 0.0)
+    flail = ev.perturbed(Flail(), "flail", 0.0)
+    again = ev.perturbed(Feedback(), "feedback", 0.0)
+    # the same draws: the same outcome, errors to 1e-4 (some state of the previous rollout carries over at
+    # the 1e-6 level); without the restart the errors differ by about 3 %
+    exact = ("succ_per_copy", "frames_per_copy", "clip_success_rate")
+    assert {k: first[k] for k in exact} == {k: again[k] for k in exact} and flail != first
+    assert again["mpjpe_per_copy"] == pytest.approx(first["mpjpe_per_copy"], rel=1e-4)
+    assert len(set(first["mpjpe_per_copy"])) == 2  # the two copies draw different noise
 
 
 def test_seed_table_and_pareto_plot(tmp_path):
