@@ -931,8 +931,8 @@ def regulariser_stats(run_dir: Path) -> dict:
 def perturbed_table(groups: dict[str, list[dict]]) -> str | None:
     """--eval_repeats: per group, Succ over the noisy copies (each run's mean over copies, then mean ± std
     over seeds) and how many clips some copies track and others lose; None without copies."""
-    have = {label: [r["perturbed"] for r in g if r.get("perturbed")] for label, g in groups.items()}
-    have = {label: p for label, p in have.items() if p}
+    copies = {label: [r["perturbed"] for r in g if r.get("perturbed")] for label, g in groups.items()}
+    have = {label: runs for label, runs in copies.items() if runs}
     if not have:
         return None
     first = next(iter(have.values()))[0]["target"]
@@ -956,7 +956,7 @@ def radar_methods(means: dict[str, dict[str, MotionSetResult]]) -> tuple[list[st
     which would look better than any tracker's."""
     shown, left_out = [], []
     for label, m in means.items():
-        if label.split(" ")[0] == "frozen" and BASE_ROW in means:
+        if label == "frozen" and BASE_ROW in means:  # frozen is never swept: its label is its name
             left_out.append(f"{label} (the base)")
         elif label != BASE_ROW and m["target"].succ == 0 and m["source"].succ == 0:
             left_out.append(f"{label} (tracks no clip)")
@@ -969,13 +969,13 @@ def write_outputs(rows: list[dict], out: Path, sweep_field: str | None) -> None:
     """comparison.md, per_motion.csv, and (several groups) radar.png, pareto.png, curves_success.png."""
     from fast_warp.eval.report import plot_radar, write_per_motion_csv
 
+    groups = seed_groups(rows, sweep_field)
     table = comparison_table(rows, sweep_field)
-    copies = perturbed_table(seed_groups(rows, sweep_field))
+    copies = perturbed_table(groups)
     if copies:
         table += "\n\n" + copies
     (out / "comparison.md").write_text(table + "\n")
     write_per_motion_csv([r[split] for r in rows for split in ("target", "source")], out / "per_motion.csv")
-    groups = seed_groups(rows, sweep_field)
     if len(groups) > 2:  # several variants/settings: the paper's adaptation-vs-retention radar and the curves
         means = {
             label: {s: mean_over_seeds(label, g, s) for s in ("target", "source")}

@@ -254,11 +254,11 @@ def method_label(args) -> str:
     return name + (f" · held {'+'.join(args.hold_at_mean)}" if args.hold_at_mean else "")
 
 
-def evaluate_batched(args, base: EnvConfig, motions: list, record: bool = False, noise=None,
-                     progress: str = "evaluating"):  # fmt: skip
+def evaluate_batched(args, base: EnvConfig, motions: list, record: bool = False,
+                     noise_scale: float | None = None, progress: str = "evaluating"):  # fmt: skip
     """``args.policy`` on ``motions`` in a TrackingEnv set up for evaluation from ``base`` (one world per
-    clip, or ``--num_worlds`` per batch with ``--segment-s``); ``noise``: an ``ObsNoiseConfig`` to turn
-    the actor's observation noise on with. Returns (env, EnvEvalResult)."""
+    clip, or ``--num_worlds`` per batch with ``--segment-s``); ``noise_scale``: turn the actor's observation
+    noise on at that scale of the training noise. Returns (env, EnvEvalResult)."""
     from fast_warp.env.tracking import TrackingEnv
     from fast_warp.eval.policies import load_policy
     from fast_warp.eval.rollout_runner import eval_env_config, evaluate_in_env
@@ -267,8 +267,10 @@ def evaluate_batched(args, base: EnvConfig, motions: list, record: bool = False,
     n_jobs = len(motions) if args.segment_s is None else args.num_worlds
     worlds = max(1, min(args.num_worlds, n_jobs))
     cfg = eval_env_config(base, args.motions, args.protocol, worlds, args.device)
-    if noise is not None:
-        cfg = dataclasses.replace(cfg, obs_noise=True, noise=noise)
+    if noise_scale is not None:
+        from fast_warp.eval.perturbed import with_noise
+
+        cfg = with_noise(cfg, noise_scale)
     announce_compile(cfg.device)
     env = TrackingEnv(cfg, motions)
 
@@ -294,10 +296,10 @@ def _held(args, env, policy):
 def run_perturbed(args, base: EnvConfig, motions: list, succ: float) -> dict:
     """``--repeats``: K copies of every clip in one batched evaluation with the actor's observation noise
     at ``--repeat-noise`` x the training noise (``fast_warp.eval.perturbed``)."""
-    from fast_warp.eval.perturbed import copies_of, copies_summary, scaled_noise, summary_line
+    from fast_warp.eval.perturbed import copies_of, copies_summary, summary_line
 
     k, scale = args.repeats, args.repeat_noise
-    _, res = evaluate_batched(args, base, copies_of(motions, k), noise=scaled_noise(base, scale),
+    _, res = evaluate_batched(args, base, copies_of(motions, k), noise_scale=scale,
                               progress=f"{k} perturbed copies")  # fmt: skip
     out = copies_summary(res.per_motion, motions, k, scale, succ)
     print(f"perturbed: {summary_line(out)} (perturbed.json)")

@@ -16,7 +16,6 @@ import numpy as np
 
 if TYPE_CHECKING:  # kept light: fast_warp.eval's argument parsing reads REPEAT_NOISE
     from fast_warp.env.config import EnvConfig
-    from fast_warp.kernels.observations import ObsNoiseConfig
     from fast_warp.motions.format import Motion
 
 REPEAT_NOISE = 0.1  # default noise scale of the copies, x the training noise (ObsNoiseConfig)
@@ -27,16 +26,11 @@ def copies_of(motions: list[Motion], k: int) -> list[Motion]:
     return [dataclasses.replace(m, name=f"{m.name}#{r}") for r in range(k) for m in motions]
 
 
-def scaled_noise(cfg: EnvConfig, scale: float) -> ObsNoiseConfig:
-    """The env's observation-noise widths times ``scale``."""
-    return dataclasses.replace(
-        cfg.noise, **{f.name: getattr(cfg.noise, f.name) * scale for f in dataclasses.fields(cfg.noise)}
-    )
-
-
 def with_noise(cfg: EnvConfig, scale: float) -> EnvConfig:
-    """An evaluation config (``eval_env_config``) with the actor's observation noise on at ``scale``."""
-    return dataclasses.replace(cfg, obs_noise=True, noise=scaled_noise(cfg, scale))
+    """An evaluation config (``eval_env_config``) with the actor's observation noise on, every width
+    ``scale`` times the training one."""
+    noise = {f.name: getattr(cfg.noise, f.name) * scale for f in dataclasses.fields(cfg.noise)}
+    return dataclasses.replace(cfg, obs_noise=True, noise=dataclasses.replace(cfg.noise, **noise))
 
 
 def copies_summary(per_motion: dict[str, np.ndarray], motions: list[Motion], k: int, scale: float,
