@@ -152,6 +152,8 @@ adaptreal() {
   # its own part folder ($RUNS/adapt_<target>.pK); the parts are then merged into $RUNS/adapt_<target>
   # (`fast_warp.adapt --merge`, which keeps the runs already there). Keep N the same across calls: a part
   # resumes only its own seeds. ADAPT_ARGS="--max_minutes M" stops each before a run it cannot finish.
+  # ADAPT_SWEEP=FIELD=V1,V2 sweeps one coefficient (`fast_warp.adapt --sweep`) into its own folder,
+  # $RUNS/adapt_<target>_sweep_<FIELD>, e.g. ADAPT_VARIANTS=fast ADAPT_SWEEP=kl_coef=1e-2,1e-1,1,10.
   base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real/model_*.pt 2>/dev/null | head -1 || true)}
   base=${base:-$RESULTS/base_real.pt}
   IFS=, read -ra seeds <<< "${ADAPT_SEEDS:-0}"
@@ -162,6 +164,11 @@ adaptreal() {
     args=(--preset gpu --base "$base" --motions "corpus:$target" --source corpus:g1moves_bj
           --motion_root "${MOTIONS:?set MOTIONS}" --variant "$ADAPT_VARIANTS" --budget "$ADAPT_ITERS"
           --resume true)
+    if [ -n "${ADAPT_SWEEP:-}" ]; then
+      dir="${dir}_sweep_${ADAPT_SWEEP%%=*}"
+      args+=(--sweep "$ADAPT_SWEEP")
+    fi
+    name=$(basename "$dir")
     if [ "$procs" -le 1 ]; then
       "$PYTHON" -m fast_warp.adapt "${args[@]}" --seeds "${ADAPT_SEEDS:-0}" --out "$dir" ${ADAPT_ARGS:-} 2>&1 \
         | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/adaptreal.log"
@@ -186,12 +193,13 @@ adaptreal() {
       "$PYTHON" -m fast_warp.adapt --merge "$(IFS=,; echo "${parts[*]}")" --out "$dir" 2>&1 \
         | tee -a "$RESULTS/adaptreal.log" || { echo "merging $target's parts failed"; continue; }
     fi
-    cp "$dir/comparison.md" "$RESULTS/adapt_$target.md"
-    cp "$dir/results.json" "$RESULTS/adapt_$target.json"
+    cp "$dir/comparison.md" "$RESULTS/$name.md"
+    cp "$dir/results.json" "$RESULTS/$name.json"
+    if [ -n "${ADAPT_SWEEP:-}" ]; then cp "$dir/pareto.png" "$RESULTS/${name}_pareto.png" 2>/dev/null || true; fi
     # the evaluated target success per iteration (ADAPT_ARGS="--eval_interval 10") when there is one,
     # else the training run's success rate
-    cp "$dir/curves_target_eval.png" "$RESULTS/curves_$target.png" 2>/dev/null \
-      || cp "$dir/curves_success.png" "$RESULTS/curves_$target.png" 2>/dev/null || true
+    cp "$dir/curves_target_eval.png" "$RESULTS/curves_${name#adapt_}.png" 2>/dev/null \
+      || cp "$dir/curves_success.png" "$RESULTS/curves_${name#adapt_}.png" 2>/dev/null || true
   done
 }
 

@@ -83,3 +83,24 @@ def test_adaptreal_deals_the_seeds_to_parallel_parts_and_merges_them(tmp_path):
     assert (tmp_path / "results" / "adapt_g1moves_m.md").read_text() == "table\n"
     again = calls.read_text().splitlines()[3:]
     assert again[-1] == f"-m fast_warp.adapt --merge {dest},{dest}.p0,{dest}.p1 --out {dest}"
+
+
+def test_adaptreal_sweeps_into_their_own_folder(tmp_path):
+    """ADAPT_SWEEP=kl_coef=...: every part gets --sweep, and the parts merge into
+    adapt_<target>_sweep_kl_coef, not into the comparison's folder."""
+    stub, calls, runs = tmp_path / "python", tmp_path / "calls.txt", tmp_path / "runs"
+    stub.write_text(ADAPT_STUB)
+    stub.chmod(0o755)
+    env = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "MOTIONS": str(tmp_path),
+           "RESULTS": str(tmp_path / "results"), "RUNS": str(runs), "ADAPT_TARGETS": "g1moves_m",
+           "ADAPT_SEEDS": "0,1", "ADAPT_PROCS": "2", "ADAPT_VARIANTS": "fast",
+           "ADAPT_SWEEP": "kl_coef=0.1,1"}  # fmt: skip
+    done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "adaptreal"], env=env,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    lines = calls.read_text().splitlines()
+    dest = runs / "adapt_g1moves_m_sweep_kl_coef"
+    assert all("--sweep kl_coef=0.1,1" in line and "--variant fast" in line for line in lines[:2])
+    assert lines[-1] == f"-m fast_warp.adapt --merge {dest}.p0,{dest}.p1 --out {dest}"
+    assert (tmp_path / "results" / "adapt_g1moves_m_sweep_kl_coef.md").read_text() == "table\n"
+    assert not (runs / "adapt_g1moves_m").exists()
