@@ -37,6 +37,7 @@ from fast_warp.cli_errors import user_errors
 from fast_warp.config_cli import from_dict, parse_args, to_dict
 from fast_warp.training.adapt_config import (
     ALL_VARIANTS,
+    MEASURED_COEFS,
     PAPER_COEFS,
     RESIDUAL_VARIANTS,
     STD_MODES,
@@ -63,8 +64,9 @@ PRESET_SIZES = {
     "cpu": {"num_worlds": ENV_PRESETS["cpu"]["num_worlds"], "eval_worlds": 16, "budget": 10},
     "gpu": {"num_worlds": ENV_PRESETS["gpu"]["num_worlds"], "eval_worlds": 1024, "budget": 500},
 }
-# --coefficients: (λ_p, λ_k) when --parseval_coef / --kl_coef are not given. "paper": the paper's table.
-COEF_PRESETS = {"paper": dict(PAPER_COEFS)}
+# --coefficients: (λ_p, λ_k) when --parseval_coef / --kl_coef are not given. "measured" (the default):
+# chosen from the GPU sweeps (MEASURED_COEFS says how); "paper": the paper's table.
+COEF_PRESETS = {"measured": dict(MEASURED_COEFS), "paper": dict(PAPER_COEFS)}
 # --sweep FIELD=...: the AdaptConfig fields a sweep may vary, their aliases, and the variants they act on.
 SWEEP_FIELDS = {
     "kl_coef": ("kl", "fast"),
@@ -87,7 +89,7 @@ class AdaptRun(AdaptConfig):
     # residual hidden-layer init: auto (standard for residual, kl; orthogonal for parseval, fast), orthogonal,
     # standard; the last layer is always zero
     residual_init: Literal["auto", "orthogonal", "standard"] = "auto"
-    coefficients: str = "paper"  # preset of (λ_p, λ_k) for the coefficients not given (COEF_PRESETS)
+    coefficients: str = "measured"  # preset of (λ_p, λ_k) for the coefficients not given (COEF_PRESETS)
     seeds: tuple[int, ...] | None = None  # run every variant with each seed (comma list); none: --seed
     # FIELD=V1,V2,...: one run of --variant per value (and seed); FIELD kl_coef (alias kl), parseval_coef
     # (alias parseval) or std_mode; writes pareto.png
@@ -106,9 +108,8 @@ class AdaptRun(AdaptConfig):
     # clip succeeds when all its segments do); none: whole clips from frame 0
     eval_segment_s: float | None = None
     eval_protocol: str = "train"  # evaluation terminations (fast_warp.eval.protocols)
-    # evaluate with MuJoCo-Warp's deterministic mode (sim.deterministic), meant to make a GPU evaluation
-    # repeatable (without it one clip can differ; its effect and cost on a GPU are not yet measured);
-    # training keeps the base run's physics
+    # evaluate with MuJoCo-Warp's deterministic mode (sim.deterministic); on an H100 it is 35x slower and
+    # still not repeatable (docs/evaluation.md), so it is off; training keeps the base run's physics
     eval_deterministic: bool = False
     # also evaluate K noisy copies of every clip (fast_warp.eval --repeats): Succ finer than one clip, and
     # how much it hangs on marginal clips, in results.json ("perturbed") and comparison.md; 1: off
@@ -483,6 +484,8 @@ def plot_pareto(groups: dict[str, list[dict]], path: Path, title: str, marked: s
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(PARETO_PANELS), figsize=(13, 5.5))
     colors = [f"C{i}" for i in range(10) if i != 7]  # C7 is grey: the base's
+    if len(groups) > len(colors) + 1:  # more settings than colours: tab20 less its greys
+        colors = [plt.get_cmap("tab20")(i) for i in range(20) if i not in (14, 15)]
     for ax, (metric, unit) in zip(axes, PARETO_PANELS, strict=True):
         at: dict[tuple[float, float], list[str]] = {}
         for i, (label, rows) in enumerate(groups.items()):

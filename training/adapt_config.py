@@ -19,16 +19,22 @@ EXTRA_VARIANTS = ("residual_orth",)
 ALL_VARIANTS = VARIANTS + EXTRA_VARIANTS
 RESIDUAL_VARIANTS = ("residual", "residual_orth", "parseval", "kl", "fast")
 PAPER_COEFS = {"parseval_coef": 1e-7, "kl_coef": 1e-4}  # the paper's hyper-parameter table (λ_p, λ_k)
+# The defaults, chosen from the sweeps at the comparison's budget (H100, performer M, 3 seeds; BENCHMARKS
+# "Session 2026-12-25"; docs/adaptation.md says how). At the paper's values neither term acts. λ_k = 0.1:
+# the smallest swept value at which the KL binds (the source error stays at the base's). λ_p = 1e-4: the
+# smallest at which the Parseval loss measurably falls (10x), at no measured cost. The pair was not run
+# together.
+MEASURED_COEFS = {"parseval_coef": 1e-4, "kl_coef": 0.1}
 
 
 @dataclass
 class AdaptConfig:
-    """Adaptation settings. Coefficient defaults: the paper's hyper-parameter table (PAPER_COEFS)."""
+    """Adaptation settings. Coefficient defaults: MEASURED_COEFS (the paper's table is PAPER_COEFS)."""
 
     variant: str = "fast"  # one of VARIANTS or EXTRA_VARIANTS (adapt.py also accepts "all")
-    parseval_coef: float = 1e-7  # λ_p
+    parseval_coef: float = MEASURED_COEFS["parseval_coef"]  # λ_p
     parseval_scale: float = 2.0  # s
-    kl_coef: float = 1e-4  # λ_k
+    kl_coef: float = MEASURED_COEFS["kl_coef"]  # λ_k
     budget: int = 50  # PPO iterations, the same for every variant
     seed: int = 0
     residual_hidden_dims: tuple[int, ...] = (512, 256, 128)

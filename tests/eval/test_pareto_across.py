@@ -1,0 +1,66 @@
+"""examples/pareto_across.py: one Pareto plot from a variant comparison and a coefficient sweep."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+from fast_warp import adapt
+from fast_warp.eval.metrics import MotionSetResult
+
+SCRIPT = Path(__file__).resolve().parents[2] / "examples" / "pareto_across.py"
+
+
+def load_script():
+    spec = importlib.util.spec_from_file_location("pareto_across", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def res(succ: float, split: str) -> MotionSetResult:
+    mean = {k: 0.1 for k in adapt.EVAL_METRICS}
+    return MotionSetResult("m", f"{split} set", "train", 4, succ, mean, dict(mean), 10, 20)
+
+
+def folder(tmp_path: Path, name: str, runs: list[tuple[str, object, int]], settings: dict) -> Path:
+    """A results.json with a base row and (variant, swept value, seed) runs."""
+    rows = [{"variant": "base (before)", "seed": None, "target": res(25, "target"), "source": res(100, "s")}]
+    for variant, value, seed in runs:
+        row = {"variant": variant, "seed": seed, "target": res(50 + seed, "target"), "source": res(90, "s")}
+        rows.append(row if value is None else {**row, "setting": value})
+    d = tmp_path / name
+    d.mkdir()
+    adapt.write_results(adapt.AdaptRun(), settings, rows, d / "results.json")
+    return d
+
+
+COMMON = {"motions": "corpus:m", "budget": 50, "base_sha256": "ab", "parseval_coef": 1e-7}
+
+
+def test_points_from_a_comparison_and_a_sweep(tmp_path):
+    script = load_script()
+    cmp = folder(tmp_path, "cmp", [(v, None, s) for v in ("residual", "fast", "scratch") for s in (0, 1)],
+                 {**COMMON, "kl_coef": 1e-4, "sweep": None})  # fmt: skip
+    sweep = folder(tmp_path, "sweep", [("fast", k, s) for k in (1e-4, 0.1) for s in (0, 1)],
+                   {**COMMON, "sweep": "kl_coef"})  # fmt: skip
+    groups, marked = script.gather([cmp, sweep], {"scratch"})
+    assert list(groups) == ["base (before)", "residual", "fast", "fast kl_coef=0.0001", "fast kl_coef=0.1"]
+    assert [len(g) for g in groups.values()] == [1, 2, 2, 2, 2]
+    assert marked == {"fast", "fast kl_coef=0.0001"}  # the paper's (λ_p, λ_k), from either folder
+    out = tmp_path / "p.png"
+    script.main([str(cmp), str(sweep), "--out", str(out)])
+    assert out.stat().st_size > 1000
+
+
+def test_folders_that_are_not_comparable_or_clash_are_refused(tmp_path):
+    script = load_script()
+    a = folder(tmp_path, "a", [("fast", None, 0)], {**COMMON, "kl_coef": 1e-4, "sweep": None})
+    b = folder(tmp_path, "b", [("fast", None, 0)], {**COMMON, "kl_coef": 0.1, "sweep": None})
+    with pytest.raises(SystemExit, match="fast in .*b and in an earlier folder"):
+        script.gather([a, b], set())
+    c = folder(tmp_path, "c", [("fast", 0.1, 0)], {**COMMON, "budget": 20, "sweep": "kl_coef"})
+    with pytest.raises(SystemExit, match="not comparable .*budget: 50 in .*a, 20 here"):
+        script.gather([a, c], set())
