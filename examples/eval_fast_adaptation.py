@@ -24,7 +24,9 @@ def run(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default="logs/eval/fast_adaptation")
     a = p.parse_args(argv)
     out = Path(a.out)
-    cmd = [sys.executable, "-m", "fast_warp.adapt", "--variant", "all", "--motions", a.target]
+    # the paper's Table 3: its coefficients, not the measured defaults
+    cmd = [sys.executable, "-m", "fast_warp.adapt", "--variant", "all", "--coefficients", "paper"]
+    cmd += ["--motions", a.target]
     cmd += ["--source", a.source, "--out", str(out / "adapt")] + (["--base", a.base] if a.base else [])
     subprocess.run(cmd, check=True)
     rows = json.loads((out / "adapt" / "results.json").read_text())["rows"]

@@ -154,6 +154,8 @@ adaptreal() {
   # resumes only its own seeds. ADAPT_ARGS="--max_minutes M" stops each before a run it cannot finish.
   # ADAPT_SWEEP=FIELD=V1,V2 sweeps one coefficient (`fast_warp.adapt --sweep`) into its own folder,
   # $RUNS/adapt_<target>_sweep_<FIELD>, e.g. ADAPT_VARIANTS=fast ADAPT_SWEEP=kl_coef=1e-2,1e-1,1,10.
+  # Folders made before the measured coefficients became the default (2026-12-25) resume only with
+  # ADAPT_ARGS="--coefficients paper" (fast_warp.adapt names the coefficient that differs).
   base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real/model_*.pt 2>/dev/null | head -1 || true)}
   base=${base:-$RESULTS/base_real.pt}
   IFS=, read -ra seeds <<< "${ADAPT_SEEDS:-0}"
@@ -165,7 +167,9 @@ adaptreal() {
           --motion_root "${MOTIONS:?set MOTIONS}" --variant "$ADAPT_VARIANTS" --budget "$ADAPT_ITERS"
           --resume true)
     if [ -n "${ADAPT_SWEEP:-}" ]; then
-      dir="${dir}_sweep_${ADAPT_SWEEP%%=*}"
+      field=${ADAPT_SWEEP%%=*}
+      case $field in kl) field=kl_coef ;; parseval) field=parseval_coef ;; esac  # the --sweep aliases
+      dir="${dir}_sweep_$field"
       args+=(--sweep "$ADAPT_SWEEP")
     fi
     name=$(basename "$dir")

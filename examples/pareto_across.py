@@ -6,6 +6,9 @@ one point per variant or swept setting (mean ± std over seeds), target against 
 
 The folders must share what makes their points comparable (base file, target, source, budget, sizes,
 evaluation); the first folder's base row is drawn. Points at the paper's coefficients are gold stars.
+A label may appear in one folder only (two comparisons of the same variants are refused); the same
+setting under two labels (``fast`` in a comparison at the paper's values and ``fast kl_coef=0.0001`` in
+a sweep holding λ_p at the paper's) is drawn twice.
 """
 
 from __future__ import annotations
@@ -13,21 +16,21 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fast_warp.adapt import BASE_ROW, group_label, plot_pareto, read_results
-from fast_warp.training.adapt_config import PAPER_COEFS
+from fast_warp.adapt import BASE_ROW, at_paper_coefs, group_label, plot_pareto, read_results
 
-# Settings every folder must share; the coefficients, the sweep and the std mode may differ (each point
-# is labelled with what it swept).
+# Settings every folder must share (results files from before a setting existed read as its default).
+# The coefficients and the sweep may differ: each point is labelled with what it swept. std_mode must
+# match too, unless a folder sweeps it.
 SHARED = ("base_sha256", "motions", "source", "preset", "budget", "num_worlds", "eval_worlds",
-          "eval_steps", "eval_segment_s", "eval_protocol", "train_protocol", "device")  # fmt: skip
+          "eval_steps", "eval_segment_s", "eval_protocol", "eval_deterministic", "eval_repeats",
+          "eval_repeat_noise", "train_protocol", "learning_rate", "residual_hidden_dims",
+          "parseval_scale", "residual_init", "device")  # fmt: skip
 
 
-def at_paper_coefs(settings: dict, row: dict, field: str | None) -> bool:
-    """Whether ``row`` ran FAST at the paper's (λ_p, λ_k): its folder's values, the swept one its own."""
-    coefs = {k: settings.get(k) for k in PAPER_COEFS}
-    if field in PAPER_COEFS:
-        coefs[field] = row.get("setting")
-    return row["variant"] == "fast" and coefs == PAPER_COEFS
+def differences(first: tuple[Path, dict], settings: dict) -> list[str]:
+    keys = SHARED if "std_mode" in (first[1].get("sweep"), settings.get("sweep")) else (*SHARED, "std_mode")
+    return [f"{k}: {first[1].get(k)!r} in {first[0]}, {settings.get(k)!r} here"
+            for k in keys if settings.get(k) != first[1].get(k)]  # fmt: skip
 
 
 def gather(dirs: list[Path], skip: set[str]) -> tuple[dict[str, list[dict]], set[str]]:
@@ -39,8 +42,7 @@ def gather(dirs: list[Path], skip: set[str]) -> tuple[dict[str, list[dict]], set
         settings, rows = read_results(d / "results.json", "pareto_across")
         if first is None:
             first = (d, settings)
-        wrong = [f"{k}: {first[1].get(k)!r} in {first[0]}, {settings.get(k)!r} here"
-                 for k in SHARED if settings.get(k) != first[1].get(k)]  # fmt: skip
+        wrong = differences(first, settings)
         if wrong:
             raise SystemExit(f"pareto_across: {d} is not comparable with {first[0]} ({'; '.join(wrong)})")
         field = settings.get("sweep")
@@ -57,8 +59,9 @@ def gather(dirs: list[Path], skip: set[str]) -> tuple[dict[str, list[dict]], set
             if at_paper_coefs(settings, r, field):
                 marked.add(label)
         clash = set(mine) & set(groups)
-        if clash:
-            raise SystemExit(f"pareto_across: {', '.join(sorted(clash))} in {d} and in an earlier folder")
+        if clash:  # two points under one label: the plot could not tell them apart
+            raise SystemExit(f"pareto_across: the label(s) {', '.join(sorted(clash))} of {d} are also an "
+                             "earlier folder's")  # fmt: skip
         groups.update(mine)
     return groups, marked
 

@@ -108,8 +108,8 @@ class AdaptRun(AdaptConfig):
     # clip succeeds when all its segments do); none: whole clips from frame 0
     eval_segment_s: float | None = None
     eval_protocol: str = "train"  # evaluation terminations (fast_warp.eval.protocols)
-    # evaluate with MuJoCo-Warp's deterministic mode (sim.deterministic); on an H100 it is 35x slower and
-    # still not repeatable (docs/evaluation.md), so it is off; training keeps the base run's physics
+    # evaluate with MuJoCo-Warp's deterministic mode (sim.deterministic); on an H100 it is 35x slower per
+    # step and still not repeatable (docs/evaluation.md), so it is off; training keeps the base's physics
     eval_deterministic: bool = False
     # also evaluate K noisy copies of every clip (fast_warp.eval --repeats): Succ finer than one clip, and
     # how much it hangs on marginal clips, in results.json ("perturbed") and comparison.md; 1: off
@@ -484,8 +484,8 @@ def plot_pareto(groups: dict[str, list[dict]], path: Path, title: str, marked: s
     plt = _pyplot()
     fig, axes = plt.subplots(1, len(PARETO_PANELS), figsize=(13, 5.5))
     colors = [f"C{i}" for i in range(10) if i != 7]  # C7 is grey: the base's
-    if len(groups) > len(colors) + 1:  # more settings than colours: tab20 less its greys
-        colors = [plt.get_cmap("tab20")(i) for i in range(20) if i not in (14, 15)]
+    if len(groups) > len(colors) + 1:  # more settings than colours: tab20 less its greys, dark shades
+        colors = [plt.get_cmap("tab20")(i) for i in (*range(0, 20, 2), *range(1, 20, 2)) if i not in (14, 15)]
     for ax, (metric, unit) in zip(axes, PARETO_PANELS, strict=True):
         at: dict[tuple[float, float], list[str]] = {}
         for i, (label, rows) in enumerate(groups.items()):
@@ -912,7 +912,7 @@ def run(args: AdaptRun) -> list[dict]:
         rows.append(row)
         report(name, after)
         write_results(args, settings, rows, out / "results.json")
-    write_outputs(rows, out, sweep_field)
+    write_outputs(rows, out, sweep_field, settings)
     return rows
 
 
@@ -968,7 +968,16 @@ def radar_methods(means: dict[str, dict[str, MotionSetResult]]) -> tuple[list[st
     return shown, left_out
 
 
-def write_outputs(rows: list[dict], out: Path, sweep_field: str | None) -> None:
+def at_paper_coefs(settings: dict, row: dict, field: str | None) -> bool:
+    """Whether ``row`` ran FAST at the paper's (λ_p, λ_k): the swept coefficient its own value, the other
+    its results file's (``settings``). Such points are the Pareto plots' stars."""
+    coefs = {k: settings.get(k) for k in PAPER_COEFS}
+    if field in PAPER_COEFS:
+        coefs[field] = row.get("setting")
+    return row["variant"] == "fast" and coefs == PAPER_COEFS
+
+
+def write_outputs(rows: list[dict], out: Path, sweep_field: str | None, settings: dict) -> None:
     """comparison.md, per_motion.csv, and (several groups) radar.png, pareto.png, curves_success.png."""
     from fast_warp.eval.report import plot_radar, write_per_motion_csv
 
@@ -991,9 +1000,7 @@ def write_outputs(rows: list[dict], out: Path, sweep_field: str | None) -> None:
         plot_radar({k: means[k]["target"] for k in shown}, {k: means[k]["source"] for k in shown},
                    out / "radar.png", title)  # fmt: skip
     if len(groups) > 1:
-        marked = set()
-        if sweep_field in PAPER_COEFS:
-            marked = {lab for lab, g in groups.items() if g[0].get("setting") == PAPER_COEFS[sweep_field]}
+        marked = {lab for lab, g in groups.items() if at_paper_coefs(settings, g[0], sweep_field)}
         title = (f"sweep of {sweep_field}" if sweep_field else "variants") + " (mean ± std over seeds)"
         plot_pareto(groups, out / "pareto.png", title, marked)
         runs = {

@@ -115,5 +115,5 @@ def merge_results(args: AdaptRun) -> list[dict]:
     rows = [base, *runs]
     write_results({"merge": args.merge, "out": args.out}, settings, rows, out / "results.json")
     print(f"merged {len(runs)} runs from {len(dirs)} parts into {out / 'results.json'}")
-    write_outputs(rows, out, settings.get("sweep"))
+    write_outputs(rows, out, settings.get("sweep"), settings)
     return rows

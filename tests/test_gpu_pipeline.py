@@ -58,6 +58,7 @@ ADAPT_STUB = """#!/usr/bin/env bash
 echo "$*" >> "$CALLS"
 while [ $# -gt 0 ]; do case $1 in --out) out=$2 ;; esac; shift; done
 mkdir -p "$out" && echo "{}" > "$out/results.json" && echo "table" > "$out/comparison.md"
+echo png > "$out/pareto.png" && echo png > "$out/curves_target_eval.png"
 """
 
 
@@ -86,21 +87,25 @@ def test_adaptreal_deals_the_seeds_to_parallel_parts_and_merges_them(tmp_path):
 
 
 def test_adaptreal_sweeps_into_their_own_folder(tmp_path):
-    """ADAPT_SWEEP=kl_coef=...: every part gets --sweep, and the parts merge into
-    adapt_<target>_sweep_kl_coef, not into the comparison's folder."""
+    """ADAPT_SWEEP=kl=... (the alias of kl_coef): every part gets --sweep, and the parts merge into
+    adapt_<target>_sweep_kl_coef, not into the comparison's folder; its table, Pareto plot and curves are
+    copied under that name."""
     stub, calls, runs = tmp_path / "python", tmp_path / "calls.txt", tmp_path / "runs"
     stub.write_text(ADAPT_STUB)
     stub.chmod(0o755)
     env = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "MOTIONS": str(tmp_path),
            "RESULTS": str(tmp_path / "results"), "RUNS": str(runs), "ADAPT_TARGETS": "g1moves_m",
            "ADAPT_SEEDS": "0,1", "ADAPT_PROCS": "2", "ADAPT_VARIANTS": "fast",
-           "ADAPT_SWEEP": "kl_coef=0.1,1"}  # fmt: skip
+           "ADAPT_SWEEP": "kl=0.1,1"}  # fmt: skip
     done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "adaptreal"], env=env,
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert done.returncode == 0, done.stderr
     lines = calls.read_text().splitlines()
     dest = runs / "adapt_g1moves_m_sweep_kl_coef"
-    assert all("--sweep kl_coef=0.1,1" in line and "--variant fast" in line for line in lines[:2])
-    assert lines[-1] == f"-m fast_warp.adapt --merge {dest}.p0,{dest}.p1 --out {dest}"
-    assert (tmp_path / "results" / "adapt_g1moves_m_sweep_kl_coef.md").read_text() == "table\n"
+    assert all("--sweep kl=0.1,1" in line and "--variant fast" in line for line in lines[:2])
+    assert lines[-1] == f"-m fast_warp.adapt --merge {dest}.p0,{dest}.p1 --out {dest}"  # alias: one folder
+    results = tmp_path / "results"
+    assert (results / "adapt_g1moves_m_sweep_kl_coef.md").read_text() == "table\n"
+    assert (results / "adapt_g1moves_m_sweep_kl_coef_pareto.png").is_file()
+    assert (results / "curves_g1moves_m_sweep_kl_coef.png").is_file()
     assert not (runs / "adapt_g1moves_m").exists()

@@ -18,9 +18,8 @@ class SimConfig:
     use_graph: bool = True  # capture the substep loop as a CUDA graph
     per_world_model: bool = True  # give RANDOMISED_MODEL_FIELDS a world dimension
     # MuJoCo-Warp's run-to-run deterministic mode (contacts sorted, constraint rows in a fixed order,
-    # order-invariant atomic sums). Measured on an H100: evaluation 35x slower and still not repeatable
-    # (our contact kernel's float atomics are not order-invariant; docs/evaluation.md). On the CPU the
-    # step is deterministic either way.
+    # order-invariant atomic sums). Measured on an H100: 35x slower per evaluation step and still not
+    # repeatable (docs/evaluation.md). On the CPU the step is deterministic either way.
     deterministic: bool = False
     scene: SceneConfig = field(default_factory=SceneConfig)
 

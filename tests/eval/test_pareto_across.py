@@ -50,6 +50,8 @@ def test_points_from_a_comparison_and_a_sweep(tmp_path):
     assert list(groups) == ["base (before)", "residual", "fast", "fast kl_coef=0.0001", "fast kl_coef=0.1"]
     assert [len(g) for g in groups.values()] == [1, 2, 2, 2, 2]
     assert marked == {"fast", "fast kl_coef=0.0001"}  # the paper's (λ_p, λ_k), from either folder
+    held = folder(tmp_path, "h", [("fast", 1e-4, 0)], {**COMMON, "parseval_coef": 1e-4, "sweep": "kl_coef"})
+    assert script.gather([held], set())[1] == set()  # λ_k at the paper's, but λ_p is not
     out = tmp_path / "p.png"
     script.main([str(cmp), str(sweep), "--out", str(out)])
     assert out.stat().st_size > 1000
@@ -59,8 +61,17 @@ def test_folders_that_are_not_comparable_or_clash_are_refused(tmp_path):
     script = load_script()
     a = folder(tmp_path, "a", [("fast", None, 0)], {**COMMON, "kl_coef": 1e-4, "sweep": None})
     b = folder(tmp_path, "b", [("fast", None, 0)], {**COMMON, "kl_coef": 0.1, "sweep": None})
-    with pytest.raises(SystemExit, match="fast in .*b and in an earlier folder"):
+    with pytest.raises(SystemExit, match="label.s. fast of .*b are also an earlier folder's"):
         script.gather([a, b], set())
     c = folder(tmp_path, "c", [("fast", 0.1, 0)], {**COMMON, "budget": 20, "sweep": "kl_coef"})
     with pytest.raises(SystemExit, match="not comparable .*budget: 50 in .*a, 20 here"):
         script.gather([a, c], set())
+    # a folder from before eval_deterministic existed reads as False: one evaluated with it is refused
+    d = folder(tmp_path, "d", [("fast", 0.1, 0)], {**COMMON, "eval_deterministic": True, "sweep": "kl_coef"})
+    with pytest.raises(SystemExit, match="eval_deterministic: False in .*a, True here"):
+        script.gather([a, d], set())
+    e = folder(tmp_path, "e", [("fast", "shared", 0)], {**COMMON, "sweep": "std_mode"})
+    f = folder(tmp_path, "f", [("fast", None, 0)], {**COMMON, "std_mode": "learned", "sweep": None})
+    assert "fast std_mode=shared" in script.gather([a, e], set())[0]  # a std_mode sweep may differ in it
+    with pytest.raises(SystemExit, match="std_mode: None in .*a, 'learned' here"):
+        script.gather([a, f], set())
