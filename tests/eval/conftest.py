@@ -1,3 +1,6 @@
+import importlib.util
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -73,3 +76,19 @@ def robot_nocom_onnx(tmp_path_factory):
 @pytest.fixture(scope="session")
 def full_onnx(tmp_path_factory):
     return export_fresh(tmp_path_factory.mktemp("sim2sim") / "full.onnx", "full")
+
+
+EXAMPLES = Path(__file__).resolve().parents[2] / "examples"
+
+
+@pytest.fixture
+def load_example():
+    """examples/<name>.py as a module (the examples are scripts, not a package)."""
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, EXAMPLES / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(module)
+        return module
+
+    return load

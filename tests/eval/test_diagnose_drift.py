@@ -1,27 +1,15 @@
 """examples/diagnose_drift.py's decomposition of the root error, on straight-line paths."""
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[2] / "examples" / "diagnose_drift.py"
-
-
-def load():
-    spec = importlib.util.spec_from_file_location("diagnose_drift", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def yaw_quat(theta: np.ndarray) -> np.ndarray:
     return np.stack([np.cos(theta / 2), 0 * theta, 0 * theta, np.sin(theta / 2)], -1)
 
 
-def test_lag_along_a_straight_path_and_a_sideways_offset():
-    dd = load()
+def test_lag_along_a_straight_path_and_a_sideways_offset(load_example):
+    dd = load_example("diagnose_drift")
     t = np.arange(100) / 50.0  # 2 s at 50 Hz
     heading = np.radians(30.0)
     direction = np.array([np.cos(heading), np.sin(heading), 0.0])
@@ -39,8 +27,8 @@ def test_lag_along_a_straight_path_and_a_sideways_offset():
     assert dd.yaw(yaw_quat(np.array([3.0])))[0] == pytest.approx(3.0)
 
 
-def test_a_clip_lost_at_once_still_gets_a_row():
-    dd = load()
+def test_a_clip_lost_at_once_still_gets_a_row(load_example):
+    dd = load_example("diagnose_drift")
     path = np.zeros((1, 5, 3))
     path[0, :, 0] = np.arange(5) * 0.1
     q = yaw_quat(np.zeros((1, 5)))

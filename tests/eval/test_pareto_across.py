@@ -2,22 +2,12 @@
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import pytest
 
 from fast_warp import adapt
 from fast_warp.eval.metrics import MotionSetResult
-
-SCRIPT = Path(__file__).resolve().parents[2] / "examples" / "pareto_across.py"
-
-
-def load_script():
-    spec = importlib.util.spec_from_file_location("pareto_across", SCRIPT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def res(succ: float, split: str) -> MotionSetResult:
@@ -40,8 +30,8 @@ def folder(tmp_path: Path, name: str, runs: list[tuple[str, object, int]], setti
 COMMON = {"motions": "corpus:m", "budget": 50, "base_sha256": "ab", "parseval_coef": 1e-7}
 
 
-def test_points_from_a_comparison_and_a_sweep(tmp_path):
-    script = load_script()
+def test_points_from_a_comparison_and_a_sweep(tmp_path, load_example):
+    script = load_example("pareto_across")
     cmp = folder(tmp_path, "cmp", [(v, None, s) for v in ("residual", "fast", "scratch") for s in (0, 1)],
                  {**COMMON, "kl_coef": 1e-4, "sweep": None})  # fmt: skip
     sweep = folder(tmp_path, "sweep", [("fast", k, s) for k in (1e-4, 0.1) for s in (0, 1)],
@@ -57,8 +47,8 @@ def test_points_from_a_comparison_and_a_sweep(tmp_path):
     assert out.stat().st_size > 1000
 
 
-def test_folders_that_are_not_comparable_or_clash_are_refused(tmp_path):
-    script = load_script()
+def test_folders_that_are_not_comparable_or_clash_are_refused(tmp_path, load_example):
+    script = load_example("pareto_across")
     a = folder(tmp_path, "a", [("fast", None, 0)], {**COMMON, "kl_coef": 1e-4, "sweep": None})
     b = folder(tmp_path, "b", [("fast", None, 0)], {**COMMON, "kl_coef": 0.1, "sweep": None})
     with pytest.raises(SystemExit, match="label.s. fast of .*b are also an earlier folder's"):
