@@ -56,7 +56,9 @@ train() {
 }
 
 adapt() {
-  # base: this machine's pretraining run if there is one, else the bundled base policy
+  # base: this machine's pretraining run if there is one, else the bundled base policy. Results made
+  # before the measured coefficients became the default (2026-12-25) resume only with
+  # ADAPT_ARGS="--coefficients paper".
   base=$(cat "$RUNS/base_checkpoint" 2>/dev/null || echo fast_warp/data/checkpoints/base.pt)
   dir="$RUNS/adapt_all"
   resume=false

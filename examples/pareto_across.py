@@ -5,7 +5,8 @@ one point per variant or swept setting (mean ± std over seeds), target against 
         runs/adapt_m_sweep_parseval_coef --out pareto_all.png [--skip scratch]
 
 The folders must share what makes their points comparable (base file, target, source, budget, sizes,
-evaluation); the first folder's base row is drawn. Points at the paper's coefficients are gold stars.
+evaluation); the first folder's base row is drawn. FAST at the paper's preset (its λ_p and λ_k, the
+base's std) is a gold star.
 A label may appear in one folder only (two comparisons of the same variants are refused); the same
 setting under two labels (``fast`` in a comparison at the paper's values and ``fast kl_coef=0.0001`` in
 a sweep holding λ_p at the paper's) is drawn twice.
@@ -20,7 +21,7 @@ from fast_warp.adapt import BASE_ROW, at_paper_coefs, group_label, plot_pareto, 
 
 # Settings every folder must share (results files from before a setting existed read as its default).
 # The coefficients and the sweep may differ: each point is labelled with what it swept. std_mode must
-# match too, unless a folder sweeps it.
+# match across the folders that do not sweep it (gather).
 SHARED = ("base_sha256", "motions", "source", "preset", "budget", "num_worlds", "eval_worlds",
           "eval_steps", "eval_segment_s", "eval_protocol", "eval_deterministic", "eval_repeats",
           "eval_repeat_noise", "train_protocol", "learning_rate", "residual_hidden_dims",
@@ -28,21 +29,25 @@ SHARED = ("base_sha256", "motions", "source", "preset", "budget", "num_worlds", 
 
 
 def differences(first: tuple[Path, dict], settings: dict) -> list[str]:
-    keys = SHARED if "std_mode" in (first[1].get("sweep"), settings.get("sweep")) else (*SHARED, "std_mode")
     return [f"{k}: {first[1].get(k)!r} in {first[0]}, {settings.get(k)!r} here"
-            for k in keys if settings.get(k) != first[1].get(k)]  # fmt: skip
+            for k in SHARED if settings.get(k) != first[1].get(k)]  # fmt: skip
 
 
 def gather(dirs: list[Path], skip: set[str]) -> tuple[dict[str, list[dict]], set[str]]:
     """({label: rows over seeds}, labels at the paper's coefficients), the base first."""
     groups: dict[str, list[dict]] = {}
     marked: set[str] = set()
-    first = None
+    first = std_first = None
     for d in dirs:
         settings, rows = read_results(d / "results.json", "pareto_across")
         if first is None:
             first = (d, settings)
         wrong = differences(first, settings)
+        if settings.get("sweep") != "std_mode":  # std_mode: the same in every folder that does not sweep it
+            std_first = std_first or (d, settings)
+            if settings.get("std_mode") != std_first[1].get("std_mode"):
+                wrong.append(f"std_mode: {std_first[1].get('std_mode')!r} in {std_first[0]}, "
+                             f"{settings.get('std_mode')!r} here")  # fmt: skip
         if wrong:
             raise SystemExit(f"pareto_across: {d} is not comparable with {first[0]} ({'; '.join(wrong)})")
         field = settings.get("sweep")

@@ -108,8 +108,9 @@ class AdaptRun(AdaptConfig):
     # clip succeeds when all its segments do); none: whole clips from frame 0
     eval_segment_s: float | None = None
     eval_protocol: str = "train"  # evaluation terminations (fast_warp.eval.protocols)
-    # evaluate with MuJoCo-Warp's deterministic mode (sim.deterministic); on an H100 it is 35x slower per
-    # step and still not repeatable (docs/evaluation.md), so it is off; training keeps the base's physics
+    # evaluate with MuJoCo-Warp's deterministic mode (sim.deterministic); on an H100 (fast_warp.eval, 64
+    # worlds per batch) 35x slower per step and still not repeatable (docs/evaluation.md), so it is off;
+    # training keeps the base's physics
     eval_deterministic: bool = False
     # also evaluate K noisy copies of every clip (fast_warp.eval --repeats): Succ finer than one clip, and
     # how much it hangs on marginal clips, in results.json ("perturbed") and comparison.md; 1: off
@@ -969,12 +970,12 @@ def radar_methods(means: dict[str, dict[str, MotionSetResult]]) -> tuple[list[st
 
 
 def at_paper_coefs(settings: dict, row: dict, field: str | None) -> bool:
-    """Whether ``row`` ran FAST at the paper's (λ_p, λ_k): the swept coefficient its own value, the other
-    its results file's (``settings``). Such points are the Pareto plots' stars."""
-    coefs = {k: settings.get(k) for k in PAPER_COEFS}
-    if field in PAPER_COEFS:
-        coefs[field] = row.get("setting")
-    return row["variant"] == "fast" and coefs == PAPER_COEFS
+    """Whether ``row`` ran FAST as the paper's preset does: its (λ_p, λ_k), the frozen base's std and the
+    default init and scale. A swept field takes the row's value, the others its results file's
+    (``settings``). Such points are the Pareto plots' stars (in a std_mode sweep only ``base``)."""
+    now = {**settings, field: row.get("setting")} if field else settings
+    paper = {**PAPER_COEFS, "std_mode": "base", "residual_init": "auto", "parseval_scale": 2.0}
+    return row["variant"] == "fast" and all(now.get(k) == v for k, v in paper.items())
 
 
 def write_outputs(rows: list[dict], out: Path, sweep_field: str | None, settings: dict) -> None:

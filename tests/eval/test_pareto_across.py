@@ -27,7 +27,8 @@ def folder(tmp_path: Path, name: str, runs: list[tuple[str, object, int]], setti
     return d
 
 
-COMMON = {"motions": "corpus:m", "budget": 50, "base_sha256": "ab", "parseval_coef": 1e-7}
+COMMON = {"motions": "corpus:m", "budget": 50, "base_sha256": "ab", "parseval_coef": 1e-7, "std_mode": "base",
+          "residual_init": "auto", "parseval_scale": 2.0}  # fmt: skip
 
 
 def test_points_from_a_comparison_and_a_sweep(tmp_path, load_example):
@@ -42,6 +43,10 @@ def test_points_from_a_comparison_and_a_sweep(tmp_path, load_example):
     assert marked == {"fast", "fast kl_coef=0.0001"}  # the paper's (λ_p, λ_k), from either folder
     held = folder(tmp_path, "h", [("fast", 1e-4, 0)], {**COMMON, "parseval_coef": 1e-4, "sweep": "kl_coef"})
     assert script.gather([held], set())[1] == set()  # λ_k at the paper's, but λ_p is not
+    std = {k: v for k, v in COMMON.items() if k != "std_mode"}
+    stds = folder(tmp_path, "std", [("fast", m, 0) for m in ("base", "shared")],
+                  {**std, "kl_coef": 1e-4, "sweep": "std_mode"})  # fmt: skip
+    assert script.gather([stds], set())[1] == {"fast std_mode=base"}  # the paper's preset: the base's std
     out = tmp_path / "p.png"
     script.main([str(cmp), str(sweep), "--out", str(out)])
     assert out.stat().st_size > 1000
@@ -60,8 +65,9 @@ def test_folders_that_are_not_comparable_or_clash_are_refused(tmp_path, load_exa
     d = folder(tmp_path, "d", [("fast", 0.1, 0)], {**COMMON, "eval_deterministic": True, "sweep": "kl_coef"})
     with pytest.raises(SystemExit, match="eval_deterministic: False in .*a, True here"):
         script.gather([a, d], set())
-    e = folder(tmp_path, "e", [("fast", "shared", 0)], {**COMMON, "sweep": "std_mode"})
-    f = folder(tmp_path, "f", [("fast", None, 0)], {**COMMON, "std_mode": "learned", "sweep": None})
+    e = folder(tmp_path, "e", [("fast", "shared", 0)], {**COMMON, "std_mode": None, "sweep": "std_mode"})
+    f = folder(tmp_path, "f", [("kl", None, 0)], {**COMMON, "std_mode": "learned", "sweep": None})
     assert "fast std_mode=shared" in script.gather([a, e], set())[0]  # a std_mode sweep may differ in it
-    with pytest.raises(SystemExit, match="std_mode: None in .*a, 'learned' here"):
-        script.gather([a, f], set())
+    for order in ([a, f], [e, a, f]):  # also when the first folder sweeps std_mode
+        with pytest.raises(SystemExit, match="std_mode: 'base' in .*a, 'learned' here"):
+            script.gather(order, set())
