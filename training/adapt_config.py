@@ -22,9 +22,9 @@ PAPER_COEFS = {"parseval_coef": 1e-7, "kl_coef": 1e-4}  # the paper's hyper-para
 # The defaults, chosen from the sweeps at the comparison's budget (H100, performer M, 3 seeds; BENCHMARKS
 # "Session 2026-12-25"; docs/adaptation.md says how). At the paper's values neither term acts. λ_k = 0.1:
 # the smallest value run (1e-3 and 1e-2 were not) at which the KL binds (the source error stays at the
-# base's). λ_p = 1e-4: the smallest run at which the Parseval loss measurably falls (10x), at no measured
-# cost. The pair was not run together.
-MEASURED_COEFS = {"parseval_coef": 1e-4, "kl_coef": 0.1}
+# base's). λ_p stays the paper's: no swept value (up to 1e-2) moved a task metric, only the weights.
+# This pair is one of the measured runs.
+MEASURED_COEFS = {"parseval_coef": 1e-7, "kl_coef": 0.1}
 
 
 @dataclass

@@ -88,8 +88,8 @@ def deterministic_task_loss(alg, g: torch.Generator) -> float:
 def test_adaptation_config_variants():
     assert VARIANTS == ("frozen", "scratch", "finetune", "residual", "parseval", "kl", "fast")
     coefs = {v: AdaptConfig(variant=v).coefs() for v in VARIANTS}
-    assert coefs["fast"] == (1e-4, 0.1) and coefs["residual"] == (0.0, 0.0)  # MEASURED_COEFS
-    assert coefs["parseval"] == (1e-4, 0.0) and coefs["kl"] == (0.0, 0.1)
+    assert coefs["fast"] == (1e-7, 0.1) and coefs["residual"] == (0.0, 0.0)  # MEASURED_COEFS
+    assert coefs["parseval"] == (1e-7, 0.0) and coefs["kl"] == (0.0, 0.1)
     assert AdaptConfig(variant="fast", **PAPER_COEFS).coefs() == (1e-7, 1e-4)
     assert [v for v in VARIANTS if AdaptConfig(variant=v).is_residual] == [
         "residual",
@@ -351,10 +351,11 @@ def test_sweep_helpers():
     assert adapt.parse_sweep("parseval_coef=1e-7", ("fast",), args) == ("parseval_coef", [1e-7])
     assert adapt.parse_sweep(None, ("fast",), args) == (None, [None])
     assert adapt.parse_variants("all,residual_orth") == (*VARIANTS, "residual_orth")
-    assert adapt.resolved_coefs(args) == {"parseval_coef": 1e-4, "kl_coef": 0.1}  # the measured default
-    assert adapt.resolved_coefs(adapt.AdaptRun(kl_coef=0.5)) == {"parseval_coef": 1e-4, "kl_coef": 0.5}
-    paper = adapt.AdaptRun(coefficients="paper", kl_coef=0.5)
-    assert adapt.resolved_coefs(paper) == {"parseval_coef": 1e-7, "kl_coef": 0.5}
+    assert adapt.resolved_coefs(args) == {"parseval_coef": 1e-7, "kl_coef": 0.1}  # the measured default
+    assert adapt.resolved_coefs(adapt.AdaptRun(parseval_coef=0.5)) == {"parseval_coef": 0.5, "kl_coef": 0.1}
+    paper = adapt.AdaptRun(coefficients="paper")
+    assert adapt.resolved_coefs(paper) == {"parseval_coef": 1e-7, "kl_coef": 1e-4}
+    assert adapt.resolved_coefs(adapt.AdaptRun(coefficients="paper", kl_coef=0.5))["kl_coef"] == 0.5
     assert adapt.run_name("kl", "kl_coef", 0.01, 2) == "kl_kl_coef=0.01_s2"
     order = [
         ("base (before)", None, None),
