@@ -19,18 +19,17 @@ from pathlib import Path
 
 from fast_warp.adapt import BASE_ROW, at_paper_coefs, group_label, plot_pareto, read_results
 
-# Settings every folder must share (results files from before a setting existed read as its default).
-# The coefficients and the sweep may differ: each point is labelled with what it swept. std_mode must
-# match across the folders that do not sweep it (gather).
-SHARED = ("base_sha256", "motions", "source", "preset", "budget", "num_worlds", "eval_worlds",
-          "eval_steps", "eval_segment_s", "eval_protocol", "eval_deterministic", "eval_repeats",
-          "eval_repeat_noise", "train_protocol", "learning_rate", "residual_hidden_dims",
-          "parseval_scale", "residual_init", "device")  # fmt: skip
+# What may differ between the folders: each point is labelled with what it swept. Every other setting
+# of run_settings must match (results files from before a setting existed read as its default), and
+# std_mode across the folders that do not sweep it (gather).
+MAY_DIFFER = ("parseval_coef", "kl_coef", "std_mode", "sweep")
 
 
-def differences(first: tuple[Path, dict], settings: dict) -> list[str]:
+def differences(first: tuple[Path, dict], settings: dict, keys=None) -> list[str]:
+    """'key: FIRST in DIR, NOW here' for the settings that differ (default: all but MAY_DIFFER)."""
+    keys = keys or sorted({*first[1], *settings} - set(MAY_DIFFER))
     return [f"{k}: {first[1].get(k)!r} in {first[0]}, {settings.get(k)!r} here"
-            for k in SHARED if settings.get(k) != first[1].get(k)]  # fmt: skip
+            for k in keys if settings.get(k) != first[1].get(k)]  # fmt: skip
 
 
 def gather(dirs: list[Path], skip: set[str]) -> tuple[dict[str, list[dict]], set[str]]:
@@ -45,9 +44,7 @@ def gather(dirs: list[Path], skip: set[str]) -> tuple[dict[str, list[dict]], set
         wrong = differences(first, settings)
         if settings.get("sweep") != "std_mode":  # std_mode: the same in every folder that does not sweep it
             std_first = std_first or (d, settings)
-            if settings.get("std_mode") != std_first[1].get("std_mode"):
-                wrong.append(f"std_mode: {std_first[1].get('std_mode')!r} in {std_first[0]}, "
-                             f"{settings.get('std_mode')!r} here")  # fmt: skip
+            wrong += differences(std_first, settings, ("std_mode",))
         if wrong:
             raise SystemExit(f"pareto_across: {d} is not comparable with {first[0]} ({'; '.join(wrong)})")
         field = settings.get("sweep")
