@@ -3,6 +3,7 @@
 # or all in a row):
 #
 #   examples/gpu_pipeline.sh bench   # physics / env / task-kernel / Newton throughput tables
+#   examples/gpu_pipeline.sh e2e     # end-to-end PPO steps/s: the rollout with and without per-step reads
 #   examples/gpu_pipeline.sh train   # pretrain the gpu preset on the bundled stable motions
 #   examples/gpu_pipeline.sh adapt   # all seven adaptation variants on the low-quality set (+ video)
 #   ADAPT_VARIANTS=fast,residual,parseval examples/gpu_pipeline.sh adapt           # first part
@@ -43,6 +44,21 @@ bench() {
     run "$PYTHON" -m fast_warp.train --preset gpu --env.num_worlds 512 --max_iterations 2 --out "$RUNS/smoke" \
       --export_onnx false
   } 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$RESULTS/bench.log"
+}
+
+e2e() {
+  # End-to-end PPO throughput (the gpu preset, 25 iterations per run, from scratch), the sync-free rollout
+  # against rsl-rl's per-step NaN check and episode bookkeeping: a same-run pair at each world count.
+  # The training summary of each run gives collection + update per iteration (medians after the first).
+  local worlds
+  for worlds in ${E2E_WORLDS:-4096 8192}; do
+    for sync_free in true false; do
+      echo "== $worlds worlds, train.sync_free_collection $sync_free"
+      "$PYTHON" -m fast_warp.train --preset gpu --env.num_worlds "$worlds" --max_iterations 25 \
+        --train.sync_free_collection "$sync_free" --out "$RUNS/e2e" --name "e2e_${worlds}_$sync_free" \
+        --export_onnx false ${MOTIONS:+--env.motions corpus:g1moves_train --env.motion_root "$MOTIONS"}
+    done
+  done 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$RESULTS/e2e.log"
 }
 
 train() {
@@ -226,6 +242,7 @@ export_rollouts() {
 
 case "${1:-all}" in
   bench) bench ;;
+  e2e) e2e ;;
   train) train ;;
   adapt) adapt ;;
   export) export_rollouts ;;
@@ -235,5 +252,5 @@ case "${1:-all}" in
   all) bench; train; adapt
     if "$PYTHON" -c "import pxr" 2>/dev/null; then export_rollouts
     else echo "export skipped: no usd-core here; run the export stage where it is (EXPORT_FROM=$RESULTS)"; fi ;;
-  *) echo "usage: $0 bench|train|adapt|export|pretrain|evalreal|adaptreal|all" >&2; exit 2 ;;
+  *) echo "usage: $0 bench|e2e|train|adapt|export|pretrain|evalreal|adaptreal|all" >&2; exit 2 ;;
 esac

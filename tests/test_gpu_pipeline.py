@@ -109,3 +109,26 @@ def test_adaptreal_sweeps_into_their_own_folder(tmp_path):
     assert (results / "adapt_g1moves_m_sweep_kl_coef_pareto.png").is_file()
     assert (results / "curves_g1moves_m_sweep_kl_coef.png").is_file()
     assert not (runs / "adapt_g1moves_m").exists()
+
+
+def test_e2e_runs_each_world_count_with_and_without_the_sync_free_rollout(tmp_path):
+    """E2E_WORLDS="512 1024": four short gpu-preset runs, the sync-free one first at each count, on the
+    real train split when MOTIONS is set; their logs go to one file."""
+    stub, calls = tmp_path / "python", tmp_path / "calls.txt"
+    stub.write_text('#!/usr/bin/env bash\necho "$*" >> "$CALLS"\necho "summary of $*"\n')
+    stub.chmod(0o755)
+    env = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "MOTIONS": str(tmp_path / "m"),
+           "RESULTS": str(tmp_path / "results"), "RUNS": str(tmp_path / "runs"),
+           "E2E_WORLDS": "512 1024"}  # fmt: skip
+    done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "e2e"], env=env,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    lines = calls.read_text().splitlines()
+    want = [(w, s) for w in (512, 1024) for s in ("true", "false")]
+    assert len(lines) == 4
+    for line, (worlds, sync_free) in zip(lines, want, strict=True):
+        assert line.startswith("-m fast_warp.train --preset gpu") and "--max_iterations 25" in line
+        assert f"--env.num_worlds {worlds} " in line and f"--train.sync_free_collection {sync_free} " in line
+        assert f"--env.motions corpus:g1moves_train --env.motion_root {tmp_path / 'm'}" in line
+    log = (tmp_path / "results" / "e2e.log").read_text()
+    assert log.count("summary of") == 4 and "== 1024 worlds, train.sync_free_collection false" in log

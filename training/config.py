@@ -60,6 +60,9 @@ class TrainConfig:
     bf16: bool = False  # bf16 autocast for the PPO update (rsl-rl use_mixed_precision)
     sync_free_update: bool = True  # FastPPO's update: no host sync in the minibatch loop (False: rsl-rl's)
     fused_adam: bool = True  # Adam fused=True (one kernel); False: foreach (capturable if sync-free)
+    # rollout without host reads: NaN check and episode statistics read once per iteration (False: rsl-rl's
+    # per-step reads)
+    sync_free_collection: bool = True
     torch_compile_mode: str | None = None  # e.g. "default"; None disables torch.compile
     init_at_random_ep_len: bool = False  # randomise episode_length_buf at start
     seed: int = 1  # torch seed for network init and sampling

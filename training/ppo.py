@@ -29,6 +29,7 @@ from fast_warp.training.config import (  # noqa: F401 (re-exported)
     TrainConfig,
     train_preset,
 )
+from fast_warp.training.episode_stats import EpisodeStats
 from fast_warp.training.safe_classes import allowed_config
 
 
@@ -65,7 +66,8 @@ def build_train_cfg(cfg: TrainConfig) -> dict:
         "save_interval": cfg.save_interval,
         "experiment_name": cfg.experiment_name,
         "logger": "tensorboard",
-        "check_for_nan": True,
+        # per env step in rsl-rl's loop (host reads); FastPPO checks once per rollout instead
+        "check_for_nan": not cfg.sync_free_collection,
         "torch_compile_mode": cfg.torch_compile_mode,
         "obs_groups": {k: list(v) for k, v in OBS_GROUPS.items()},  # own lists per cfg
         "actor": actor,
@@ -90,6 +92,7 @@ def build_train_cfg(cfg: TrainConfig) -> dict:
             "tf32": cfg.tf32,
             "sync_free_update": cfg.sync_free_update,
             "fused_adam": cfg.fused_adam,
+            "sync_free_collection": cfg.sync_free_collection,
         },
     }
 
@@ -112,6 +115,13 @@ class FastPPO(PPO):
     rate needs fused or capturable Adam, so a sync-free update on CUDA without ``fused_adam`` uses
     ``capturable=True`` (foreach); on CPU, where capturable is unsupported, it is always fused.
 
+    ``sync_free_collection`` (default): the rollout's NaN check of the env's outputs (rsl-rl's
+    ``check_for_nan``, four host reads per env step) is kept as a device flag and read once, at the
+    rollout's last step, which raises the same error before anything is learnt from the rollout. That
+    read also ends the runner's collection timer only once the GPU has finished the rollout. The runner
+    then turns rsl-rl's per-step check off (``build_train_cfg``) and its logger keeps its episode
+    statistics on the device too (``ProgressLogger``).
+
     Subclasses add loss terms through ``_extra_losses`` (AdaptPPO's Parseval and KL terms). One whose loss
     only the sync-free loop has sets ``requires_sync_free_update``: the flag is then always on and a
     configuration the loop cannot run is refused (ValueError) instead of falling back to rsl-rl's update.
@@ -127,9 +137,13 @@ class FastPPO(PPO):
         tf32: bool = True,
         sync_free_update: bool = True,
         fused_adam: bool = True,
+        sync_free_collection: bool = True,
         **kwargs,
     ) -> None:
         self._lr_bounds = (min_lr, max_lr)
+        self.sync_free_collection = sync_free_collection
+        self._nan_names: list[str] = []  # what each flag of _nan_seen stands for, set at the first step
+        self._nan_seen: torch.Tensor | None = None
         super().__init__(*args, **kwargs)
         # rsl-rl builds Adam with the raw learning rate and only then sets self.learning_rate (clamped):
         # start Adam at the clamped value too, so both update paths train at the same rate from step 1
@@ -203,6 +217,36 @@ class FastPPO(PPO):
         # kernels do) would otherwise have s_{t+1} stored in place of s_t.
         self.transition.observations = obs.clone()
         return actions
+
+    def process_env_step(self, obs, rewards, dones, extras) -> None:
+        """rsl-rl's ``process_env_step``; with ``sync_free_collection``, also the deferred NaN check."""
+        if self.sync_free_collection:
+            self._note_nan(obs, rewards, dones)
+        super().process_env_step(obs, rewards, dones, extras)
+        if self.sync_free_collection and self.storage.step == self.storage.num_transitions_per_env:
+            self._raise_on_nan()  # the rollout's one read, before compute_returns and the update
+
+    def _note_nan(self, obs, rewards: torch.Tensor, dones: torch.Tensor) -> None:
+        """OR this step's "contains NaN" of every observation group, the rewards and the dones into a
+        device flag per output (no host read)."""
+        outputs = {**{f"observation group {k!r}": v for k, v in obs.items()}, "rewards": rewards,
+                   "dones": dones}  # fmt: skip
+        seen = torch.stack([torch.isnan(v).any() for v in outputs.values()])
+        if self._nan_seen is None or self._nan_names != list(outputs):
+            self._nan_names, self._nan_seen = list(outputs), torch.zeros_like(seen)
+        self._nan_seen.logical_or_(seen)
+
+    def _raise_on_nan(self) -> None:
+        """Read the rollout's NaN flags (once) and clear them; ValueError naming the outputs that had NaN."""
+        if self._nan_seen is None:
+            return
+        bad = [name for name, flag in zip(self._nan_names, self._nan_seen.tolist(), strict=True) if flag]
+        self._nan_seen.zero_()
+        if bad:
+            raise ValueError(
+                f"the environment returned NaN values in its {', '.join(bad)} during this rollout "
+                "(checked once per rollout): usually a bug in the environment's step() or reset()"
+            )
 
     def update(self) -> dict[str, float]:
         """One PPO update (sync-free, or rsl-rl's with ``sync_free_update=False``); returns the loss dict
@@ -378,17 +422,49 @@ class FastPPO(PPO):
 
 class ProgressLogger(Logger):
     """rsl-rl's Logger (TensorBoard scalars incl. every extras["log"] key) with a tqdm bar instead of the
-    per-iteration console block; the block goes to ``<log_dir>/train_log.txt`` instead."""
+    per-iteration console block; the block goes to ``<log_dir>/train_log.txt`` instead.
+
+    With the algorithm's ``sync_free_collection`` the env steps make no host read here either: the
+    episode reward sums and lengths live in an ``EpisodeStats`` on the device, and each iteration's
+    extras are reduced to one mean per key; both are read once per iteration, in ``log()``, into the
+    buffers rsl-rl's ``log()`` reads (same values: tested against rsl-rl's own bookkeeping).
+    """
 
     def __init__(self, *args, alg: FastPPO, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.alg = alg
+        self.sync_free = bool(getattr(alg, "sync_free_collection", False))
+        self.episodes = EpisodeStats(self.num_envs, self.device) if self.sync_free else None
         self.bar: tqdm | None = None
         self.history: list[dict[str, float]] = []
         self.deadline: float | None = None  # wall-clock end of the run (time.time()), set by learn()
         # called with the iteration after each one is logged (outside the timed collection + update),
         # e.g. the adapter's periodic evaluation
         self.on_iteration: Callable[[int], None] | None = None
+
+    def process_env_step(self, rewards, dones, extras, intrinsic_rewards=None) -> None:
+        """rsl-rl's bookkeeping of one env step; sync-free: on the device (intrinsic rewards, i.e. RND,
+        which FastPPO's configs never use, keep rsl-rl's path)."""
+        if self.episodes is None or intrinsic_rewards is not None:
+            super().process_env_step(rewards, dones, extras, intrinsic_rewards)
+        elif self.writer is not None:
+            if "episode" in extras:
+                self.ep_extras.append(extras["episode"])
+            elif "log" in extras:
+                self.ep_extras.append(extras["log"])
+            self.episodes.add(rewards, dones)
+
+    def _read_device_stats(self) -> None:
+        """Sync-free collection: the iteration's extras as one mean per key (rsl-rl's mean over every
+        value logged under the key) and the last finished episodes into rsl-rl's deques: two reads."""
+        if self.episodes is None:
+            return
+        rewards, lengths = self.episodes.read()
+        self.rewbuffer.clear()
+        self.rewbuffer.extend(rewards)
+        self.lenbuffer.clear()
+        self.lenbuffer.extend(lengths)
+        self.ep_extras = [reduce_extras(self.ep_extras, self.device)] if self.ep_extras else []
 
     def _success_rate(self) -> float | None:
         vals = [
@@ -407,6 +483,7 @@ class ProgressLogger(Logger):
             if self.on_iteration is not None:
                 self.on_iteration(it)
             return
+        self._read_device_stats()
         success = self._success_rate()  # before super().log() clears ep_extras
         block = io.StringIO()
         with contextlib.redirect_stdout(block):
@@ -483,6 +560,18 @@ class ProgressLogger(Logger):
         if "actor_gate_entropy" in last:
             lines.append(f"actor gate H    {last['actor_gate_entropy']:.3f} nats")
         return "\n".join(lines)
+
+
+def reduce_extras(ep_extras: list[dict], device: torch.device | str) -> dict[str, float]:
+    """rsl-rl's reduction of a rollout's extras (for each key, the mean over every element logged under it,
+    non-tensors as one element each), computed on the device and read back together."""
+    keys = list(dict.fromkeys(k for ep in ep_extras for k in ep))
+    means = []
+    for key in keys:
+        values = [torch.as_tensor(ep[key], dtype=torch.float, device=device).reshape(-1)
+                  for ep in ep_extras if key in ep]  # fmt: skip
+        means.append(torch.cat(values).mean())
+    return dict(zip(keys, torch.stack(means).tolist(), strict=True)) if keys else {}
 
 
 class TimeBudgetReached(Exception):

@@ -254,6 +254,28 @@ def test_step_device_deterministic_and_equal_to_step(motion_dir):  # noqa: F811
     assert not torch.equal(a.obs_actor, a.obs_critic[:, :d])
 
 
+def test_step_makes_no_torch_host_read(motion_dir, monkeypatch):  # noqa: F811
+    """step() (the device part and the host part: log, observations) converts no tensor to a Python value
+    or a host copy, so a training rollout (sync-free collection) never waits for the GPU in the env. Up to
+    the step at which random actions first end an episode, and one more (the reset path)."""
+    from tests.training import spy_reads
+
+    env = _make(motion_dir)
+    gen = torch.Generator().manual_seed(5)
+    steps_after_done = None
+    for step in range(200):
+        act = 2.0 * torch.randn(NUM_WORLDS, env.num_actions, generator=gen)
+        with monkeypatch.context() as m:
+            calls = spy_reads(m)
+            _, _, dones, _ = env.step(act)
+        assert calls == [], (step, calls)
+        if steps_after_done is not None:
+            break
+        if dones.any():
+            steps_after_done = step
+    assert steps_after_done is not None  # an episode ended and its world was reset
+
+
 def test_log_matches_direct_reductions(motion_dir):  # noqa: F811
     """The host part's log reads the step's persistent buffers (episode sums taken before the reset)."""
     env = _make(motion_dir, randomize=False, obs_noise=False)
