@@ -221,12 +221,18 @@ def result_line(r: MotionSetResult) -> str:
 
 
 # --------------------------------------------------------------------------------- models
+# TrainConfig fields that choose an implementation of the same computation (tested equal to rsl-rl's)
+SAME_MATH_FIELDS = ("sync_free_update", "fused_adam", "sync_free_collection")
+
+
 def base_configs(data: dict, preset: str) -> tuple[TrainConfig, EnvConfig]:
     """The pretraining TrainConfig/EnvConfig stored in a checkpoint (the preset's if absent)."""
     from fast_warp.env.config import EnvConfig
 
     cfg = data.get("config") or {}
     train = from_dict(TrainConfig, cfg["train"], strict=False) if "train" in cfg else train_preset(preset)
+    # How the update and the rollout are computed, not what: this version's defaults, whatever the base used
+    train = dataclasses.replace(train, **{k: getattr(TrainConfig(), k) for k in SAME_MATH_FIELDS})
     env = from_dict(EnvConfig, cfg["env"], strict=False) if "env" in cfg else EnvConfig()
     return train, env
 

@@ -116,11 +116,12 @@ class FastPPO(PPO):
     ``capturable=True`` (foreach); on CPU, where capturable is unsupported, it is always fused.
 
     ``sync_free_collection`` (default): the rollout's NaN check of the env's outputs (rsl-rl's
-    ``check_for_nan``, four host reads per env step) is kept as a device flag and read once, at the
-    rollout's last step, which raises the same error before anything is learnt from the rollout. That
-    read also ends the runner's collection timer only once the GPU has finished the rollout. The runner
-    then turns rsl-rl's per-step check off (``build_train_cfg``) and its logger keeps its episode
-    statistics on the device too (``ProgressLogger``).
+    ``check_for_nan``, four host reads per env step) is kept on the device (per output, the first step
+    with a NaN) and read once, at the rollout's last step; a NaN raises a ValueError naming the outputs
+    and steps, before anything is learnt from the rollout. That read also ends the runner's collection
+    timer only once the GPU has finished the rollout. The runner then turns rsl-rl's per-step check off
+    (``build_train_cfg``) and its logger keeps its episode statistics on the device too
+    (``ProgressLogger``).
 
     Subclasses add loss terms through ``_extra_losses`` (AdaptPPO's Parseval and KL terms). One whose loss
     only the sync-free loop has sets ``requires_sync_free_update``: the flag is then always on and a
@@ -142,8 +143,8 @@ class FastPPO(PPO):
     ) -> None:
         self._lr_bounds = (min_lr, max_lr)
         self.sync_free_collection = sync_free_collection
-        self._nan_names: list[str] = []  # what each flag of _nan_seen stands for, set at the first step
-        self._nan_seen: torch.Tensor | None = None
+        self._nan_names: list[str] = []  # what each entry of _nan_first stands for, set at the first step
+        self._nan_first: torch.Tensor | None = None
         super().__init__(*args, **kwargs)
         # rsl-rl builds Adam with the raw learning rate and only then sets self.learning_rate (clamped):
         # start Adam at the clamped value too, so both update paths train at the same rate from step 1
@@ -227,25 +228,37 @@ class FastPPO(PPO):
             self._raise_on_nan()  # the rollout's one read, before compute_returns and the update
 
     def _note_nan(self, obs, rewards: torch.Tensor, dones: torch.Tensor) -> None:
-        """OR this step's "contains NaN" of every observation group, the rewards and the dones into a
-        device flag per output (no host read)."""
+        """Note, per observation group, rewards and dones, the first step of this rollout at which it held
+        a NaN (1-based; -1: none so far), on the device (no host read)."""
         outputs = {**{f"observation group {k!r}": v for k, v in obs.items()}, "rewards": rewards,
                    "dones": dones}  # fmt: skip
         seen = torch.stack([torch.isnan(v).any() for v in outputs.values()])
-        if self._nan_seen is None or self._nan_names != list(outputs):
-            self._nan_names, self._nan_seen = list(outputs), torch.zeros_like(seen)
-        self._nan_seen.logical_or_(seen)
+        if self._nan_first is None or self._nan_names != list(outputs):
+            with torch.inference_mode(False):  # a normal tensor: also usable outside the rollout
+                self._nan_first = torch.full(seen.shape, -1, dtype=torch.long, device=seen.device)
+            self._nan_names = list(outputs)
+        step = self.storage.step + 1  # this step's number in the rollout, 1-based
+        first = torch.where(seen & (self._nan_first < 0), step, self._nan_first)
+        self._nan_first.copy_(first)
 
     def _raise_on_nan(self) -> None:
-        """Read the rollout's NaN flags (once) and clear them; ValueError naming the outputs that had NaN."""
-        if self._nan_seen is None:
+        """Read the rollout's NaN record (once) and clear it; ValueError naming each output that held NaN
+        and the first step at which it did. With several GPUs every rank learns of any rank's NaN (one
+        all-reduce per rollout), so all of them stop together instead of the others waiting in the update."""
+        if self._nan_first is None:
             return
-        bad = [name for name, flag in zip(self._nan_names, self._nan_seen.tolist(), strict=True) if flag]
-        self._nan_seen.zero_()
+        any_rank = (self._nan_first >= 0).to(torch.int32)
+        if self.is_multi_gpu:
+            torch.distributed.all_reduce(any_rank, op=torch.distributed.ReduceOp.MAX)
+        first, any_rank = torch.stack([self._nan_first, any_rank.long()]).tolist()
+        self._nan_first.fill_(-1)
+        bad = [f"{name} (first at step {step} of {self.storage.num_transitions_per_env})" if step >= 0
+               else f"{name} (on another GPU)"
+               for name, step, hit in zip(self._nan_names, first, any_rank, strict=True) if hit]  # fmt: skip
         if bad:
             raise ValueError(
-                f"the environment returned NaN values in its {', '.join(bad)} during this rollout "
-                "(checked once per rollout): usually a bug in the environment's step() or reset()"
+                f"the environment returned NaN values in its {', '.join(bad)} during this rollout, which is "
+                "not learnt from: usually a bug in the environment's step() or reset()"
             )
 
     def update(self) -> dict[str, float]:
@@ -427,14 +440,15 @@ class ProgressLogger(Logger):
     With the algorithm's ``sync_free_collection`` the env steps make no host read here either: the
     episode reward sums and lengths live in an ``EpisodeStats`` on the device, and each iteration's
     extras are reduced to one mean per key; both are read once per iteration, in ``log()``, into the
-    buffers rsl-rl's ``log()`` reads (same values: tested against rsl-rl's own bookkeeping).
+    buffers rsl-rl's ``log()`` reads (same values: tested against rsl-rl's own bookkeeping). With RND
+    (intrinsic rewards; no fast_warp config uses it) the logger keeps rsl-rl's per-step bookkeeping.
     """
 
     def __init__(self, *args, alg: FastPPO, **kwargs) -> None:
         super().__init__(*args, **kwargs)
         self.alg = alg
-        self.sync_free = bool(getattr(alg, "sync_free_collection", False))
-        self.episodes = EpisodeStats(self.num_envs, self.device) if self.sync_free else None
+        sync_free = getattr(alg, "sync_free_collection", False) and getattr(alg, "rnd", None) is None
+        self.episodes = EpisodeStats(self.num_envs, self.device) if sync_free else None
         self.bar: tqdm | None = None
         self.history: list[dict[str, float]] = []
         self.deadline: float | None = None  # wall-clock end of the run (time.time()), set by learn()
@@ -443,9 +457,8 @@ class ProgressLogger(Logger):
         self.on_iteration: Callable[[int], None] | None = None
 
     def process_env_step(self, rewards, dones, extras, intrinsic_rewards=None) -> None:
-        """rsl-rl's bookkeeping of one env step; sync-free: on the device (intrinsic rewards, i.e. RND,
-        which FastPPO's configs never use, keep rsl-rl's path)."""
-        if self.episodes is None or intrinsic_rewards is not None:
+        """rsl-rl's bookkeeping of one env step; sync-free: on the device."""
+        if self.episodes is None:
             super().process_env_step(rewards, dones, extras, intrinsic_rewards)
         elif self.writer is not None:
             if "episode" in extras:
@@ -467,13 +480,14 @@ class ProgressLogger(Logger):
         self.ep_extras = [reduce_extras(self.ep_extras, self.device)] if self.ep_extras else []
 
     def _success_rate(self) -> float | None:
+        """The mean over the iteration's steps (and "success" keys) of each logged value's mean: one read."""
         vals = [
-            float(torch.as_tensor(v, dtype=torch.float).mean())
+            torch.as_tensor(v, dtype=torch.float, device=self.device).mean()
             for ep in self.ep_extras
             for k, v in ep.items()
             if "success" in k.lower()
         ]
-        return statistics.mean(vals) if vals else None
+        return statistics.mean(torch.stack(vals).tolist()) if vals else None
 
     def log(
         self, it: int, start_it: int, total_it: int, collect_time: float, learn_time: float, **kwargs
@@ -483,8 +497,8 @@ class ProgressLogger(Logger):
             if self.on_iteration is not None:
                 self.on_iteration(it)
             return
+        success = self._success_rate()  # before super().log() clears ep_extras (or they are reduced)
         self._read_device_stats()
-        success = self._success_rate()  # before super().log() clears ep_extras
         block = io.StringIO()
         with contextlib.redirect_stdout(block):
             super().log(it=it, start_it=start_it, total_it=total_it, collect_time=collect_time,

@@ -257,23 +257,26 @@ def test_step_device_deterministic_and_equal_to_step(motion_dir):  # noqa: F811
 def test_step_makes_no_torch_host_read(motion_dir, monkeypatch):  # noqa: F811
     """step() (the device part and the host part: log, observations) converts no tensor to a Python value
     or a host copy, so a training rollout (sync-free collection) never waits for the GPU in the env. Up to
-    the step at which random actions first end an episode, and one more (the reset path)."""
+    the step after random actions first end an episode (the reset path ran), and over at least two of the
+    sampler's updates (every 3 steps here). On CPU the device part runs eagerly; on CUDA it is the graph
+    whose replay test_step_device_launches_are_fixed vouches for."""
+    from fast_warp.kernels.sampler import SamplerConfig
     from tests.training import spy_reads
 
-    env = _make(motion_dir)
+    env = _make(motion_dir, sampler=SamplerConfig(update_every=3))
     gen = torch.Generator().manual_seed(5)
-    steps_after_done = None
+    done_at = None
     for step in range(200):
         act = 2.0 * torch.randn(NUM_WORLDS, env.num_actions, generator=gen)
         with monkeypatch.context() as m:
             calls = spy_reads(m)
             _, _, dones, _ = env.step(act)
         assert calls == [], (step, calls)
-        if steps_after_done is not None:
+        if done_at is not None and step >= 6:
             break
-        if dones.any():
-            steps_after_done = step
-    assert steps_after_done is not None  # an episode ended and its world was reset
+        if done_at is None and dones.any():
+            done_at = step
+    assert done_at is not None  # an episode ended and its world was reset
 
 
 def test_log_matches_direct_reductions(motion_dir):  # noqa: F811

@@ -24,8 +24,10 @@ def one_torch_thread():
 
 
 def spy_reads(monkeypatch) -> list[str]:
-    """Record every tensor -> Python conversion (each is a host sync on CUDA) while ``monkeypatch`` (a
-    ``monkeypatch.context()``) is active; returns the list the names are appended to."""
+    """Record every tensor -> Python conversion, host copy (``.cpu()``) and data-dependent shape (nonzero,
+    boolean-mask indexing, masked_select): each is a host sync on CUDA. Active while ``monkeypatch`` (a
+    ``monkeypatch.context()``) is; returns the list the names are appended to. ``.to(device)`` is not
+    watched: on a CPU test the training device is the host."""
     calls: list[str] = []
 
     def spy(name):
@@ -37,8 +39,21 @@ def spy_reads(monkeypatch) -> list[str]:
 
         return wrapped
 
-    for name in ("item", "tolist", "__bool__", "__float__", "__int__", "__index__", "numpy", "cpu"):
+    for name in ("item", "tolist", "__bool__", "__float__", "__int__", "__index__", "numpy", "cpu",
+                 "nonzero", "masked_select"):  # fmt: skip
         monkeypatch.setattr(torch.Tensor, name, spy(name))
+    for name in ("nonzero", "masked_select", "argwhere"):  # data-dependent shapes: the host needs the count
+        orig_fn = getattr(torch, name)
+        monkeypatch.setattr(torch, name, lambda *a, _f=orig_fn, _n=name, **k: calls.append(_n) or _f(*a, **k))
+    getitem = torch.Tensor.__getitem__
+
+    def spied_getitem(self, index):
+        parts = index if isinstance(index, tuple) else (index,)
+        if any(isinstance(i, torch.Tensor) and i.dtype == torch.bool for i in parts):
+            calls.append("__getitem__[bool mask]")
+        return getitem(self, index)
+
+    monkeypatch.setattr(torch.Tensor, "__getitem__", spied_getitem)
     return calls
 
 
@@ -71,6 +86,7 @@ class ToyEnvConfig:
     seed: int = 0
     device: str = "cpu"
     in_place_obs: bool = False  # refresh one observation buffer in place, as TrackingEnv does
+    fail_error: float = 4.0  # an episode fails (ends early) when the mean squared action error exceeds this
 
 
 class ToyEnv:
@@ -107,7 +123,7 @@ class ToyEnv:
         rewards = track - rate
         self.last_action = actions.clone()
         self.episode_length_buf += 1
-        failed = err > 4.0
+        failed = err > self.cfg.fail_error
         time_outs = self.episode_length_buf >= self.max_episode_length
         dones = failed | time_outs
         extras = {

@@ -7,7 +7,6 @@ from dataclasses import replace
 
 import pytest
 import torch
-from rsl_rl.utils.utils import check_nan
 
 from fast_warp.training.episode_stats import EpisodeStats, ring_slots
 from fast_warp.training.ppo import FastRunner, ModelConfig, build_train_cfg, reduce_extras, train_preset
@@ -77,84 +76,138 @@ def test_reduce_extras_is_rsl_rl_mean_over_logged_values():
     assert reduce_extras([], "cpu") == {}
 
 
-def test_rollout_step_makes_no_host_read(tmp_path, monkeypatch):
-    """The algorithm's and logger's part of an env step (all but the rollout's last) reads nothing back;
-    rsl-rl's path (check_nan and its logger) reads at every step. The env's own reads are not counted:
-    the toy env is not the product env (TrackingEnv.step: tests/env/test_step_graph.py)."""
-    reads = {}
-    for sync_free in (True, False):
-        runner = _runner(tmp_path / str(sync_free), sync_free, ToyEnvConfig(num_worlds=16, episode_length=2))
-        runner.logger.init_logging_writer()
-        alg, env = runner.alg, runner.env
-        obs = env.get_observations()
-        calls: list[str] = []
-        with torch.inference_mode():
-            for _ in range(3):  # one world-wide done at step 2
-                with monkeypatch.context() as m:
-                    calls = spy_reads(m) if not calls else calls
-                    actions = alg.act(obs)
-                obs, rewards, dones, extras = env.step(actions)
-                with monkeypatch.context() as m:
-                    new = spy_reads(m)
-                    if runner.cfg["check_for_nan"]:
-                        check_nan(obs, rewards, dones)
-                    alg.process_env_step(obs, rewards, dones, extras)
-                    runner.logger.process_env_step(rewards, dones, extras)
-                calls += new
-        reads[sync_free] = calls
-        runner.logger.writer.close()
-    assert reads[True] == [], reads[True]
-    assert len(reads[False]) >= 3 * 4, reads[False]  # check_nan alone reads 4 times per step
+class RolloutDone(Exception):
+    """Raised in place of compute_returns: ends ``learn`` right after its rollout."""
+
+
+def _rollout_reads(runner: FastRunner, monkeypatch) -> list[str]:
+    """The host reads of one rollout of ``runner.learn`` (rsl-rl's own loop), the toy env's own not
+    counted (it is not the product env: TrackingEnv.step is tested in tests/env/test_step_graph.py)."""
+    calls: list[str] = []
+    env_step = runner.env.step
+
+    def quiet_step(actions):
+        n = len(calls)
+        out = env_step(actions)
+        del calls[n:]
+        return out
+
+    def stop(obs):
+        raise RolloutDone
+
+    monkeypatch.setattr(runner.env, "step", quiet_step)
+    monkeypatch.setattr(runner.alg, "compute_returns", stop)
+    with monkeypatch.context() as m:
+        calls = spy_reads(m)
+        with pytest.raises(RolloutDone):
+            runner.learn(1)
+    return calls
+
+
+def test_rollout_makes_one_host_read(tmp_path, monkeypatch):
+    """A whole rollout of the runner's loop reads back once (the NaN record, at its last step), whatever
+    the episodes do (worlds finish at steps 2 and 4); rsl-rl's path reads at every step."""
+    env_cfg = ToyEnvConfig(num_worlds=16, episode_length=2)
+    new = _rollout_reads(_runner(tmp_path / "new", True, env_cfg, num_steps_per_env=5), monkeypatch)
+    ref = _rollout_reads(_runner(tmp_path / "ref", False, env_cfg, num_steps_per_env=5), monkeypatch)
+    assert new == ["tolist"], new
+    assert ref.count("__bool__") == 5 * 4 and "nonzero" in ref and "cpu" in ref, ref  # check_nan: 4 a step
+
+
+class FailingToyEnv(ToyEnv):
+    """The toy env with a per-world vector among its extras (logged as rsl-rl logs any tensor)."""
+
+    def step(self, actions):
+        err = (actions - self._target()).square().mean(-1)
+        obs, rewards, dones, extras = super().step(actions)
+        extras["log"]["Metrics/error_per_world"] = err
+        return obs, rewards, dones, extras
+
+
+def _scalars(folder) -> dict[str, list[float]]:
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(folder)).Reload()
+    return {tag: [e.value for e in acc.Scalars(tag)] for tag in acc.Tags()["scalars"]
+            if not tag.startswith("Perf/") and not tag.endswith("/time")}  # fmt: skip
 
 
 def test_same_training_and_logs_as_rsl_rl_bookkeeping(tmp_path):
-    """Bit-identical weights and identical logged rows (reward, length, success, losses) after several
-    iterations, with more than 100 episodes ending in one step (160 worlds time out together)."""
-    env_cfg = ToyEnvConfig(num_worlds=160, episode_length=5)
+    """Bit-identical weights, logged rows (reward, length, success, losses) and TensorBoard scalars after
+    several iterations: episodes that fail or time out at staggered steps (random initial lengths), a
+    vector extra, and more than 100 episodes ending in one step (the first time-out of 160 worlds)."""
     runs = {}
     for sync_free in (True, False):
-        runner = _runner(tmp_path / str(sync_free), sync_free, env_cfg, num_steps_per_env=6)
+        torch.manual_seed(0)
+        tc = replace(train_preset("cpu"), actor=TINY, critic=TINY, save_interval=1000, num_steps_per_env=6,
+                     sync_free_collection=sync_free)  # fmt: skip
+        env = FailingToyEnv(ToyEnvConfig(num_worlds=160, episode_length=5, fail_error=0.6))
+        runner = FastRunner(env, build_train_cfg(tc), log_dir=str(tmp_path / str(sync_free)),
+                            obs_layouts=env.obs_layouts)  # fmt: skip
         assert runner.alg.sync_free_collection is sync_free
         assert runner.cfg["check_for_nan"] is not sync_free
-        runner.learn(4)
+        runner.learn(3)
+        runner.learn(2, init_at_random_ep_len=True)
         runs[sync_free] = runner
     new, ref = runs[True], runs[False]
     ref_actor = ref.alg.actor.state_dict()
     for k, a in new.alg.actor.state_dict().items():
         assert torch.equal(a, ref_actor[k]), k
-    assert len(new.logger.history) == len(ref.logger.history) == 4
+    assert len(new.logger.history) == len(ref.logger.history) == 5
     for a, b in zip(new.logger.history, ref.logger.history, strict=True):
         assert {k: a[k] for k in a.keys() - TIMING} == {k: b[k] for k in b.keys() - TIMING}
+    successes = [row["success"] for row in ref.logger.history]
+    assert 0.0 < min(successes) < 1.0, successes  # failures and time-outs both
     assert list(new.logger.rewbuffer) == list(ref.logger.rewbuffer) and len(ref.logger.rewbuffer) == 100
-    assert "reward" in new.logger.history[-1] and "success" in new.logger.history[-1]
-    log = {s: (tmp_path / str(s) / "train_log.txt").read_text() for s in (True, False)}
-    for key in ("Episode_Reward/track:", "Metrics/success_rate:", "Mean reward:", "Mean episode length:"):
-        lines = [[line for line in log[s].splitlines() if key in line] for s in (True, False)]
-        assert lines[0] == lines[1] and lines[0], key
+    scalars = {s: _scalars(tmp_path / str(s)) for s in (True, False)}
+    assert scalars[True] == scalars[False]
+    for tag in ("Metrics/error_per_world", "Metrics/success_rate", "Train/mean_reward", "Loss/surrogate"):
+        assert len(scalars[True][tag]) == 5, tag
 
 
-class NaNRewardEnv(ToyEnv):
-    """Returns one NaN reward at env step ``nan_at`` (counted from 1)."""
+class NaNToyEnv(ToyEnv):
+    """Returns a NaN in ``what`` ("rewards" or the "policy" observations) at env step ``nan_at`` (from 1)."""
 
-    nan_at = 2
+    def __init__(self, cfg, what: str, nan_at: int) -> None:
+        super().__init__(cfg)
+        self.what, self.nan_at, self.steps = what, nan_at, 0
 
     def step(self, actions):
         obs, rewards, dones, extras = super().step(actions)
-        self.steps = getattr(self, "steps", 0) + 1
+        self.steps += 1
         if self.steps == self.nan_at:
-            rewards = rewards.clone()
-            rewards[3] = math.nan
+            if self.what == "rewards":
+                rewards = rewards.clone()
+                rewards[3] = math.nan
+            else:
+                obs["policy"][5, 1] = math.nan
         return obs, rewards, dones, extras
 
 
-def test_nan_stops_training_before_the_update(tmp_path):
+@pytest.mark.parametrize(("what", "name"), [("rewards", "rewards"), ("policy", "observation group 'policy'")])
+def test_nan_stops_training_before_the_update(tmp_path, what, name):
     torch.manual_seed(0)
     tc = replace(train_preset("cpu"), actor=TINY, critic=TINY, num_steps_per_env=4)
-    env = NaNRewardEnv(ToyEnvConfig(num_worlds=8))
+    env = NaNToyEnv(ToyEnvConfig(num_worlds=8), what, nan_at=2)
     runner = FastRunner(env, build_train_cfg(tc), log_dir=str(tmp_path), obs_layouts=env.obs_layouts)
     before = {k: v.clone() for k, v in runner.alg.actor.state_dict().items()}
-    with pytest.raises(ValueError, match=r"NaN values in its rewards during this rollout"):
+    with pytest.raises(ValueError, match=rf"NaN values in its {name} \(first at step 2 of 4\)"):
         runner.learn(2)
-    assert env.steps == 4  # found at the rollout's end (step 4), not at step 2, and before any update
+    assert env.steps == 4  # found at the rollout's end, not at step 2, and before any update
     for k, v in runner.alg.actor.state_dict().items():
         assert torch.equal(v, before[k]), k
+    assert (runner.alg._nan_first == -1).all()  # cleared for the next rollout
+    obs = env.get_observations()  # the record is a normal tensor: usable outside inference mode too
+    runner.alg._note_nan(obs, torch.zeros(8), torch.zeros(8))
+
+
+def test_adaptation_computes_with_this_versions_implementation():
+    """A base trained with rsl-rl's per-step reads (or its update) does not make adaptation use them: the
+    fields that choose an implementation of the same computation take this version's defaults."""
+    from fast_warp.adapt import SAME_MATH_FIELDS, base_configs
+
+    old = {f: False for f in SAME_MATH_FIELDS}
+    data = {"config": {"train": {**old, "learning_rate": 3e-4}, "env": {}}}
+    train, _ = base_configs(data, "cpu")
+    assert all(getattr(train, f) is True for f in SAME_MATH_FIELDS)
+    assert train.learning_rate == 3e-4  # what the base learnt with is kept
