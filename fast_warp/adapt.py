@@ -24,7 +24,9 @@ import hashlib
 import itertools
 import json
 import math
+import os
 import shutil
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -33,7 +35,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from fast_warp.cli_errors import user_errors
+from fast_warp.cli_errors import Refused, user_errors
 from fast_warp.config_cli import from_dict, parse_args, to_dict
 from fast_warp.training.adapt_config import (
     ALL_VARIANTS,
@@ -60,9 +62,11 @@ if TYPE_CHECKING:
 BUNDLED_BASE = Path(__file__).resolve().parent / "data" / "checkpoints" / "base.pt"
 EVAL_METRICS = ("mpjpe", "mpkpe", "vel", "slip", "mpd")
 # Per preset: training worlds (as pretraining), evaluation worlds (at most one per clip), PPO iterations.
+# The gpu budget is that of every GPU comparison in BENCHMARKS.md (50 iterations, 4.9 M env steps at 4096
+# worlds; the paper states none).
 PRESET_SIZES = {
     "cpu": {"num_worlds": ENV_PRESETS["cpu"]["num_worlds"], "eval_worlds": 16, "budget": 10},
-    "gpu": {"num_worlds": ENV_PRESETS["gpu"]["num_worlds"], "eval_worlds": 1024, "budget": 500},
+    "gpu": {"num_worlds": ENV_PRESETS["gpu"]["num_worlds"], "eval_worlds": 1024, "budget": 50},
 }
 # --coefficients: (λ_p, λ_k) when --parseval_coef / --kl_coef are not given. "measured" (the default):
 # chosen from the GPU sweeps (MEASURED_COEFS says how); "paper": the paper's table.
@@ -94,11 +98,11 @@ class AdaptRun(AdaptConfig):
     # FIELD=V1,V2,...: one run of --variant per value (and seed); FIELD kl_coef (alias kl), parseval_coef
     # (alias parseval) or std_mode; writes pareto.png
     sweep: str | None = None
-    budget: int | None = None  # PPO iterations per variant; none: the preset's
+    budget: int | None = None  # PPO iterations per variant; none: the preset's (cpu 10, gpu 50)
     base: str | None = None  # pretraining checkpoint; none: the bundled base.pt
     motions: str = "bundled:lowq"  # target motions: file, folder, bundled:NAME, corpus:NAME or a corpus .yaml
     source: str = "bundled:stable"  # source motions, for retention
-    # where a corpus's (corpus:NAME, .yaml) relative paths start; none: the base run's or $FAST_WARP_MOTIONS
+    # where a corpus's (corpus:NAME, .yaml) relative paths start; none: $FAST_WARP_MOTIONS, else the base's
     motion_root: str | None = None
     preset: Literal["cpu", "gpu"] = "cpu"  # sizes below default to the preset's
     num_worlds: int | None = None  # training worlds
@@ -258,17 +262,24 @@ def known_protocol(flag: str, name: str) -> str:
 
 
 def adapt_env_config(base: EnvConfig, args: AdaptRun) -> EnvConfig:
-    """The base run's env settings with this command's device, seed, motion root (a corpus stored
-    with the base names the training machine's folder; --motion_root points it at this machine's) and
-    training terminations (--train_protocol, else the base run's)."""
+    """The base run's env settings with this command's device, seed, motion root (--motion_root, else
+    $FAST_WARP_MOTIONS, else the base run's if that folder exists here: it names the training machine's)
+    and training terminations (--train_protocol, else the base run's)."""
+    from fast_warp.motions.corpus import MOTION_ROOT_ENV
+
     protocol = known_protocol("--train_protocol", args.train_protocol or base.termination_protocol)
     return dataclasses.replace(
         base,
         device=args.device or base.device,
         seed=args.seed,
-        motion_root=args.motion_root or base.motion_root,
+        motion_root=args.motion_root or os.environ.get(MOTION_ROOT_ENV) or stored_root(base.motion_root),
         termination_protocol=protocol,
     )
+
+
+def stored_root(root: str | None) -> str | None:
+    """The motion root a base run stored, if that folder exists here (it names the training machine's)."""
+    return root if root and Path(root).expanduser().is_dir() else None
 
 
 def variant_train_cfg(train: TrainConfig, adapt: AdaptConfig, base_path: str) -> dict:
@@ -810,6 +821,11 @@ def run(args: AdaptRun) -> list[dict]:
     lr = args.learning_rate or data["optimizer_state_dict"]["param_groups"][0]["lr"]
     train = dataclasses.replace(train, learning_rate=lr)
     env_cfg = adapt_env_config(env_cfg, args)
+    from fast_warp.motions.sets import find_motion_files
+
+    with user_errors("python -m fast_warp.adapt"):  # a missing motion source: one line, before compiling
+        for spec in (args.motions, args.source):
+            find_motion_files(spec, env_cfg.motion_root)
     if args.preset == "cpu":
         torch.set_num_threads(1)  # fastest for small models on a shared CPU (as fast_warp.train)
     train_cfg = dataclasses.replace(
@@ -1049,7 +1065,15 @@ def _json_default(x):
 
 
 def main(argv: list[str] | None = None) -> None:
-    run(parse_args(AdaptRun(), argv, description=__doc__, prog="python -m fast_warp.adapt"))
+    prog = "python -m fast_warp.adapt"
+    try:
+        run(parse_args(AdaptRun(), argv, description=__doc__, prog=prog))
+    except SystemExit as e:  # a refusal raised as SystemExit("message"): argparse's form and exit code 2
+        if not isinstance(e.code, str):
+            raise
+        message = e.code.removeprefix(f"{prog}: error: ")
+        print(f"{prog}: error: {message}", file=sys.stderr)
+        raise Refused(message) from None
 
 
 if __name__ == "__main__":

@@ -22,6 +22,17 @@ def _is_user_error(e: BaseException) -> bool:
     return ckpt is not None and isinstance(e, ckpt.CheckpointError)
 
 
+class Refused(SystemExit):
+    """Exit code 2 (argparse's for bad input) whose ``str`` is the message, already printed to stderr."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(2)
+        self.message = message
+
+    def __str__(self) -> str:
+        return self.message
+
+
 def fail(prog: str, message: str) -> None:
     print(f"{prog}: error: {message}", file=sys.stderr)
     raise SystemExit(2)

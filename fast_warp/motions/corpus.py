@@ -42,6 +42,7 @@ from fast_warp.motions.format import Motion, MotionFormatError
 
 CORPUS_PREFIX = "corpus:"
 MOTION_ROOT_ENV = "FAST_WARP_MOTIONS"
+MOTION_ROOT_FLAGS = "train --env.motion_root, adapt --motion_root, eval --motion-root"
 CLIP_SUFFIXES = (".csv", ".csv.gz", ".pkl", ".npz", ".json")
 
 
@@ -181,8 +182,9 @@ def select_files(corpus: Corpus, root: Path) -> list[tuple[Path, str | None]]:
             files = sorted(base.parent.glob(base.name)) if base.parent.is_dir() else []
         if not files:
             raise MotionFormatError(
-                f"{corpus.manifest}: sources[{i}] {s.path!r}: no clips at {base} (motion root {root}; set "
-                f"--env.motion_root or ${MOTION_ROOT_ENV})"
+                f"{corpus.manifest}: sources[{i}] {s.path!r}: no clips at {base} (motion root {root}; point "
+                f"${MOTION_ROOT_ENV} or the tool's option at the folder that holds the sources: "
+                f"{MOTION_ROOT_FLAGS})"
             )
         keep = [
             p

@@ -333,14 +333,47 @@ def test_variant_train_cfgs():
         (["--variant", "residual_orth", "--residual_init", "standard"], "contradicts"),
         (["--variant", "fast", "--seeds", "1,1"], "distinct"),
         (["--variant", "fast", "--coefficients", "bogus"], "--coefficients 'bogus'"),
+        (["--variant", "fastt"], "--variant 'fastt': expected all or a comma list"),
     ],
 )
 def test_cli_refuses_flags_that_would_not_take_effect(tmp_path, argv, message):
     """Checked before any env or checkpoint work (fast); every new flag acts or is refused."""
     from fast_warp import adapt
 
-    with pytest.raises(SystemExit, match=message):
+    with pytest.raises(SystemExit, match=message) as refusal:
         adapt.main([*argv, "--out", str(tmp_path / "x"), "--base", str(tmp_path / "missing.pt")])
+    assert refusal.value.code == 2  # argparse's code for bad input, with its "prog: error:" line
+
+
+def test_motion_root_is_this_machines(tmp_path, monkeypatch):
+    """--motion_root, else $FAST_WARP_MOTIONS, else the base run's folder if it exists here (the shipped
+    base stores its training machine's)."""
+    from fast_warp import adapt
+    from fast_warp.env.config import EnvConfig
+
+    here = tmp_path / "here"
+    here.mkdir()
+    monkeypatch.delenv("FAST_WARP_MOTIONS", raising=False)
+    run = adapt.AdaptRun()
+    assert adapt.adapt_env_config(EnvConfig(motion_root=str(tmp_path / "gone")), run).motion_root is None
+    assert adapt.adapt_env_config(EnvConfig(motion_root=str(here)), run).motion_root == str(here)
+    monkeypatch.setenv("FAST_WARP_MOTIONS", str(tmp_path))
+    assert adapt.adapt_env_config(EnvConfig(motion_root=str(here)), run).motion_root == str(tmp_path)
+    flag = adapt.AdaptRun(motion_root="/elsewhere")
+    assert adapt.adapt_env_config(EnvConfig(motion_root=str(here)), flag).motion_root == "/elsewhere"
+
+
+def test_a_missing_motion_source_is_one_line_before_any_env(tmp_path, capsys):
+    from fast_warp import adapt
+
+    with pytest.raises(SystemExit) as exit_info:
+        adapt.main(["--motions", "corpus:g1moves_m", "--motion_root", str(tmp_path),
+                    "--out", str(tmp_path / "x")])  # fmt: skip
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert "python -m fast_warp.adapt: error:" in err and "no clips at" in err
+    assert "adapt --motion_root" in err
+    assert "Traceback" not in err and not (tmp_path / "x").exists()
 
 
 def test_sweep_helpers():

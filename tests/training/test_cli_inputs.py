@@ -94,7 +94,9 @@ def test_adapt_motion_root_replaces_the_base_runs():
     base = EnvConfig(motion_root="/training/machine/motions", device="cuda:0", seed=3)
     cfg = adapt_env_config(base, AdaptRun(motion_root="/here/motions", device="cpu", seed=1))
     assert (cfg.motion_root, cfg.device, cfg.seed) == ("/here/motions", "cpu", 1)
-    assert adapt_env_config(base, AdaptRun()).motion_root == "/training/machine/motions"
+    # the training machine's folder does not exist here: not used (tests/training/test_adapt_ppo.py has
+    # the whole order: flag, $FAST_WARP_MOTIONS, the stored folder where it exists)
+    assert adapt_env_config(base, AdaptRun()).motion_root in (None, os.environ.get("FAST_WARP_MOTIONS"))
 
 
 def test_adapt_trains_with_the_base_runs_terminations_unless_told_otherwise():
