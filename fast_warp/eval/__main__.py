@@ -61,24 +61,45 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument(
         "--motions",
         default="bundled:stable",
-        help="bundled:NAME, corpus:NAME, a corpus .yaml, a folder of clips or one clip file (any format)",
+        help="bundled:NAME, corpus:NAME, a corpus .yaml, a folder of clips or one clip file (any format; "
+        "default bundled:stable)",
     )
     p.add_argument(
-        "--motion-root", default=None, help="where a corpus's relative paths start ($FAST_WARP_MOTIONS)"
+        "--motion-root",
+        "--motion_root",
+        default=None,
+        help="where a corpus's relative paths start ($FAST_WARP_MOTIONS)",
     )
-    p.add_argument("--protocol", default="base_comparison", choices=PROTOCOLS)
+    p.add_argument(
+        "--protocol",
+        default="base_comparison",
+        choices=PROTOCOLS,
+        help="terminations and success rule (default base_comparison; adapt evaluates with train)",
+    )
     p.add_argument("--num_worlds", type=int, default=None, help="worlds per batch (ours; default 64)")
     p.add_argument("--num-worlds", type=int, dest="num_worlds", help=argparse.SUPPRESS,
                    action=deprecated_alias("--num_worlds"))  # fmt: skip
-    p.add_argument("--segment-s", type=float, default=None, help="cut long clips into segments of S seconds")
+    p.add_argument(
+        "--segment-s",
+        "--segment_s",
+        type=float,
+        default=None,
+        help="cut long clips into segments of S seconds",
+    )
     p.add_argument(
         "--no-com-aware",
+        "--no_com_aware",
         action="store_true",
         help="check only: the CoM-aware setting is read from the policy; refused if it says otherwise",
     )
-    p.add_argument("--out", default="logs/eval")
+    p.add_argument("--out", default="logs/eval", help="results folder (default logs/eval)")
     p.add_argument("--name", default=None, help="method label in the table (default: the policy's name)")
-    p.add_argument("--export-usd", default=None, help="write the rollout as USD here (fast_warp.export.usd)")
+    p.add_argument(
+        "--export-usd",
+        "--export_usd",
+        default=None,
+        help="write the rollout as USD here (fast_warp.export.usd)",
+    )
     p.add_argument("--video", default=None, help="render world 0 of the rollout to this .gif/.mp4")
     p.add_argument("--device", default=None)
     p.add_argument(
@@ -104,10 +125,11 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         "--repeat-noise x the training noise, one stream per copy) and write Succ mean ± std over the "
         "copies to perturbed.json: how much the result hangs on marginal clips",
     )
-    p.add_argument("--repeat-noise", type=float, default=None,
+    p.add_argument("--repeat-noise", "--repeat_noise", type=float, default=None,
                    help=f"noise scale of --repeats' copies (default {REPEAT_NOISE})")  # fmt: skip
     p.add_argument(
         "--hold-at-mean",
+        "--hold_at_mean",
         default=None,
         metavar="TERM[,TERM]",
         help="ours, a checkpoint in the batched env: hold these actor observation terms (e.g. anchor_pos) "
@@ -115,14 +137,27 @@ def parse(argv: list[str] | None = None) -> argparse.Namespace:
         "onto a layout without them)",
     )
     g = p.add_argument_group("sim2sim conditions (CPU MuJoCo: --backend mujoco, twist2, unitree_mimic)")
-    g.add_argument("--physics-hz", type=int, default=None, help=f"one of {PHYSICS_HZ} (default 200)")
-    g.add_argument("--action-delay-ms", type=float, default=None, help="0-20, a multiple of the physics step")
-    g.add_argument("--gain-scale", type=float, default=None, help="kp and kd x S, S in 0.9-1.1")
+    g.add_argument(
+        "--physics-hz", "--physics_hz", type=int, default=None, help=f"one of {PHYSICS_HZ} (default 200)"
+    )
+    g.add_argument(
+        "--action-delay-ms",
+        "--action_delay_ms",
+        type=float,
+        default=None,
+        help="0-20, a multiple of the physics step",
+    )
+    g.add_argument(
+        "--gain-scale", "--gain_scale", type=float, default=None, help="kp and kd x S, S in 0.9-1.1"
+    )
     g.add_argument("--friction", type=float, default=None, help="foot-floor friction, 0.4-1.2")
-    g.add_argument("--obs-noise", type=float, default=None, help="x the training observation noise (ours)")
+    g.add_argument(
+        "--obs-noise", "--obs_noise", type=float, default=None, help="x the training observation noise (ours)"
+    )
     g.add_argument("--seed", type=int, default=None, help="observation-noise seed (with --obs-noise)")
     g.add_argument(
         "--deploy-yaml",
+        "--deploy_yaml",
         default=None,
         help="gains, default pose and action map from this deploy.yaml (python -m fast_warp.export deploy)",
     )

@@ -102,6 +102,15 @@ def test_cli_rejects_bad_export_paths_before_evaluating(flag, path, message, cap
     assert message in capsys.readouterr().err
 
 
+def test_cli_takes_the_underscore_spelling_of_train_and_adapt_too():
+    from fast_warp.eval.__main__ import parse
+
+    head = ["--policy", "p.pt", "--motions", "corpus:g1moves_m"]
+    a = parse([*head, "--motion_root", "/m", "--segment_s", "10"])
+    b = parse([*head, "--motion-root", "/m", "--segment-s", "10"])
+    assert vars(a) == vars(b) and a.motion_root == "/m" and a.segment_s == 10.0
+
+
 def test_cli_refuses_video_without_offscreen_gl_before_evaluating(monkeypatch, capsys):
     # The video is rendered after the whole evaluation: a missing GL library must fail at parse time.
     import fast_warp.export.video as video
