@@ -36,7 +36,8 @@ if TYPE_CHECKING:
     from fast_warp.env import EnvConfig, TrackingEnv
     from fast_warp.kernels.sampler import AdaptiveSampler
 
-# NVLink SHARP / multicast stays off (unreliable on the lent machines); setdefault so a user can override.
+# NVLink SHARP / multicast stays off: on a shared multi-GPU host a program that uses it can leave the GPUs
+# unusable until the host is serviced. setdefault, so a user can override it.
 NO_MULTICAST_ENV = {
     "NCCL_NVLS_ENABLE": "0",
     "TORCH_SYMM_MEM_DISABLE_MULTICAST": "1",
