@@ -31,14 +31,14 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _launch(out: Path, args: list[str]) -> list[subprocess.CompletedProcess]:
+def _launch(out: Path, args: list[str], extra_env: dict | None = None) -> list[subprocess.CompletedProcess]:
     """Start WORLD ranks as torchrun would and wait for all of them."""
     port = _free_port()
     procs = []
     for rank in range(WORLD):
         env = {**os.environ, "WORLD_SIZE": str(WORLD), "RANK": str(rank), "LOCAL_RANK": str(rank),
                "MASTER_ADDR": "127.0.0.1", "MASTER_PORT": str(port), "OMP_NUM_THREADS": "1",
-               "GIT_PYTHON_REFRESH": "quiet", "CUDA_VISIBLE_DEVICES": ""}  # fmt: skip
+               "GIT_PYTHON_REFRESH": "quiet", "CUDA_VISIBLE_DEVICES": "", **(extra_env or {})}  # fmt: skip
         cmd = [sys.executable, "-m", "tests.test_distributed", str(out), str(rank), *args]
         procs.append(subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE))
     done = []
@@ -101,6 +101,16 @@ def _worker(out: Path, rank: int, args: list[str]) -> None:
         rec["onnx"] += 1
         return onnx(*a, **k)
 
+    process = ppo.FastPPO.process_env_step
+
+    def nan_at_step_3(self, obs, rewards, dones, extras):  # this rank's env returns one NaN reward
+        if self.storage.step == 2:
+            rewards = rewards.clone()
+            rewards[0] = float("nan")
+        return process(self, obs, rewards, dones, extras)
+
+    if os.environ.get("FW_TEST_NAN_RANK") == str(rank):
+        ppo.FastPPO.process_env_step = nan_at_step_3
     make_env, reduce, update = train.make_env, ppo.PPO.reduce_parameters, ppo.FastPPO.update
     from fast_warp.training import onnx_export  # train() imports the exporter when it needs it
 
@@ -196,6 +206,16 @@ def test_time_budget_stops_every_rank_at_the_same_iteration(tmp_path):
     recs = [torch.load(tmp_path / f"rank{r}.pt", weights_only=False) for r in range(WORLD)]
     assert [len(r["sync"]) for r in recs] == [2, 2]  # one iteration of 8 steps on both ranks
     assert sorted(p.name for p in Path(recs[0]["run_dir"]).glob("model_*.pt")) == ["model_0.pt"]
+
+
+def test_a_nan_on_one_rank_stops_every_rank(tmp_path):
+    """Rank 1's env returns a NaN reward at step 3 of 8: both ranks raise at the rollout's end (one
+    all-reduce of the NaN record), instead of rank 0 waiting in the update for a rank that stopped."""
+    procs = _launch(tmp_path, [*BASE_ARGS, "--export_onnx", "false"], {"FW_TEST_NAN_RANK": "1"})
+    assert [p.returncode != 0 for p in procs] == [True, True]
+    assert "NaN values in its rewards (on another GPU)" in procs[0].stderr, procs[0].stderr[-3000:]
+    assert "NaN values in its rewards (first at step 3 of 8)" in procs[1].stderr, procs[1].stderr[-3000:]
+    assert not (tmp_path / "rank0.pt").exists() and not (tmp_path / "rank1.pt").exists()
 
 
 def test_indivisible_world_count_fails_clearly(tmp_path, monkeypatch):
