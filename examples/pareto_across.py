@@ -17,7 +17,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from fast_warp.adapt import BASE_ROW, at_paper_coefs, group_label, plot_pareto, read_results
+from fast_warp.adapt import read_results
+from fast_warp.adapt_report import BASE_ROW, at_paper_coefs, group_label, plot_pareto
 
 # What may differ between the folders: each point is labelled with what it swept. Every other setting
 # of run_settings must match (results files from before a setting existed read as its default), and

@@ -14,15 +14,8 @@ import dataclasses
 import shutil
 from pathlib import Path
 
-from fast_warp.adapt import (
-    BASE_ROW,
-    AdaptRun,
-    read_results,
-    run_key,
-    settings_differ,
-    write_outputs,
-    write_results,
-)
+from fast_warp.adapt import AdaptRun, read_results, run_key, settings_differ, write_results
+from fast_warp.adapt_report import BASE_ROW, write_outputs
 
 # The flags a merge reads; any other flag would not take effect, so it is refused.
 MERGE_FLAGS = ("merge", "out")

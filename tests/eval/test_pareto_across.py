@@ -6,12 +6,12 @@ from pathlib import Path
 
 import pytest
 
-from fast_warp import adapt
+from fast_warp import adapt, adapt_report
 from fast_warp.eval.metrics import MotionSetResult
 
 
 def res(succ: float, split: str) -> MotionSetResult:
-    mean = {k: 0.1 for k in adapt.EVAL_METRICS}
+    mean = {k: 0.1 for k in adapt_report.EVAL_METRICS}
     return MotionSetResult("m", f"{split} set", "train", 4, succ, mean, dict(mean), 10, 20)
 
 

@@ -377,7 +377,7 @@ def test_a_missing_motion_source_is_one_line_before_any_env(tmp_path, capsys):
 
 
 def test_sweep_helpers():
-    from fast_warp import adapt
+    from fast_warp import adapt, adapt_report
 
     args = adapt.AdaptRun()
     assert adapt.parse_sweep("kl=1e-4,1e-3,10", ("kl", "fast"), args) == ("kl_coef", [1e-4, 1e-3, 10.0])
@@ -389,7 +389,7 @@ def test_sweep_helpers():
     paper = adapt.AdaptRun(coefficients="paper")
     assert adapt.resolved_coefs(paper) == {"parseval_coef": 1e-7, "kl_coef": 1e-4}
     assert adapt.resolved_coefs(adapt.AdaptRun(coefficients="paper", kl_coef=0.5))["kl_coef"] == 0.5
-    assert adapt.run_name("kl", "kl_coef", 0.01, 2) == "kl_kl_coef=0.01_s2"
+    assert adapt_report.run_name("kl", "kl_coef", 0.01, 2) == "kl_kl_coef=0.01_s2"
     order = [
         ("base (before)", None, None),
         ("kl", 0.001, 0),
@@ -398,7 +398,8 @@ def test_sweep_helpers():
         ("fast", 1.0, 0),
     ]
     shuffled = [order[i] for i in (4, 3, 2, 1, 0)]
-    rows = sorted(({"variant": v, "setting": x, "seed": s} for v, x, s in shuffled), key=adapt._sort_key)
+    rows = [{"variant": v, "setting": x, "seed": s} for v, x, s in shuffled]
+    rows = sorted(rows, key=adapt_report.row_order)
     assert [(r["variant"], r["setting"], r["seed"]) for r in rows] == order
 
 
@@ -651,11 +652,11 @@ def test_noisy_copies_meet_the_same_draws_for_every_policy():
 
 def test_seed_table_and_pareto_plot(tmp_path):
     """Mean ± std over seeds (ddof 0) per group, and a Pareto PNG with the paper's point marked."""
-    from fast_warp import adapt
+    from fast_warp import adapt_report
     from fast_warp.eval.metrics import MotionSetResult
 
     def res(succ: float, mpjpe: float, split: str) -> MotionSetResult:
-        mean = {k: mpjpe for k in adapt.EVAL_METRICS}
+        mean = {k: mpjpe for k in adapt_report.EVAL_METRICS}
         return MotionSetResult("m", f"{split} set", "train", 4, succ, mean, dict(mean), 10, 20)
 
     rows = [{"variant": "base (before)", "seed": None, "target": res(25, 0.2, "target"),
@@ -664,19 +665,19 @@ def test_seed_table_and_pareto_plot(tmp_path):
         for seed, s in enumerate(succ):
             split = {"target": res(s, 0.1 + seed, "target"), "source": res(100 - s, 0.1, "source")}
             rows.append({"variant": "kl", "seed": seed, "setting": value, **split})
-    groups = adapt.seed_groups(rows, "kl_coef")
+    groups = adapt_report.seed_groups(rows, "kl_coef")
     assert list(groups) == ["base (before)", "kl kl_coef=0.0001", "kl kl_coef=0.01"]
-    table = adapt.comparison_table(rows, "kl_coef")
+    table = adapt_report.comparison_table(rows, "kl_coef")
     assert "| kl kl_coef=0.0001 | 2 | 62.5 ± 12.5 | 0.6000 ± 0.5000 |" in table
     assert "| kl kl_coef=0.01 | 2 | 25.0 ± 0.0 |" in table and "| base (before) | 1 |" in table
-    mean = adapt.mean_over_seeds("x", groups["kl kl_coef=0.0001"], "target")
+    mean = adapt_report.mean_over_seeds("x", groups["kl kl_coef=0.0001"], "target")
     assert mean.succ == 62.5 and mean.mean["mpjpe"] == pytest.approx(0.6) and mean.std["mpjpe"] == 0.5
-    path = adapt.plot_pareto(groups, tmp_path / "pareto.png", "sweep", {"kl kl_coef=0.0001"})
+    path = adapt_report.plot_pareto(groups, tmp_path / "pareto.png", "sweep", {"kl kl_coef=0.0001"})
     assert path.stat().st_size > 10_000
     # the radar leaves out frozen (the base again) and a method that tracks no clip of either set
-    succ = {adapt.BASE_ROW: 25, "frozen": 25, "scratch": 0, "fast": 50}
+    succ = {adapt_report.BASE_ROW: 25, "frozen": 25, "scratch": 0, "fast": 50}
     means = {label: {s: res(v, 0.1, s) for s in ("target", "source")} for label, v in succ.items()}
-    assert adapt.radar_methods(means) == (
+    assert adapt_report.radar_methods(means) == (
         ["base (before)", "fast"],
         ["frozen (the base)", "scratch (tracks no clip)"],
     )
@@ -685,7 +686,7 @@ def test_seed_table_and_pareto_plot(tmp_path):
 def test_iterations_to_reach_the_residuals_final_success(tmp_path):
     """The "converges faster" table: first evaluated iteration where the seed mean reaches the residual's
     final seed-mean target success, and that as a share of the residual's own."""
-    from fast_warp import adapt
+    from fast_warp import adapt_report
 
     def row(variant: str, seed: int, succ: list[float]) -> dict:
         points = [{"iteration": 10 * i, "succ": s, "frames": 0, "mpjpe": 0.1} for i, s in enumerate(succ)]
@@ -695,18 +696,18 @@ def test_iterations_to_reach_the_residuals_final_success(tmp_path):
             row("residual", 0, [40, 45, 50, 55, 60]), row("residual", 1, [40, 45, 50, 55, 50]),
             row("fast", 0, [40, 50, 60, 60, 60]), row("fast", 1, [40, 50, 50, 60, 60]),
             row("kl", 0, [40, 41, 42, 43, 44])]  # fmt: skip
-    groups = adapt.seed_groups(rows, None)
-    its, mean, std = adapt.mean_curve(adapt.seed_eval_curves(groups)["fast"])
+    groups = adapt_report.seed_groups(rows, None)
+    its, mean, std = adapt_report.mean_curve(adapt_report.seed_eval_curves(groups)["fast"])
     assert its.tolist() == [0, 10, 20, 30, 40] and mean.tolist() == [40, 50, 55, 60, 60]
     assert std.tolist() == [0, 0, 5, 0, 0]
-    table = adapt.iterations_to_reach(groups)
+    table = adapt_report.iterations_to_reach(groups)
     assert "residual's final 55.0 %" in table
     assert "| residual | 2 | 55.0 | 30 | 100 % |" in table
     assert "| fast | 2 | 60.0 | 20 | 67 % |" in table
     assert "| kl | 1 | 44.0 | not reached |  |" in table
-    assert adapt.iterations_to_reach(groups, reference="parseval") is None
-    assert adapt.iterations_to_reach(adapt.seed_groups(rows[:1], None)) is None
-    path = adapt.plot_curves(adapt.seed_eval_curves(groups), tmp_path / "c.png", "t", "y")
+    assert adapt_report.iterations_to_reach(groups, reference="parseval") is None
+    assert adapt_report.iterations_to_reach(adapt_report.seed_groups(rows[:1], None)) is None
+    path = adapt_report.plot_curves(adapt_report.seed_eval_curves(groups), tmp_path / "c.png", "t", "y")
     assert path.stat().st_size > 5_000
 
 
@@ -716,11 +717,11 @@ def test_merge_combines_parts_of_one_comparison(tmp_path, capsys):
     not take effect are refused."""
     import json
 
-    from fast_warp import adapt
+    from fast_warp import adapt, adapt_report
     from fast_warp.eval.metrics import MotionSetResult
 
     def res(succ: float, split: str, frames: int = 10) -> MotionSetResult:
-        mean = {k: 0.1 for k in adapt.EVAL_METRICS}
+        mean = {k: 0.1 for k in adapt_report.EVAL_METRICS}
         return MotionSetResult("m", f"{split} set", "train", 4, succ, mean, dict(mean), frames, 20)
 
     def part(name: str, seed: int, settings: dict, base_frames: int = 10) -> Path:
