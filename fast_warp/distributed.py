@@ -30,7 +30,8 @@ import torch
 import torch.distributed as dist
 import warp as wp
 
-from fast_warp.training.ppo import FastRunner, TimeBudgetReached, TrainConfig
+from fast_warp.training.ppo import FastRunner, TrainConfig
+from fast_warp.training.progress import TimeBudgetReached
 
 if TYPE_CHECKING:
     from fast_warp.env import EnvConfig, TrackingEnv

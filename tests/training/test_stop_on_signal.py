@@ -10,7 +10,7 @@ import pytest
 
 from fast_warp import train
 from fast_warp.training.checkpoint import load_checkpoint
-from fast_warp.training.ppo import ProgressLogger, StopOnSignal
+from fast_warp.training.progress import ProgressLogger, StopOnSignal
 
 
 def test_the_first_signal_moves_the_deadline_and_a_second_one_stops_at_once():

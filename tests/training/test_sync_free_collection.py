@@ -9,7 +9,8 @@ import pytest
 import torch
 
 from fast_warp.training.episode_stats import EpisodeStats, ring_slots
-from fast_warp.training.ppo import FastRunner, ModelConfig, build_train_cfg, reduce_extras, train_preset
+from fast_warp.training.ppo import FastRunner, ModelConfig, build_train_cfg, train_preset
+from fast_warp.training.progress import reduce_extras
 
 from . import ToyEnv, ToyEnvConfig, one_torch_thread, spy_reads  # noqa: F401 (autouse fixture)
 
