@@ -112,7 +112,8 @@ class AdaptRun(AdaptConfig):
     base: str | None = None  # pretraining checkpoint; none: the bundled base.pt
     motions: str = "bundled:lowq"  # target motions: file, folder, bundled:NAME, corpus:NAME or a corpus .yaml
     source: str = "bundled:stable"  # source motions, for retention
-    # where a corpus's (corpus:NAME, .yaml) relative paths start; none: $FAST_WARP_MOTIONS, else the base's
+    # where a corpus's (corpus:NAME, .yaml) relative paths start; none: $FAST_WARP_MOTIONS or the base's
+    # stored folder, whichever exists here (in that order)
     motion_root: str | None = None
     preset: Literal["cpu", "gpu"] = "cpu"  # sizes below default to the preset's
     num_worlds: int | None = None  # training worlds
@@ -146,9 +147,6 @@ class AdaptRun(AdaptConfig):
     # settings, different runs) into --out, run folders included; trains and evaluates nothing
     merge: str | None = None
     verbose: bool = False  # also print rsl-rl's actor/critic module trees as each variant's are built
-
-
-# --------------------------------------------------------------------------------- evaluation
 
 
 # --------------------------------------------------------------------------------- models
@@ -189,23 +187,25 @@ def known_protocol(flag: str, name: str) -> str:
 
 
 def adapt_env_config(base: EnvConfig, args: AdaptRun) -> EnvConfig:
-    """The base run's env settings with this command's device, seed, motion root (--motion_root, else
-    $FAST_WARP_MOTIONS, else the base run's if that folder exists here: it names the training machine's)
-    and training terminations (--train_protocol, else the base run's)."""
+    """The base run's env settings with this command's device, seed, motion root and training terminations
+    (--train_protocol, else the base run's). The motion root: --motion_root; else $FAST_WARP_MOTIONS if
+    that folder exists; else the base run's stored folder if it exists here (it names the training
+    machine's); else $FAST_WARP_MOTIONS as given, so that a missing source's error names it."""
     from fast_warp.motions.corpus import MOTION_ROOT_ENV
 
     protocol = known_protocol("--train_protocol", args.train_protocol or base.termination_protocol)
+    env = os.environ.get(MOTION_ROOT_ENV)
     return dataclasses.replace(
         base,
         device=args.device or base.device,
         seed=args.seed,
-        motion_root=args.motion_root or os.environ.get(MOTION_ROOT_ENV) or stored_root(base.motion_root),
+        motion_root=args.motion_root or existing(env) or existing(base.motion_root) or env or None,
         termination_protocol=protocol,
     )
 
 
-def stored_root(root: str | None) -> str | None:
-    """The motion root a base run stored, if that folder exists here (it names the training machine's)."""
+def existing(root: str | None) -> str | None:
+    """``root`` if that folder exists here, else None."""
     return root if root and Path(root).expanduser().is_dir() else None
 
 
@@ -468,8 +468,11 @@ def run(args: AdaptRun) -> list[dict]:
     lr = args.learning_rate or data["optimizer_state_dict"]["param_groups"][0]["lr"]
     train = dataclasses.replace(train, learning_rate=lr)
     env_cfg = adapt_env_config(env_cfg, args)
+    from fast_warp.motions.corpus import is_corpus_spec
     from fast_warp.motions.sets import find_motion_files
 
+    if env_cfg.motion_root and any(is_corpus_spec(s) for s in (args.motions, args.source)):
+        print(f"motion root {env_cfg.motion_root}")  # of three candidates (adapt_env_config): say which
     with user_errors("python -m fast_warp.adapt"):  # a missing motion source: one line, before compiling
         for spec in (args.motions, args.source):
             find_motion_files(spec, env_cfg.motion_root)

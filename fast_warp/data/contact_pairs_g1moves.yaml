@@ -1,7 +1,7 @@
 # Self-collision geom pairs closer than `margin` (m) in the reference motions, with the number
 # of checked frames (out of `frames`) each was close in.
 # collisions=corpus keeps every body pair named here (fast_warp.sim.scene); regenerate with:
-# python -m fast_warp.sim.contact_pairs --motions corpus:g1moves_train --motion-root ../shared/motions --margin 0.02 --stride 1 --out fast_warp/data/contact_pairs_g1moves.yaml
+# python -m fast_warp.sim.contact_pairs --motions corpus:g1moves_train --motion-root ~/motions --margin 0.02 --stride 1 --out fast_warp/data/contact_pairs_g1moves.yaml
 motions: corpus:g1moves_train
 clips: 147
 frames: 217608

@@ -5,8 +5,8 @@ NumPy. Their PD gains replace ours on the CPU model's position actuators (``appl
 position actuator applies τ = kp·(q* − q) − kd·q̇ (kd implicit under implicitfast), clipped to
 ``forcerange`` = the policy's torque limit; armature, masses and collisions stay ours.
 
-- ``Twist2Policy``: TWIST2's official low-level ONNX controller (1432-d, see
-  ../shared/external/README.md): obs_t = [mimic (35) | proprio (92)], input
+- ``Twist2Policy``: TWIST2's official low-level ONNX controller (1432-d, as its
+  release describes it): obs_t = [mimic (35) | proprio (92)], input
   [obs_t | 10 previous obs_t, oldest first | mimic_t]; q* = q_default + 0.5·clip(a, −10, 10).
 - ``MimicPolicy``: BeyondMimic / mjlab tracking exports. ``variant="no_state_estimation"`` (154-d,
   the Unitree dance policy's deploy.yaml) = [ref q (29), ref q̇ (29), anchor ori (6), pelvis ω (3),

@@ -1,8 +1,8 @@
 """Which self-collision geom pairs come close in a motion set: the list ``collisions=corpus`` keeps.
 
-    python -m fast_warp.sim.contact_pairs --motions corpus:g1moves_train --motion-root ../shared/motions \\
+    python -m fast_warp.sim.contact_pairs --motions corpus:g1moves_train --motion-root ~/motions \\
         --out fast_warp/data/contact_pairs_g1moves.yaml
-    python -m fast_warp.sim.contact_pairs --motions corpus:g1moves_m --motion-root ../shared/motions \\
+    python -m fast_warp.sim.contact_pairs --motions corpus:g1moves_m --motion-root ~/motions \\
         --check fast_warp/data/contact_pairs_g1moves.yaml     # close pairs of M the list lacks
 
 Each reference frame is posed kinematically in CPU MuJoCo (qpos from the pelvis pose and joint

@@ -346,8 +346,8 @@ def test_cli_refuses_flags_that_would_not_take_effect(tmp_path, argv, message):
 
 
 def test_motion_root_is_this_machines(tmp_path, monkeypatch):
-    """--motion_root, else $FAST_WARP_MOTIONS, else the base run's folder if it exists here (the shipped
-    base stores its training machine's)."""
+    """--motion_root; else $FAST_WARP_MOTIONS if it exists; else the base run's folder if it exists here
+    (the shipped base stores its training machine's); else $FAST_WARP_MOTIONS as given."""
     from fast_warp import adapt
     from fast_warp.env.config import EnvConfig
 
@@ -357,6 +357,9 @@ def test_motion_root_is_this_machines(tmp_path, monkeypatch):
     run = adapt.AdaptRun()
     assert adapt.adapt_env_config(EnvConfig(motion_root=str(tmp_path / "gone")), run).motion_root is None
     assert adapt.adapt_env_config(EnvConfig(motion_root=str(here)), run).motion_root == str(here)
+    monkeypatch.setenv("FAST_WARP_MOTIONS", str(tmp_path / "stale"))  # a folder gone: the stored one wins
+    assert adapt.adapt_env_config(EnvConfig(motion_root=str(here)), run).motion_root == str(here)
+    assert adapt.adapt_env_config(EnvConfig(), run).motion_root == str(tmp_path / "stale")  # named in errors
     monkeypatch.setenv("FAST_WARP_MOTIONS", str(tmp_path))
     assert adapt.adapt_env_config(EnvConfig(motion_root=str(here)), run).motion_root == str(tmp_path)
     flag = adapt.AdaptRun(motion_root="/elsewhere")
