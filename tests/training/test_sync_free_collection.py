@@ -212,3 +212,31 @@ def test_adaptation_computes_with_this_versions_implementation():
     train, _ = base_configs(data, "cpu")
     assert all(getattr(train, f) is True for f in SAME_MATH_FIELDS)
     assert train.learning_rate == 3e-4  # what the base learnt with is kept
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs CUDA (torch's sync debug mode)")
+def test_tracking_rollout_makes_no_cuda_sync_before_its_last_step(tmp_path):
+    """On a GPU: TrackingEnv and the gpu preset's models through a rollout under torch's sync debug mode
+    ("error" raises at any synchronising call), after a first rollout that compiles and captures."""
+    from fast_warp.env import EnvConfig, TrackingEnv
+
+    steps = 6
+    env = TrackingEnv(EnvConfig(num_worlds=256, device="cuda:0"))
+    tc = replace(train_preset("gpu"), num_steps_per_env=steps, save_interval=1000)
+    runner = FastRunner(env, build_train_cfg(tc), log_dir=str(tmp_path), device="cuda:0",
+                        obs_layouts=env.obs_layouts)  # fmt: skip
+    runner.logger.init_logging_writer()
+    alg, obs = runner.alg, env.get_observations()
+    with torch.inference_mode():
+        for rollout in range(2):
+            for step in range(steps):
+                checked = rollout == 1 and step < steps - 1  # the last step reads the NaN record
+                torch.cuda.set_sync_debug_mode("error" if checked else 0)
+                try:
+                    actions = alg.act(obs)
+                    obs, rewards, dones, extras = env.step(actions)
+                    alg.process_env_step(obs, rewards, dones, extras)
+                    runner.logger.process_env_step(rewards, dones, extras)
+                finally:
+                    torch.cuda.set_sync_debug_mode(0)
+            alg.storage.clear()
