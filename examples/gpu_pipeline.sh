@@ -51,6 +51,12 @@ e2e() {
   # against rsl-rl's per-step NaN check and episode bookkeeping: a same-run pair at each world count.
   # The training summary of each run gives collection + update per iteration (medians after the first).
   local worlds
+  {
+  # first, that a rollout makes no CUDA sync before its last step (where pytest is installed)
+  if "$PYTHON" -c "import pytest" 2>/dev/null; then
+    "$PYTHON" -m pytest -q -p no:cacheprovider tests/training/test_sync_free_collection.py -k cuda_sync \
+      || echo "FAILED: the sync check above"
+  fi
   for worlds in ${E2E_WORLDS:-4096 8192}; do
     for sync_free in true false; do
       echo "== $worlds worlds, train.sync_free_collection $sync_free"
@@ -58,7 +64,8 @@ e2e() {
         --train.sync_free_collection "$sync_free" --out "$RUNS/e2e" --name "e2e_${worlds}_$sync_free" \
         --export_onnx false ${MOTIONS:+--env.motions corpus:g1moves_train --env.motion_root "$MOTIONS"}
     done
-  done 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$RESULTS/e2e.log"
+  done
+  } 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$RESULTS/e2e.log"
 }
 
 train() {

@@ -115,7 +115,8 @@ def test_e2e_runs_each_world_count_with_and_without_the_sync_free_rollout(tmp_pa
     """E2E_WORLDS="512 1024": four short gpu-preset runs, the sync-free one first at each count, on the
     real train split when MOTIONS is set; their logs go to one file."""
     stub, calls = tmp_path / "python", tmp_path / "calls.txt"
-    stub.write_text('#!/usr/bin/env bash\necho "$*" >> "$CALLS"\necho "summary of $*"\n')
+    stub.write_text('#!/usr/bin/env bash\necho "$*" >> "$CALLS"\n[ "$1" = -c ] && exit 1  # no pytest here\n'
+                    'echo "summary of $*"\n')
     stub.chmod(0o755)
     env = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "MOTIONS": str(tmp_path / "m"),
            "RESULTS": str(tmp_path / "results"), "RUNS": str(tmp_path / "runs"),
@@ -123,9 +124,11 @@ def test_e2e_runs_each_world_count_with_and_without_the_sync_free_rollout(tmp_pa
     done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "e2e"], env=env,
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert done.returncode == 0, done.stderr
-    lines = calls.read_text().splitlines()
+    calls_made = calls.read_text().splitlines()
+    assert calls_made[0] == "-c import pytest"  # the stand-in has none: the CUDA sync check is skipped
+    lines = [line for line in calls_made if line.startswith("-m fast_warp.train")]
     want = [(w, s) for w in (512, 1024) for s in ("true", "false")]
-    assert len(lines) == 4
+    assert len(lines) == 4 and len(calls_made) == 5
     for line, (worlds, sync_free) in zip(lines, want, strict=True):
         assert line.startswith("-m fast_warp.train --preset gpu") and "--max_iterations 25" in line
         assert f"--env.num_worlds {worlds} " in line and f"--train.sync_free_collection {sync_free} " in line
