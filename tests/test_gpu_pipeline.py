@@ -115,8 +115,10 @@ def test_e2e_runs_each_world_count_with_and_without_the_sync_free_rollout(tmp_pa
     """E2E_WORLDS="512 1024": four short gpu-preset runs, the sync-free one first at each count, on the
     real train split when MOTIONS is set; their logs go to one file."""
     stub, calls = tmp_path / "python", tmp_path / "calls.txt"
-    stub.write_text('#!/usr/bin/env bash\necho "$*" >> "$CALLS"\n[ "$1" = -c ] && exit 1  # no pytest here\n'
-                    'echo "summary of $*"\n')
+    stub.write_text(
+        '#!/usr/bin/env bash\necho "$*" >> "$CALLS"\n[ "$1" = -c ] && exit 1  # no pytest here\n'
+        'echo "summary of $*"\n'
+    )
     stub.chmod(0o755)
     env = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "MOTIONS": str(tmp_path / "m"),
            "RESULTS": str(tmp_path / "results"), "RUNS": str(tmp_path / "runs"),
