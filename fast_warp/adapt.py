@@ -26,7 +26,6 @@ import json
 import math
 import os
 import shutil
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -49,7 +48,7 @@ from fast_warp.adapt_report import (
     run_name,
     write_outputs,
 )
-from fast_warp.cli_errors import Refused, user_errors
+from fast_warp.cli_errors import fail, user_errors
 from fast_warp.config_cli import from_dict, parse_args, to_dict
 from fast_warp.training.adapt_config import (
     ALL_VARIANTS,
@@ -616,9 +615,7 @@ def main(argv: list[str] | None = None) -> None:
     except SystemExit as e:  # a refusal raised as SystemExit("message"): argparse's form and exit code 2
         if not isinstance(e.code, str):
             raise
-        message = e.code.removeprefix(f"{prog}: error: ")
-        print(f"{prog}: error: {message}", file=sys.stderr)
-        raise Refused(message) from None
+        fail(prog, e.code.removeprefix(f"{prog}: error: "))
 
 
 if __name__ == "__main__":

@@ -34,8 +34,9 @@ class Refused(SystemExit):
 
 
 def fail(prog: str, message: str) -> None:
+    """Print ``prog: error: message`` and exit 2 (``Refused``, whose ``str`` is the message)."""
     print(f"{prog}: error: {message}", file=sys.stderr)
-    raise SystemExit(2)
+    raise Refused(message)
 
 
 @contextlib.contextmanager
