@@ -55,7 +55,7 @@ def build_train_cfg(cfg: TrainConfig) -> dict:
     """The rsl-rl 5.5 ``train_cfg`` dict for ``OnPolicyRunner`` (actor on "policy", critic on "critic")."""
     actor = _model_cfg(cfg.actor)
     actor["distribution_cfg"] = {
-        "class_name": "rsl_rl.modules.distribution:GaussianDistribution",
+        "class_name": "fast_warp.training.distribution:GaussianDistribution",  # samples without a host read
         "init_std": cfg.init_noise_std,
         "std_type": "scalar",
     }

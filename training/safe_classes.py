@@ -15,6 +15,7 @@ ALLOWED_CLASSES = frozenset(
         "fast_warp.training.moe:TrackingMLPModel",
         "fast_warp.training.residual:ResidualModel",
         "rsl_rl.modules.distribution:GaussianDistribution",
+        "fast_warp.training.distribution:GaussianDistribution",
         "fast_warp.training.ppo:FastPPO",
         "fast_warp.training.adapt_ppo:AdaptPPO",
     }

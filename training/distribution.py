@@ -1,0 +1,25 @@
+"""The action distribution: rsl-rl's Gaussian with a state-independent std, sampled without a host read.
+
+``torch.normal(mean, std)`` with a tensor std checks ``std >= 0`` on the host, one CUDA synchronisation per
+action sample, the only one left in a rollout (found by torch's sync debug mode on a GPU). Here the std is
+clamped positive by construction, and ``mean + std * ε`` with ``ε`` drawn by ``torch.randn`` from the same
+generator is the very computation ``torch.normal`` makes after its check: the same numbers, bit for bit.
+"""
+
+from __future__ import annotations
+
+import torch
+from rsl_rl.modules import distribution as rsl_distribution
+
+
+class GaussianDistribution(rsl_distribution.GaussianDistribution):
+    """rsl-rl's ``GaussianDistribution`` (same parameters, state dict and log-probabilities) whose
+    ``sample`` makes no host read; name it ``fast_warp.training.distribution:GaussianDistribution``."""
+
+    def sample(self) -> torch.Tensor:
+        """A sample of N(mean, std²) per element: ``mean + std * ε``, ε ~ N(0, 1)."""
+        normal = self._distribution
+        if normal is None:
+            raise RuntimeError("GaussianDistribution.sample() before update(): no mean to sample around")
+        eps = torch.randn(normal.batch_shape, dtype=normal.loc.dtype, device=normal.loc.device)
+        return eps.mul_(normal.scale).add_(normal.loc)
