@@ -261,17 +261,17 @@ def test_step_makes_no_torch_host_read(motion_dir, monkeypatch):  # noqa: F811
     sampler's updates (every 3 steps here). On CPU the device part runs eagerly; on CUDA it is the graph
     whose replay test_step_device_launches_are_fixed vouches for."""
     from fast_warp.kernels.sampler import SamplerConfig
-    from tests.training import spy_reads
+    from tests.training import SyncOpTrace, spy_reads
 
     env = _make(motion_dir, sampler=SamplerConfig(update_every=3))
     gen = torch.Generator().manual_seed(5)
     done_at = None
     for step in range(200):
         act = 2.0 * torch.randn(NUM_WORLDS, env.num_actions, generator=gen)
-        with monkeypatch.context() as m:
+        with monkeypatch.context() as m, SyncOpTrace() as trace:  # Python reads, and syncs inside aten ops
             calls = spy_reads(m)
             _, _, dones, _ = env.step(act)
-        assert calls == [], (step, calls)
+        assert calls == [] and trace.ops == [], (step, calls, trace.ops)
         if done_at is not None and step >= 6:
             break
         if done_at is None and dones.any():

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import pytest
 import torch
 from tensordict import TensorDict
+from torch.utils._python_dispatch import TorchDispatchMode
 
 
 @pytest.fixture(autouse=True)
@@ -55,6 +56,40 @@ def spy_reads(monkeypatch) -> list[str]:
 
     monkeypatch.setattr(torch.Tensor, "__getitem__", spied_getitem)
     return calls
+
+
+# aten ops that synchronise with the host on CUDA where no Python conversion shows it (``spy_reads`` cannot
+# see them): a value read inside the op (``torch.normal`` checks std >= 0), an output size that depends
+# on the data, or a comparison returned to the host.
+HOST_SYNC_OPS = frozenset({
+    "aten._local_scalar_dense.default", "aten.is_nonzero.default", "aten.equal.default",
+    "aten.nonzero.default", "aten.nonzero_numpy.default", "aten.argwhere.default",
+    "aten.masked_select.default", "aten.repeat_interleave.Tensor", "aten.bincount.default",
+    "aten._unique2.default", "aten.unique_dim.default", "aten.unique_consecutive.default",
+    "aten.normal.Tensor_Tensor", "aten.normal.float_Tensor",
+})  # fmt: skip
+
+
+class SyncOpTrace(TorchDispatchMode):
+    """Within the block, records every aten op of ``HOST_SYNC_OPS`` and every index by a boolean mask
+    (``aten.index.Tensor``/``index_put`` with a bool index tensor: a nonzero inside), in ``self.ops``."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.ops: list[str] = []
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        kwargs = kwargs or {}
+        name = str(func)
+        if name in HOST_SYNC_OPS:
+            self.ops.append(name)
+        elif (
+            name.startswith(("aten.index.", "aten.index_put"))
+            and len(args) > 1
+            and any(isinstance(i, torch.Tensor) and i.dtype == torch.bool for i in args[1])
+        ):
+            self.ops.append(f"{name}[bool mask]")
+        return func(*args, **kwargs)
 
 
 def collect_rollout(alg, env, steps: int) -> None:

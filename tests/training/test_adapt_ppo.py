@@ -312,6 +312,9 @@ def test_variant_train_cfgs():
             assert cfg["actor"]["class_name"] == "fast_warp.training.residual:ResidualModel"
             assert cfg["actor"]["base_checkpoint"] == "base.pt"
             assert cfg["actor"]["base_cfg"]["class_name"] == "fast_warp.training.moe:MoEModel"
+            # the residual copies the base's distribution: sampling without a host read
+            dist = cfg["actor"]["base_cfg"]["distribution_cfg"]["class_name"]
+            assert dist == "fast_warp.training.distribution:GaussianDistribution"
             assert cfg["actor"]["hidden_dims"] == [512, 256, 128]
             assert cfg["actor"]["std_mode"] == "base" and cfg["actor"]["init"] == adapt.init()
             assert alg["log_grad_norms"] is True

@@ -12,7 +12,7 @@ from fast_warp.training.episode_stats import EpisodeStats, ring_slots
 from fast_warp.training.ppo import FastRunner, ModelConfig, build_train_cfg, train_preset
 from fast_warp.training.progress import reduce_extras
 
-from . import ToyEnv, ToyEnvConfig, one_torch_thread, spy_reads  # noqa: F401 (autouse fixture)
+from . import SyncOpTrace, ToyEnv, ToyEnvConfig, one_torch_thread, spy_reads  # noqa: F401 (autouse fixture)
 
 TINY = ModelConfig(num_experts=3, hidden_dims=(16, 8))
 TIMING = {"steps_per_s", "collect_s", "learn_s"}
@@ -113,6 +113,39 @@ def test_rollout_makes_one_host_read(tmp_path, monkeypatch):
     ref = _rollout_reads(_runner(tmp_path / "ref", False, env_cfg, num_steps_per_env=5), monkeypatch)
     assert new == ["tolist"], new
     assert ref.count("__bool__") == 5 * 4 and "nonzero" in ref and "cpu" in ref, ref  # check_nan: 4 a step
+
+
+def _rollout_sync_ops(runner: FastRunner, steps: int) -> list[str]:
+    """The host-syncing aten ops (``SyncOpTrace``) of a rollout's steps but its last (which reads the NaN
+    record), in the training algorithm's and logger's parts; the toy env's own ops not counted."""
+    alg, env, logger = runner.alg, runner.env, runner.logger
+    logger.init_logging_writer()
+    ops: list[str] = []
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(steps):
+            with SyncOpTrace() as trace:
+                actions = alg.act(obs)
+            ops += trace.ops
+            obs, rewards, dones, extras = env.step(actions)
+            with SyncOpTrace() as trace:
+                alg.process_env_step(obs, rewards, dones, extras)
+                logger.process_env_step(rewards, dones, extras)
+            ops += trace.ops
+    return ops
+
+
+def test_rollout_steps_launch_no_host_syncing_op(tmp_path, monkeypatch):
+    """Below Python: no op of a rollout step waits for the GPU inside (``torch.normal``'s std check, a
+    data-dependent size, a bool mask). rsl-rl's Gaussian samples with ``torch.normal`` and is caught."""
+    env_cfg = ToyEnvConfig(num_worlds=16, episode_length=2)
+    runner = _runner(tmp_path / "new", True, env_cfg, num_steps_per_env=5)
+    assert _rollout_sync_ops(runner, 4) == []
+    from rsl_rl.modules.distribution import GaussianDistribution
+
+    monkeypatch.setattr(runner.alg.actor.distribution, "sample",
+                        GaussianDistribution.sample.__get__(runner.alg.actor.distribution))  # fmt: skip
+    assert _rollout_sync_ops(runner, 1) == ["aten.normal.Tensor_Tensor"]
 
 
 class FailingToyEnv(ToyEnv):
