@@ -1,7 +1,7 @@
 """Action delay: the new PD target reaches the actuators a few physics substeps into the policy step.
 
-Not part of the paper's randomisation. In plain MuJoCo a 10 or 20 ms delay costs the shipped base 3
-of performer M's 20 clips at 200 Hz (privileged, 65 → 50 %; docs/deploy.md). Training with
+Not part of the paper's randomisation. In plain MuJoCo a 20 ms delay costs the shipped base 4 of
+performer M's 20 clips at 200 Hz (privileged, 70 → 50 %; docs/deploy.md). Training with
 ``RandomizationConfig.action_delay_ms = (lo, hi)`` draws a delay of d substeps per world at every reset,
 d uniform over the multiples of the physics timestep in [lo, hi]. Within a policy step, substeps k < d
 keep the previous step's target and substeps k ≥ d apply the new one; d = substeps (a whole policy step)

@@ -4,6 +4,8 @@
 action sample, the only one left in a rollout (found by torch's sync debug mode on a GPU). Here the std is
 clamped positive by construction, and ``mean + std * ε`` with ``ε`` drawn by ``torch.randn`` from the same
 generator is the very computation ``torch.normal`` makes after its check: the same numbers, bit for bit.
+A NaN std, which ``torch.normal``'s check refused, now gives NaN actions: the training loop's NaN record
+names them (``FastPPO``) at the rollout's end, before anything is learnt.
 """
 
 from __future__ import annotations
@@ -21,5 +23,6 @@ class GaussianDistribution(rsl_distribution.GaussianDistribution):
         normal = self._distribution
         if normal is None:
             raise RuntimeError("GaussianDistribution.sample() before update(): no mean to sample around")
-        eps = torch.randn(normal.batch_shape, dtype=normal.loc.dtype, device=normal.loc.device)
-        return eps.mul_(normal.scale).add_(normal.loc)
+        with torch.no_grad():  # a sample carries no graph, as torch.distributions' sample()
+            eps = torch.randn(normal.batch_shape, dtype=normal.loc.dtype, device=normal.loc.device)
+            return eps.mul_(normal.scale).add_(normal.loc)

@@ -96,6 +96,9 @@ def build_train_cfg(cfg: TrainConfig) -> dict:
     }
 
 
+POLICY_ACTIONS = "actions"  # the NaN record's entry for the policy's own output (the others are the env's)
+
+
 class FastPPO(PPO):
     """rsl-rl PPO plus: LR clamped to [min_lr, max_lr], TF32 on CUDA, observations copied at ``act()``
     (safe with envs that refresh buffers in place), ``last_stats`` (post-update KL, normaliser update
@@ -227,9 +230,10 @@ class FastPPO(PPO):
             self._raise_on_nan()  # the rollout's one read, before compute_returns and the update
 
     def _note_nan(self, obs, rewards: torch.Tensor, dones: torch.Tensor) -> None:
-        """Note, per observation group, rewards and dones, the first step of this rollout at which it held
-        a NaN (1-based; -1: none so far), on the device (no host read)."""
-        outputs = {**{f"observation group {k!r}": v for k, v in obs.items()}, "rewards": rewards,
+        """Note, for the policy's actions and per observation group, rewards and dones, the first step of
+        this rollout at which it held a NaN (1-based; -1: none so far), on the device (no host read)."""
+        outputs = {POLICY_ACTIONS: self.transition.actions,
+                   **{f"observation group {k!r}": v for k, v in obs.items()}, "rewards": rewards,
                    "dones": dones}  # fmt: skip
         seen = torch.stack([torch.isnan(v).any() for v in outputs.values()])
         if self._nan_first is None or self._nan_names != list(outputs):
@@ -251,14 +255,21 @@ class FastPPO(PPO):
             torch.distributed.all_reduce(any_rank, op=torch.distributed.ReduceOp.MAX)
         first, any_rank = torch.stack([self._nan_first, any_rank.long()]).tolist()
         self._nan_first.fill_(-1)
-        bad = [f"{name} (first at step {step} of {self.storage.num_transitions_per_env})" if step >= 0
-               else f"{name} (on another GPU)"
-               for name, step, hit in zip(self._nan_names, first, any_rank, strict=True) if hit]  # fmt: skip
-        if bad:
-            raise ValueError(
-                f"the environment returned NaN values in its {', '.join(bad)} during this rollout, which is "
-                "not learnt from: usually a bug in the environment's step() or reset()"
-            )
+        steps = self.storage.num_transitions_per_env
+        record = zip(self._nan_names, first, any_rank, strict=True)
+        where = {name: f"first at step {step} of {steps}" if step >= 0 else "on another GPU"
+                 for name, step, hit in record if hit}  # fmt: skip
+        found = []
+        if POLICY_ACTIONS in where:
+            found.append(f"the policy's actions held NaN ({where.pop(POLICY_ACTIONS)}): its weights or its "
+                         "action std diverged")  # fmt: skip
+        if where:
+            cause = ("probably from those actions" if found
+                     else "usually a bug in the environment's step() or reset()")  # fmt: skip
+            found.append(f"the environment returned NaN values in its "
+                         f"{', '.join(f'{name} ({at})' for name, at in where.items())}: {cause}")  # fmt: skip
+        if found:
+            raise ValueError("; ".join(found) + ". This rollout is not learnt from.")
 
     def update(self) -> dict[str, float]:
         """One PPO update (sync-free, or rsl-rl's with ``sync_free_update=False``); returns the loss dict

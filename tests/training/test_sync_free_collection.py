@@ -232,7 +232,25 @@ def test_nan_stops_training_before_the_update(tmp_path, what, name):
         assert torch.equal(v, before[k]), k
     assert (runner.alg._nan_first == -1).all()  # cleared for the next rollout
     obs = env.get_observations()  # the record is a normal tensor: usable outside inference mode too
+    runner.alg.transition.actions = torch.zeros(8, env.num_actions)
     runner.alg._note_nan(obs, torch.zeros(8), torch.zeros(8))
+
+
+def test_nan_actions_are_named_as_the_policys(tmp_path):
+    """A diverged policy (NaN action std: torch.normal's check used to raise here) is named as the cause,
+    before the env outputs its NaN actions lead to, and nothing is learnt from the rollout."""
+    torch.manual_seed(0)
+    tc = replace(train_preset("cpu"), actor=TINY, critic=TINY, num_steps_per_env=4)
+    env = ToyEnv(ToyEnvConfig(num_worlds=8))
+    runner = FastRunner(env, build_train_cfg(tc), log_dir=str(tmp_path), obs_layouts=env.obs_layouts)
+    with torch.no_grad():
+        runner.alg.actor.distribution.std_param[2] = math.nan
+    before = {k: v.clone() for k, v in runner.alg.actor.state_dict().items()}
+    policy = r"^the policy's actions held NaN \(first at step 1 of 4\): its weights or its action std"
+    with pytest.raises(ValueError, match=policy + r" diverged; the environment returned NaN.*probably from"):
+        runner.learn(1)
+    for k, v in runner.alg.actor.state_dict().items():  # nothing learnt
+        torch.testing.assert_close(v, before[k], rtol=0, atol=0, equal_nan=True, msg=k)
 
 
 def test_adaptation_computes_with_this_versions_implementation():

@@ -12,6 +12,7 @@ from rsl_rl.algorithms import PPO
 from fast_warp.training.ppo import FastPPO, ModelConfig, TrainConfig, build_train_cfg
 
 from . import (  # noqa: F401 (one_torch_thread: autouse fixture)
+    SyncOpTrace,
     ToyEnv,
     ToyEnvConfig,
     algorithm_state,
@@ -114,13 +115,14 @@ def test_sync_free_update_reads_the_device_once(monkeypatch):
     """Every tensor -> Python conversion is counted: one ``tolist`` at the end, vs several per minibatch
     in rsl-rl's loop (each is a host sync on CUDA)."""
     new, ref = _filled(True, {}), _filled(False, {})
-    with monkeypatch.context() as m:
+    with monkeypatch.context() as m, SyncOpTrace() as trace:  # also the syncs inside aten ops
         calls = spy_reads(m)
         new._sync_free_update()
-        new_calls = list(calls)
+        new_calls, new_ops = list(calls), list(trace.ops)
         calls.clear()
         PPO.update(ref)
     assert new_calls == ["tolist"]
+    assert new_ops == []  # each minibatch samples actions: with torch.normal, one sync each
     assert (
         len(calls) >= 3 * BASE.num_learning_epochs * BASE.num_mini_batches
     )  # 3 loss .item() + the KL branch
