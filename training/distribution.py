@@ -1,7 +1,7 @@
 """The action distribution: rsl-rl's Gaussian with a state-independent std, sampled without a host read.
 
-``torch.normal(mean, std)`` with a tensor std checks ``std >= 0`` on the host, one CUDA synchronisation per
-action sample, the only one left in a rollout (found by torch's sync debug mode on a GPU). Here the std is
+``torch.normal(mean, std)`` with a tensor std checks ``std >= 0`` on the host: one CUDA synchronisation per
+action sample (found by torch's sync debug mode on a GPU, in every rollout step). Here the std is
 clamped positive by construction, and ``mean + std * ε`` with ``ε`` drawn by ``torch.randn`` from the same
 generator is the very computation ``torch.normal`` makes after its check: the same numbers, bit for bit.
 A NaN std, which ``torch.normal``'s check refused, now gives NaN actions: the training loop's NaN record
