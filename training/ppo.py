@@ -241,8 +241,7 @@ class FastPPO(PPO):
                 self._nan_first = torch.full(seen.shape, -1, dtype=torch.long, device=seen.device)
             self._nan_names = list(outputs)
         step = self.storage.step + 1  # this step's number in the rollout, 1-based
-        first = torch.where(seen & (self._nan_first < 0), step, self._nan_first)
-        self._nan_first.copy_(first)
+        self._nan_first.masked_fill_(seen & (self._nan_first < 0), step)
 
     def _raise_on_nan(self) -> None:
         """Read the rollout's NaN record (once) and clear it; ValueError naming each output that held NaN
