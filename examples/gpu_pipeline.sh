@@ -11,6 +11,7 @@
 #   (ADAPT_RESUME=1 instead of ADAPT_FROM resumes $RUNS/adapt_all in place, where the first part ran)
 #   examples/gpu_pipeline.sh export  # FAST's rollouts (both sets) to USD; needs usd-core
 #   MOTIONS=~/motions examples/gpu_pipeline.sh pretrain  # the general base on the real corpus (resumable)
+#   MOTIONS=~/motions examples/gpu_pipeline.sh ablation  # Table 2 / balance-shape arms, side by side
 #   MOTIONS=~/motions examples/gpu_pipeline.sh evalreal  # that base on the train split and three OOD sets
 #   MOTIONS=~/motions examples/gpu_pipeline.sh adaptreal # adaptation from it to ASAP's videos and performer M
 #   examples/gpu_pipeline.sh all     # the four in a row
@@ -149,6 +150,52 @@ pretrain() {
   return "$status"
 }
 
+ablation() {
+  # Table 2 (CoM-aware control) and the balance shape at equal budget: one pretraining run per arm and
+  # seed, side by side on the GPU, each resuming its own run (PRETRAIN_NAME=abl_<arm>_s<seed>) from
+  # scratch with the paper's configuration. ABL_ARMS (comma list): com (the CoM-aware default), nocom
+  # (--env.com_aware false: no CoM rewards, no CoM observations, as the paper's variant), paper_shape
+  # (--env.rewards.balance_shape paper). ABL_SEEDS: env seed K, torch seed K + 1. ABL_ITERS stops every
+  # run at the same iteration (equal env steps); TRAIN_MIN stops each call. Returns each arm's slim
+  # checkpoint (abl_<arm>_s<seed>.pt) and one tar of their logs and curves (ablation_logs.tar).
+  local arm seed name extra last done_it pids=() names=()
+  IFS=, read -ra arms <<< "${ABL_ARMS:-com,nocom}"
+  IFS=, read -ra seeds <<< "${ABL_SEEDS:-0,1}"
+  for arm in "${arms[@]}"; do
+    case $arm in
+      com) extra="" ;;
+      nocom) extra="--env.com_aware false" ;;
+      paper_shape) extra="--env.rewards.balance_shape paper" ;;
+      *) echo "ablation: unknown arm '$arm' (com, nocom, paper_shape)" >&2; return 2 ;;
+    esac
+    for seed in "${seeds[@]}"; do
+      name=abl_${arm}_s$seed
+      iters=()
+      if [ -n "${ABL_ITERS:-}" ]; then  # the iterations left to ABL_ITERS in all (model_N.pt: N + 1 done)
+        last=$(ls -t "$RUNS"/*_"$name"/model_*.pt 2>/dev/null | head -1 || true)
+        done_it=0
+        if [ -n "$last" ]; then last=${last##*model_}; done_it=$((${last%.pt} + 1)); fi
+        if [ "$done_it" -ge "$ABL_ITERS" ]; then echo "ablation: $name has its $ABL_ITERS iterations"; continue; fi
+        iters=(--max_iterations $((ABL_ITERS - done_it)))
+      fi
+      mkdir -p "$RESULTS/$name"
+      (PRETRAIN_NAME=$name PRETRAIN_FROM="" PRETRAIN_INIT="" RESULTS=$RESULTS/$name \
+        PRETRAIN_ARGS="$extra --env.seed $seed --train.seed $((seed + 1)) ${iters[*]} ${ABL_ARGS:-}" \
+        pretrain) > "$RUNS/$name.out" 2>&1 &
+      pids+=($!) names+=("$name")
+    done
+  done
+  for i in "${!pids[@]}"; do wait "${pids[$i]}" || echo "ablation: ${names[$i]} stopped with status $?"; done
+  for name in "${names[@]}"; do
+    tail -n 3 "$RUNS/$name.out" | sed "s/^/[$name] /"
+    mv "$RESULTS/$name/$name.pt" "$RESULTS/" 2>/dev/null || echo "ablation: $name wrote no checkpoint"
+  done
+  out_abs=$(cd "$RESULTS" && pwd)
+  (cd "$RUNS" && tar cf "$out_abs/ablation_logs.tar" *_abl_*/events.out.tfevents.* *_abl_*/train_log.txt \
+    abl_*.out 2>/dev/null) || true
+  rm -rf "${RESULTS:?}"/abl_*/
+}
+
 evalreal() {
   # One world per clip from frame 0, whole clips (and 10-s segments for the long ones), paper protocol.
   policy=${EVAL_POLICY:-$RESULTS/base_real.pt}
@@ -254,6 +301,7 @@ case "${1:-all}" in
   adapt) adapt ;;
   export) export_rollouts ;;
   pretrain) pretrain ;;
+  ablation) ablation ;;
   evalreal) evalreal ;;
   adaptreal) adaptreal ;;
   all) bench; train; adapt

@@ -137,3 +137,62 @@ def test_e2e_runs_each_world_count_with_and_without_the_sync_free_rollout(tmp_pa
         assert f"--env.motions corpus:g1moves_train --env.motion_root {tmp_path / 'm'}" in line
     log = (tmp_path / "results" / "e2e.log").read_text()
     assert log.count("summary of") == 4 and "== 1024 worlds, train.sync_free_collection false" in log
+
+
+ABLATION_STUB = """#!/usr/bin/env bash
+# stand-in for python: `-m fast_warp.train` appends its arguments to $CALLS and writes model_$STUB_IT.pt;
+# `-m fast_warp.training.checkpoint slim SRC DST` copies SRC to DST
+if [ "$2" = fast_warp.train ]; then
+  echo "$*" >> "$CALLS"
+  while [ $# -gt 0 ]; do case $1 in --out) out=$2 ;; --name) name=$2 ;; esac; shift; done
+  mkdir -p "$out/20260101_000000_$name" && echo "$name" > "$out/20260101_000000_$name/model_$STUB_IT.pt"
+  echo "training log line"
+  exit 0
+fi
+if [ "$2" = fast_warp.training.checkpoint ]; then cp "$4" "$5"; exit 0; fi
+exit 9
+"""
+
+
+def run_ablation(tmp_path: Path, **extra: str) -> tuple[subprocess.CompletedProcess, list[str]]:
+    stub = tmp_path / "python"
+    stub.write_text(ABLATION_STUB)
+    stub.chmod(0o755)
+    calls = tmp_path / "calls.txt"
+    calls.unlink(missing_ok=True)
+    env = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "MOTIONS": str(tmp_path), "STUB_IT": "9",
+           "RESULTS": str(tmp_path / "results"), "RUNS": str(tmp_path / "runs"), **extra}  # fmt: skip
+    done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "ablation"], env=env,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    return done, calls.read_text().splitlines() if calls.exists() else []
+
+
+def test_ablation_runs_every_arm_and_seed_with_its_flags_and_returns_their_checkpoints(tmp_path):
+    done, calls = run_ablation(tmp_path, ABL_ARMS="com,nocom,paper_shape", ABL_SEEDS="0,1")
+    assert done.returncode == 0, done.stderr
+    by_name = {c.split("--name ")[1].split()[0]: c for c in calls}
+    assert sorted(by_name) == sorted(f"abl_{a}_s{s}" for a in ("com", "nocom", "paper_shape") for s in (0, 1))
+    assert "--env.com_aware false" in by_name["abl_nocom_s1"]
+    assert "--env.rewards.balance_shape paper" in by_name["abl_paper_shape_s0"]
+    assert "com_aware" not in by_name["abl_com_s0"] and "balance_shape" not in by_name["abl_com_s0"]
+    assert "--env.seed 1 --train.seed 2" in by_name["abl_com_s1"]
+    assert all("--resume" not in c and "--init_from" not in c for c in calls)  # from scratch
+    results = tmp_path / "results"
+    assert (results / "abl_nocom_s1.pt").read_text() == "abl_nocom_s1\n"
+    assert (results / "ablation_logs.tar").exists()
+    assert not [p for p in results.iterdir() if p.is_dir()]  # only the files to copy off the machine
+
+
+def test_ablation_resumes_each_run_up_to_the_same_iteration(tmp_path):
+    run_ablation(tmp_path, ABL_ARMS="com", ABL_SEEDS="0")  # a first call: model_9.pt, 10 iterations done
+    done, calls = run_ablation(tmp_path, ABL_ARMS="com", ABL_SEEDS="0", ABL_ITERS="25")
+    assert done.returncode == 0, done.stderr
+    assert len(calls) == 1 and "--max_iterations 15" in calls[0]
+    assert "--resume " in calls[0] and "_abl_com_s0/model_9.pt" in calls[0]
+    done, calls = run_ablation(tmp_path, ABL_ARMS="com", ABL_SEEDS="0", ABL_ITERS="10")
+    assert calls == [] and "has its 10 iterations" in done.stdout
+
+
+def test_ablation_refuses_an_unknown_arm(tmp_path):
+    done, calls = run_ablation(tmp_path, ABL_ARMS="com,nocomm")
+    assert done.returncode == 2 and "unknown arm 'nocomm'" in done.stderr and calls == []
