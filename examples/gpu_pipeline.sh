@@ -39,7 +39,7 @@ bench() {
     run "$PYTHON" -m fast_warp.bench env --num_worlds 4096,8192 --steps 200  # fast_reset and the old path
     run "$PYTHON" -m fast_warp.bench task --num_worlds 4096,8192 --steps 100
     run "$PYTHON" -m fast_warp.bench profile --num_worlds 4096 --steps 20  # GPU ms per kernel of a step
-    run "$PYTHON" -m fast_warp.bench update --num_worlds 4096 --updates 20  # rsl-rl vs sync-free update
+    run "$PYTHON" -m fast_warp.bench update --num_worlds 4096 --updates 20 --profile --top 30  # + where it goes
     run "$PYTHON" -m fast_warp.bench newton --num_worlds 4096 --steps 200
     # smoke test of the training stack on this device (2 iterations), before the long run
     run "$PYTHON" -m fast_warp.train --preset gpu --env.num_worlds 512 --max_iterations 2 --out "$RUNS/smoke" \
@@ -154,10 +154,14 @@ ablation() {
   # Table 2 (CoM-aware control) and the balance shape at equal budget: one pretraining run per arm and
   # seed, side by side on the GPU, each resuming its own run (PRETRAIN_NAME=abl_<arm>_s<seed>) from
   # scratch with the paper's configuration. ABL_ARMS (comma list): com (the CoM-aware default), nocom
-  # (--env.com_aware false: no CoM rewards, no CoM observations, as the paper's variant), paper_shape
-  # (--env.rewards.balance_shape paper). ABL_SEEDS: env seed K, torch seed K + 1. ABL_ITERS stops every
-  # run at the same iteration (equal env steps); TRAIN_MIN stops each call. Returns each arm's slim
-  # checkpoint (abl_<arm>_s<seed>.pt) and one tar of their logs and curves (ablation_logs.tar).
+  # (--env.com_aware false: no CoM rewards, no CoM observations, as the paper's variant), exp_shape
+  # (--env.rewards.balance_shape exp: the paper's printed exponent with its sign fixed, against com's
+  # squared excess); and, to compare curves against com's TF32 eager update, bf16
+  # (--train.bf16 true), compiled (--train.torch_compile_mode default) and bf16_compiled. Arms side by
+  # side share the GPU, so compare them by iteration, not by speed. ABL_SEEDS: env seed K, torch seed
+  # K + 1. ABL_ITERS stops every run at the same iteration (equal env steps); TRAIN_MIN stops each call.
+  # Returns each arm's slim checkpoint (abl_<arm>_s<seed>.pt) and one tar of their logs and curves
+  # (ablation_logs.tar).
   local arm seed name extra last done_it pids=() names=()
   IFS=, read -ra arms <<< "${ABL_ARMS:-com,nocom}"
   IFS=, read -ra seeds <<< "${ABL_SEEDS:-0,1}"
@@ -165,8 +169,12 @@ ablation() {
     case $arm in
       com) extra="" ;;
       nocom) extra="--env.com_aware false" ;;
-      paper_shape) extra="--env.rewards.balance_shape paper" ;;
-      *) echo "ablation: unknown arm '$arm' (com, nocom, paper_shape)" >&2; return 2 ;;
+      exp_shape) extra="--env.rewards.balance_shape exp" ;;
+      bf16) extra="--train.bf16 true" ;;
+      compiled) extra="--train.torch_compile_mode default" ;;
+      bf16_compiled) extra="--train.bf16 true --train.torch_compile_mode default" ;;
+      *) echo "ablation: unknown arm '$arm' (com, nocom, exp_shape, bf16, compiled, bf16_compiled)" >&2
+         return 2 ;;
     esac
     for seed in "${seeds[@]}"; do
       name=abl_${arm}_s$seed

@@ -168,14 +168,17 @@ def run_ablation(tmp_path: Path, **extra: str) -> tuple[subprocess.CompletedProc
 
 
 def test_ablation_runs_every_arm_and_seed_with_its_flags_and_returns_their_checkpoints(tmp_path):
-    done, calls = run_ablation(tmp_path, ABL_ARMS="com,nocom,paper_shape", ABL_SEEDS="0,1")
+    done, calls = run_ablation(tmp_path, ABL_ARMS="com,nocom,exp_shape", ABL_SEEDS="0,1")
     assert done.returncode == 0, done.stderr
     by_name = {c.split("--name ")[1].split()[0]: c for c in calls}
-    assert sorted(by_name) == sorted(f"abl_{a}_s{s}" for a in ("com", "nocom", "paper_shape") for s in (0, 1))
+    assert sorted(by_name) == sorted(f"abl_{a}_s{s}" for a in ("com", "nocom", "exp_shape") for s in (0, 1))
     assert "--env.com_aware false" in by_name["abl_nocom_s1"]
-    assert "--env.rewards.balance_shape paper" in by_name["abl_paper_shape_s0"]
+    assert "--env.rewards.balance_shape exp" in by_name["abl_exp_shape_s0"]
     assert "com_aware" not in by_name["abl_com_s0"] and "balance_shape" not in by_name["abl_com_s0"]
     assert "--env.seed 1 --train.seed 2" in by_name["abl_com_s1"]
+    done, calls = run_ablation(tmp_path, ABL_ARMS="bf16_compiled", ABL_SEEDS="3")
+    assert done.returncode == 0 and len(calls) == 1, done.stderr
+    assert "--train.bf16 true --train.torch_compile_mode default --env.seed 3 --train.seed 4" in calls[0]
     assert all("--resume" not in c and "--init_from" not in c for c in calls)  # from scratch
     results = tmp_path / "results"
     assert (results / "abl_nocom_s1.pt").read_text() == "abl_nocom_s1\n"

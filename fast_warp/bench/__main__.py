@@ -8,6 +8,7 @@
     python -m fast_warp.bench env [--num_worlds 4096,8192] [--steps 200]   # TrackingEnv.step vs raw physics
     python -m fast_warp.bench newton [--num_worlds 4096] [--steps 200]     # Newton backend vs BatchedSim
     python -m fast_warp.bench update [--num_worlds 4096] [--updates 10]    # PPO update: rsl-rl vs sync-free
+    python -m fast_warp.bench update --profile [--top 25]                  # ... and where its time goes
     python -m fast_warp.bench profile [--num_worlds 4096] [--steps 20] [--top 25]  # GPU ms per kernel
 
 ``physics`` and ``contacts``: ``fast_warp.bench.physics``; ``task`` and ``env``: ``fast_warp.bench.task``;
@@ -74,7 +75,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--warmup", type=int, default=3, help="update: untimed PPO updates first")
     ap.add_argument("--preset", choices=("gpu", "cpu"), default="gpu", help="update: model / PPO sizes")
     ap.add_argument("--variants", default=None, help="update: comma-separated subset of the rows")
-    ap.add_argument("--top", type=int, default=25, help="profile: kernels listed, most GPU time first")
+    ap.add_argument("--top", type=int, default=25, help="profile, update --profile: rows, most time first")
+    ap.add_argument(
+        "--profile", action="store_true", help="update: also profile one update per row (torch.profiler)"
+    )
     ap.add_argument("--torch_compile_mode", default=None, help='update: e.g. "default" (rsl-rl compile)')
     g = ap.add_argument_group("physics settings (physics only; the faithful scene is always the first row)")
     g.add_argument(
@@ -101,8 +105,10 @@ def main(argv: list[str] | None = None) -> None:
         ap.error("--updates must be >= 1 and --warmup >= 0")
     if args.top < 1:
         ap.error(f"--top {args.top}: must be >= 1")
-    if args.top != ap.get_default("top") and args.what != "profile":
-        ap.error("--top: only for the profile benchmark")
+    if args.top != ap.get_default("top") and not (args.what == "profile" or args.profile):
+        ap.error("--top: only for the profile benchmark and update --profile")
+    if args.profile and args.what != "update":
+        ap.error("--profile: only for the update benchmark (the env's kernels: `profile`)")
     if args.what in ("physics", "contacts"):
         from fast_warp.bench.physics import bench_contacts, bench_physics, physics_variants
 
@@ -125,7 +131,7 @@ def main(argv: list[str] | None = None) -> None:
         if variants is not None and (not variants or set(variants) - set(names)):
             ap.error(f"--variants {args.variants}: choose from {','.join(names)}")
         bench_update(worlds, args.updates, args.device, args.preset, args.warmup, variants,
-                     args.torch_compile_mode)  # fmt: skip
+                     args.torch_compile_mode, args.top if args.profile else 0)  # fmt: skip
     elif args.what == "profile":
         from fast_warp.bench.profile import bench_profile
 

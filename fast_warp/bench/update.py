@@ -11,6 +11,11 @@ gives the median and the minimum. A timed update is what the runner's ``learn_ti
 ``compute_returns``: the minibatch loop, the normaliser update and ``rollout_stats``. On CUDA one more,
 untimed, update runs under ``torch.cuda.set_sync_debug_mode("warn")``: the ``syncs`` column counts the
 synchronising CUDA calls of ``PPO.update`` / ``_sync_free_update`` (without ``rollout_stats``).
+
+``--profile`` then records one more update of each row with ``torch.profiler`` and prints where it goes:
+the update's wall time, the device time of its kernels (on a GPU; the CPU time of its ops on a CPU) and
+their share of the wall (well below 1: the device waits on the host, launches or syncs; near 1: the
+kernels themselves are the cost), the number of kernels, and the ``--top`` operators by self time.
 """
 
 from __future__ import annotations
@@ -118,10 +123,74 @@ def count_syncs(alg) -> int | None:
     return sum("synchroniz" in str(w.message) for w in caught)
 
 
+@dataclass
+class OpRow:
+    """One operator of a profiled update, summed over its calls."""
+
+    name: str
+    calls: int
+    ms: float  # self device time on a GPU, self CPU time on a CPU
+    share: float  # of all operators' self time
+
+
+@dataclass
+class UpdateProfile:
+    """Where one profiled update's time goes."""
+
+    wall_ms: float
+    busy_ms: float  # summed self time of every operator (device kernels on a GPU)
+    kernels: int  # device kernels launched (operator calls on a CPU)
+    ops: list[OpRow]  # every operator, most self time first
+
+    @property
+    def busy_share(self) -> float:
+        return self.busy_ms / self.wall_ms if self.wall_ms > 0 else 0.0
+
+
+def profile_update(alg, device: torch.device) -> UpdateProfile:
+    """One ``alg.update()`` under ``torch.profiler``, summed per operator."""
+    from torch.profiler import ProfilerActivity, profile
+
+    cuda = device.type == "cuda"
+    activities = [ProfilerActivity.CPU] + ([ProfilerActivity.CUDA] if cuda else [])
+    _sync(device)
+    with profile(activities=activities) as prof:
+        t0 = time.perf_counter()
+        alg.update()
+        _sync(device)
+        wall = time.perf_counter() - t0
+    self_us = (lambda e: e.self_device_time_total) if cuda else (lambda e: e.self_cpu_time_total)
+    avgs = [e for e in prof.key_averages() if self_us(e) > 0]
+    busy = sum(self_us(e) for e in avgs)
+    on_device = torch.autograd.DeviceType.CUDA
+    kernels = (sum(getattr(e, "device_type", None) == on_device for e in prof.events()) if cuda
+               else sum(e.count for e in avgs))  # fmt: skip
+    ops = sorted(
+        (OpRow(e.key, e.count, self_us(e) / 1e3, self_us(e) / busy if busy else 0.0) for e in avgs),
+        key=lambda r: -r.ms,
+    )
+    return UpdateProfile(wall_ms=wall * 1e3, busy_ms=busy / 1e3, kernels=kernels, ops=ops)
+
+
+def print_profile(name: str, p: UpdateProfile, top: int, device: torch.device) -> None:
+    cuda = device.type == "cuda"
+    what, calls = ("device (kernel)", "kernels") if cuda else ("CPU (operator self)", "operator calls")
+    print(
+        f"\nprofile of one update, {name}: {p.wall_ms:.1f} ms wall, {p.busy_ms:.1f} ms {what} time "
+        f"({p.busy_share:.2f} of the wall), {p.kernels} {calls}\n"
+    )
+    print("| operator | calls | self ms | share |")
+    print("|---|---:|---:|---:|")
+    for r in p.ops[:top]:
+        print(f"| {r.name} | {r.calls} | {r.ms:.2f} | {100 * r.share:.1f} % |")
+
+
 def time_variant(
-    variant: Variant, train: TrainConfig, num_envs: int, device: str, updates: int, warmup: int
-) -> dict:
-    """Median / min seconds per ``alg.update()`` for one variant, and its sync count."""
+    variant: Variant, train: TrainConfig, num_envs: int, device: str, updates: int, warmup: int,
+    profile_top: int = 0,
+) -> dict:  # fmt: skip
+    """Median / min seconds per ``alg.update()`` for one variant, and its sync count; with
+    ``profile_top`` > 0 also one profiled update (``profile_update``), printed and under "profile"."""
     tc = replace(
         train, sync_free_update=variant.sync_free_update, fused_adam=variant.fused_adam, bf16=variant.bf16
     )
@@ -137,6 +206,7 @@ def time_variant(
         _sync(dev)
         times.append(time.perf_counter() - t0)
     syncs = count_syncs(alg)
+    prof = profile_update(alg, dev) if profile_top > 0 else None
     group = alg.optimizer.param_groups[0]
     adam = "fused" if group.get("fused") else "capturable" if group.get("capturable") else "plain"
     row = dict(
@@ -148,6 +218,7 @@ def time_variant(
         min_s=min(times),
         syncs=syncs,
         lr=alg.learning_rate,
+        profile=prof,
     )
     del alg
     if dev.type == "cuda":
@@ -163,9 +234,10 @@ def bench_update(
     warmup: int = 3,
     variants: list[str] | None = None,
     torch_compile_mode: str | None = None,
+    profile_top: int = 0,
 ) -> list[dict]:
     """Time each variant's PPO update at ``preset``'s model and PPO sizes for every world count; print
-    one markdown table per count."""
+    one markdown table per count, and with ``profile_top`` > 0 each row's profile after it."""
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     train = replace(train_preset(preset), torch_compile_mode=torch_compile_mode, device=device)
     chosen = [v for v in VARIANTS if variants is None or v.name in variants]
@@ -189,7 +261,7 @@ def bench_update(
         print("|---|---|---|---|---|---|---|---|")
         base = None
         for v in chosen:
-            r = time_variant(v, train, n, device, updates, warmup)
+            r = time_variant(v, train, n, device, updates, warmup, profile_top)
             base = base or r["median_s"]
             r.update(worlds=n, speedup=base / r["median_s"])
             rows.append(r)
@@ -199,4 +271,7 @@ def bench_update(
                 f"{r['min_s']:.4f} | {r['speedup']:.2f}x | {syncs} |",
                 flush=True,
             )
+        for r in rows:
+            if r["worlds"] == n and r["profile"] is not None:
+                print_profile(r["name"], r["profile"], profile_top, torch.device(device))
     return rows
