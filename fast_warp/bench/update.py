@@ -130,7 +130,7 @@ class OpRow:
     name: str
     calls: int
     ms: float  # self device time on a GPU, self CPU time on a CPU
-    share: float  # of all operators' self time
+    share: float  # of busy_ms
 
 
 @dataclass
@@ -138,7 +138,7 @@ class UpdateProfile:
     """Where one profiled update's time goes."""
 
     wall_ms: float
-    busy_ms: float  # summed self time of every operator (device kernels on a GPU)
+    busy_ms: float  # device time of every kernel on a GPU; summed operator self time on a CPU
     kernels: int  # device kernels launched (operator calls on a CPU)
     ops: list[OpRow]  # every operator, most self time first
 
@@ -159,12 +159,16 @@ def profile_update(alg, device: torch.device) -> UpdateProfile:
         alg.update()
         _sync(device)
         wall = time.perf_counter() - t0
+    # The operator rows are the host-side ops; on a GPU each carries the time of the kernels it launched
+    # (the kernels are rows of their own in the profiler's averages, and would count twice).
+    host = torch.autograd.DeviceType.CPU
     self_us = (lambda e: e.self_device_time_total) if cuda else (lambda e: e.self_cpu_time_total)
-    avgs = [e for e in prof.key_averages() if self_us(e) > 0]
-    busy = sum(self_us(e) for e in avgs)
-    on_device = torch.autograd.DeviceType.CUDA
-    kernels = (sum(getattr(e, "device_type", None) == on_device for e in prof.events()) if cuda
-               else sum(e.count for e in avgs))  # fmt: skip
+    avgs = [e for e in prof.key_averages() if getattr(e, "device_type", host) == host and self_us(e) > 0]
+    if cuda:
+        launched = [e for e in prof.events() if getattr(e, "device_type", host) != host]
+        busy, kernels = sum(e.self_device_time_total for e in launched), len(launched)
+    else:
+        busy, kernels = sum(self_us(e) for e in avgs), sum(e.count for e in avgs)
     ops = sorted(
         (OpRow(e.key, e.count, self_us(e) / 1e3, self_us(e) / busy if busy else 0.0) for e in avgs),
         key=lambda r: -r.ms,
@@ -206,7 +210,12 @@ def time_variant(
         _sync(dev)
         times.append(time.perf_counter() - t0)
     syncs = count_syncs(alg)
-    prof = profile_update(alg, dev) if profile_top > 0 else None
+    prof = None
+    if profile_top > 0:
+        try:  # the profile must not cost the timed row
+            prof = profile_update(alg, dev)
+        except (AttributeError, RuntimeError) as e:
+            print(f"profile of {variant.name} failed: {type(e).__name__}: {e}", flush=True)
     group = alg.optimizer.param_groups[0]
     adam = "fused" if group.get("fused") else "capturable" if group.get("capturable") else "plain"
     row = dict(
