@@ -60,19 +60,24 @@ def spy_reads(monkeypatch) -> list[str]:
 
 # aten ops that synchronise with the host on CUDA where no Python conversion shows it (``spy_reads`` cannot
 # see them): a value read inside the op (``torch.normal`` checks std >= 0), an output size that depends
-# on the data, or a comparison returned to the host.
+# on the data, or a comparison returned to the host. ``repeat_interleave`` with tensor repeats is one
+# unless its ``output_size`` is given (``SIZE_SYNC_OPS``).
 HOST_SYNC_OPS = frozenset({
     "aten._local_scalar_dense.default", "aten.is_nonzero.default", "aten.equal.default",
     "aten.nonzero.default", "aten.nonzero_numpy.default", "aten.argwhere.default",
-    "aten.masked_select.default", "aten.repeat_interleave.Tensor", "aten.bincount.default",
+    "aten.masked_select.default", "aten.bincount.default",
     "aten._unique2.default", "aten.unique_dim.default", "aten.unique_consecutive.default",
     "aten.normal.Tensor_Tensor", "aten.normal.float_Tensor",
 })  # fmt: skip
 
 
+SIZE_SYNC_OPS = frozenset({"aten.repeat_interleave.Tensor", "aten.repeat_interleave.self_Tensor"})
+
+
 class SyncOpTrace(TorchDispatchMode):
-    """Within the block, records every aten op of ``HOST_SYNC_OPS`` and every index by a boolean mask
-    (``aten.index.Tensor``/``index_put`` with a bool index tensor: a nonzero inside), in ``self.ops``."""
+    """Within the block, records every aten op of ``HOST_SYNC_OPS``, every ``SIZE_SYNC_OPS`` op called
+    without ``output_size``, and every index by a boolean mask (``aten.index.Tensor``/``index_put`` with
+    a bool index tensor: a nonzero inside), in ``self.ops``."""
 
     def __init__(self) -> None:
         super().__init__()
@@ -81,7 +86,7 @@ class SyncOpTrace(TorchDispatchMode):
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         kwargs = kwargs or {}
         name = str(func)
-        if name in HOST_SYNC_OPS:
+        if name in HOST_SYNC_OPS or (name in SIZE_SYNC_OPS and kwargs.get("output_size") is None):
             self.ops.append(name)
         elif (
             name.startswith(("aten.index.", "aten.index_put"))

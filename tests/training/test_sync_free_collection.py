@@ -148,6 +148,23 @@ def test_rollout_steps_launch_no_host_syncing_op(tmp_path, monkeypatch):
     assert _rollout_sync_ops(runner, 1) == ["aten.normal.Tensor_Tensor"]
 
 
+def test_sync_op_trace_flags_data_dependent_sizes_and_reads_only():
+    """The tracer itself: a repeat count or mask read on the host is flagged, the same op with its output
+    size given (no read) is not, and neither is plain arithmetic."""
+    x, reps = torch.arange(4.0), torch.tensor([1, 2, 0, 1])
+    with SyncOpTrace() as trace:
+        x.repeat_interleave(reps)
+        x[x > 1.0]
+        torch.normal(x, x + 1.0)
+    assert trace.ops == ["aten.repeat_interleave.Tensor", "aten.index.Tensor[bool mask]",
+                         "aten.normal.Tensor_Tensor"], trace.ops  # fmt: skip
+    with SyncOpTrace() as trace:
+        x.repeat_interleave(reps, output_size=4)
+        torch.repeat_interleave(reps, output_size=4)
+        (x * 2.0 + 1.0).sum()
+    assert trace.ops == [], trace.ops
+
+
 class FailingToyEnv(ToyEnv):
     """The toy env with a per-world vector among its extras (logged as rsl-rl logs any tensor)."""
 
