@@ -53,11 +53,6 @@ e2e() {
   # The training summary of each run gives collection + update per iteration (medians after the first).
   local worlds
   {
-  # first, that a rollout makes no CUDA sync before its last step (where pytest is installed)
-  if "$PYTHON" -c "import pytest" 2>/dev/null; then
-    "$PYTHON" -m pytest -q -p no:cacheprovider tests/training/test_sync_free_collection.py -k cuda_sync \
-      || echo "FAILED: the sync check above"
-  fi
   for worlds in ${E2E_WORLDS:-4096 8192}; do
     for sync_free in true false; do
       echo "== $worlds worlds, train.sync_free_collection $sync_free"
@@ -66,6 +61,13 @@ e2e() {
         --export_onnx false ${MOTIONS:+--env.motions corpus:g1moves_train --env.motion_root "$MOTIONS"}
     done
   done
+  # then, that a rollout makes no CUDA sync before its last step (where pytest is installed); last, so
+  # that the runs above have compiled and cached the kernels it needs (on a fresh machine that takes
+  # minutes)
+  if "$PYTHON" -c "import pytest" 2>/dev/null; then
+    "$PYTHON" -m pytest -q -p no:cacheprovider tests/training/test_sync_free_collection.py -k cuda_sync \
+      || echo "FAILED: the sync check above"
+  fi
   } 2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$RESULTS/e2e.log"
 }
 

@@ -127,7 +127,7 @@ def test_e2e_runs_each_world_count_with_and_without_the_sync_free_rollout(tmp_pa
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     assert done.returncode == 0, done.stderr
     calls_made = calls.read_text().splitlines()
-    assert calls_made[0] == "-c import pytest"  # the stand-in has none: the CUDA sync check is skipped
+    assert calls_made[-1] == "-c import pytest"  # last, on cached kernels; the stand-in has no pytest
     lines = [line for line in calls_made if line.startswith("-m fast_warp.train")]
     want = [(w, s) for w in (512, 1024) for s in ("true", "false")]
     assert len(lines) == 4 and len(calls_made) == 5
