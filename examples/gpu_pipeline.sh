@@ -162,24 +162,34 @@ ablation() {
   # (--train.bf16 true), compiled (--train.torch_compile_mode default) and bf16_compiled. Arms side by
   # side share the GPU, so compare them by iteration, not by speed. ABL_SEEDS: env seed K, torch seed
   # K + 1. ABL_ITERS stops every run at the same iteration (equal env steps); TRAIN_MIN stops each call.
-  # Returns each arm's slim checkpoint (abl_<arm>_s<seed>.pt) and one tar of their logs and curves
-  # (ablation_logs.tar).
-  local arm seed name extra last done_it pids=() names=()
+  # Returns each run's slim checkpoint (abl_<arm>_s<seed>.pt: more than 7 runs return more than 8
+  # files) and one archive of their curves and logs (ablation_logs.tar.xz); examples/eval_ablation.py
+  # makes Table 2 from the checkpoints.
+  local arm seed name last done_it out_abs i
+  local -a arms seeds extras iters pids=() names=()
   IFS=, read -ra arms <<< "${ABL_ARMS:-com,nocom}"
   IFS=, read -ra seeds <<< "${ABL_SEEDS:-0,1}"
-  for arm in "${arms[@]}"; do
+  for arm in "${arms[@]}"; do  # every arm and seed checked before any run starts
     case $arm in
-      com) extra="" ;;
-      nocom) extra="--env.com_aware false" ;;
-      exp_shape) extra="--env.rewards.balance_shape exp" ;;
-      bf16) extra="--train.bf16 true" ;;
-      compiled) extra="--train.torch_compile_mode default" ;;
-      bf16_compiled) extra="--train.bf16 true --train.torch_compile_mode default" ;;
+      com) extras+=("") ;;
+      nocom) extras+=("--env.com_aware false") ;;
+      exp_shape) extras+=("--env.rewards.balance_shape exp") ;;
+      bf16) extras+=("--train.bf16 true") ;;
+      compiled) extras+=("--train.torch_compile_mode default") ;;
+      bf16_compiled) extras+=("--train.bf16 true --train.torch_compile_mode default") ;;
       *) echo "ablation: unknown arm '$arm' (com, nocom, exp_shape, bf16, compiled, bf16_compiled)" >&2
          return 2 ;;
     esac
+  done
+  for seed in "${seeds[@]}"; do
+    if ! [[ $seed =~ ^[0-9]+$ ]]; then echo "ablation: seed '$seed' is not a whole number" >&2; return 2; fi
+  done
+  if [ -n "${ABL_ITERS:-}" ] && ! [[ $ABL_ITERS =~ ^[0-9]+$ ]]; then
+    echo "ablation: ABL_ITERS '$ABL_ITERS' is not a whole number" >&2; return 2
+  fi
+  for i in "${!arms[@]}"; do
     for seed in "${seeds[@]}"; do
-      name=abl_${arm}_s$seed
+      name=abl_${arms[$i]}_s$seed
       iters=()
       if [ -n "${ABL_ITERS:-}" ]; then  # the iterations left to ABL_ITERS in all (model_N.pt: N + 1 done)
         last=$(ls -t "$RUNS"/*_"$name"/model_*.pt 2>/dev/null | head -1 || true)
@@ -190,7 +200,7 @@ ablation() {
       fi
       mkdir -p "$RESULTS/$name"
       (PRETRAIN_NAME=$name PRETRAIN_FROM="" PRETRAIN_INIT="" RESULTS=$RESULTS/$name \
-        PRETRAIN_ARGS="$extra --env.seed $seed --train.seed $((seed + 1)) ${iters[*]} ${ABL_ARGS:-}" \
+        PRETRAIN_ARGS="${extras[$i]} --env.seed $seed --train.seed $((seed + 1)) ${iters[*]} ${ABL_ARGS:-}" \
         pretrain) > "$RUNS/$name.out" 2>&1 &
       pids+=($!) names+=("$name")
     done
@@ -199,11 +209,11 @@ ablation() {
   for name in "${names[@]}"; do
     tail -n 3 "$RUNS/$name.out" | sed "s/^/[$name] /"
     mv "$RESULTS/$name/$name.pt" "$RESULTS/" 2>/dev/null || echo "ablation: $name wrote no checkpoint"
+    rm -rf "${RESULTS:?}/$name"  # its per-run log and curves: in the archive below
   done
   out_abs=$(cd "$RESULTS" && pwd)
-  (cd "$RUNS" && tar cf "$out_abs/ablation_logs.tar" *_abl_*/events.out.tfevents.* *_abl_*/train_log.txt \
-    abl_*.out 2>/dev/null) || true
-  rm -rf "${RESULTS:?}"/abl_*/
+  (cd "$RUNS" && tar cJf "$out_abs/ablation_logs.tar.xz" *_abl_*/events.out.tfevents.* abl_*.out 2>/dev/null) \
+    || true
 }
 
 evalreal() {

@@ -182,7 +182,7 @@ def test_ablation_runs_every_arm_and_seed_with_its_flags_and_returns_their_check
     assert all("--resume" not in c and "--init_from" not in c for c in calls)  # from scratch
     results = tmp_path / "results"
     assert (results / "abl_nocom_s1.pt").read_text() == "abl_nocom_s1\n"
-    assert (results / "ablation_logs.tar").exists()
+    assert (results / "ablation_logs.tar.xz").exists()
     assert not [p for p in results.iterdir() if p.is_dir()]  # only the files to copy off the machine
 
 
@@ -196,6 +196,12 @@ def test_ablation_resumes_each_run_up_to_the_same_iteration(tmp_path):
     assert calls == [] and "has its 10 iterations" in done.stdout
 
 
-def test_ablation_refuses_an_unknown_arm(tmp_path):
-    done, calls = run_ablation(tmp_path, ABL_ARMS="com,nocomm")
-    assert done.returncode == 2 and "unknown arm 'nocomm'" in done.stderr and calls == []
+@pytest.mark.parametrize(
+    "extra, message",
+    [({"ABL_ARMS": "com,nocomm"}, "unknown arm 'nocomm'"), ({"ABL_SEEDS": "0,a"}, "seed 'a' is not"),
+     ({"ABL_ITERS": "4e2"}, "ABL_ITERS '4e2' is not")],
+)  # fmt: skip
+def test_ablation_refuses_a_bad_arm_seed_or_budget_before_starting_any_run(tmp_path, extra, message):
+    done, calls = run_ablation(tmp_path, **extra)
+    assert done.returncode == 2 and message in done.stderr
+    assert calls == [] and not list((tmp_path / "runs").glob("*_abl_*"))  # none started, not even com's

@@ -14,8 +14,9 @@ synchronising CUDA calls of ``PPO.update`` / ``_sync_free_update`` (without ``ro
 
 ``--profile`` then records one more update of each row with ``torch.profiler`` and prints where it goes:
 the update's wall time, the device time of its kernels (on a GPU; the CPU time of its ops on a CPU) and
-their share of the wall (well below 1: the device waits on the host, launches or syncs; near 1: the
-kernels themselves are the cost), the number of kernels, and the ``--top`` operators by self time.
+their share of the wall, profiled and unprofiled (well below 1: the device waits on the host, launches
+or syncs; near 1: the kernels themselves are the cost), the number of device activities, and the
+``--top`` operators by self time.
 """
 
 from __future__ import annotations
@@ -138,8 +139,8 @@ class UpdateProfile:
     """Where one profiled update's time goes."""
 
     wall_ms: float
-    busy_ms: float  # device time of every kernel on a GPU; summed operator self time on a CPU
-    kernels: int  # device kernels launched (operator calls on a CPU)
+    busy_ms: float  # summed self time of the operators: their kernels' device time on a GPU
+    kernels: int  # device activities (kernels, copies, sets) on a GPU; operator calls on a CPU
     ops: list[OpRow]  # every operator, most self time first
 
     @property
@@ -160,15 +161,17 @@ def profile_update(alg, device: torch.device) -> UpdateProfile:
         _sync(device)
         wall = time.perf_counter() - t0
     # The operator rows are the host-side ops; on a GPU each carries the time of the kernels it launched
-    # (the kernels are rows of their own in the profiler's averages, and would count twice).
+    # itself. The kernels are rows of their own in the profiler's averages, and so are GPU spans of user
+    # annotations (the optimizer's step): both would count twice.
     host = torch.autograd.DeviceType.CPU
     self_us = (lambda e: e.self_device_time_total) if cuda else (lambda e: e.self_cpu_time_total)
     avgs = [e for e in prof.key_averages() if getattr(e, "device_type", host) == host and self_us(e) > 0]
-    if cuda:
-        launched = [e for e in prof.events() if getattr(e, "device_type", host) != host]
-        busy, kernels = sum(e.self_device_time_total for e in launched), len(launched)
+    busy = sum(self_us(e) for e in avgs)
+    if cuda:  # kernels, memcpys and memsets on the device; not the annotations' spans
+        kernels = sum(getattr(e, "device_type", host) != host and not getattr(e, "is_user_annotation", False)
+                      for e in prof.events())  # fmt: skip
     else:
-        busy, kernels = sum(self_us(e) for e in avgs), sum(e.count for e in avgs)
+        kernels = sum(e.count for e in avgs)
     ops = sorted(
         (OpRow(e.key, e.count, self_us(e) / 1e3, self_us(e) / busy if busy else 0.0) for e in avgs),
         key=lambda r: -r.ms,
@@ -176,12 +179,17 @@ def profile_update(alg, device: torch.device) -> UpdateProfile:
     return UpdateProfile(wall_ms=wall * 1e3, busy_ms=busy / 1e3, kernels=kernels, ops=ops)
 
 
-def print_profile(name: str, p: UpdateProfile, top: int, device: torch.device) -> None:
+def print_profile(name: str, p: UpdateProfile, top: int, device: torch.device, median_s: float) -> None:
+    """The profile's summary line and its ``top`` operators; the busy share is also given against the
+    row's unprofiled median, since the profiler's own overhead stretches the profiled wall."""
     cuda = device.type == "cuda"
-    what, calls = ("device (kernel)", "kernels") if cuda else ("CPU (operator self)", "operator calls")
+    what, calls = (
+        ("device (kernel)", "device activities") if cuda else ("CPU (operator self)", "operator calls")
+    )
     print(
         f"\nprofile of one update, {name}: {p.wall_ms:.1f} ms wall, {p.busy_ms:.1f} ms {what} time "
-        f"({p.busy_share:.2f} of the wall), {p.kernels} {calls}\n"
+        f"({p.busy_share:.2f} of the profiled wall, {p.busy_ms / (1e3 * median_s):.2f} of the unprofiled "
+        f"median), {p.kernels} {calls}\n"
     )
     print("| operator | calls | self ms | share |")
     print("|---|---:|---:|---:|")
@@ -214,7 +222,7 @@ def time_variant(
     if profile_top > 0:
         try:  # the profile must not cost the timed row
             prof = profile_update(alg, dev)
-        except (AttributeError, RuntimeError) as e:
+        except Exception as e:  # any profiler failure: the timings above stand
             print(f"profile of {variant.name} failed: {type(e).__name__}: {e}", flush=True)
     group = alg.optimizer.param_groups[0]
     adam = "fused" if group.get("fused") else "capturable" if group.get("capturable") else "plain"
@@ -282,5 +290,5 @@ def bench_update(
             )
         for r in rows:
             if r["worlds"] == n and r["profile"] is not None:
-                print_profile(r["name"], r["profile"], profile_top, torch.device(device))
+                print_profile(r["name"], r["profile"], profile_top, torch.device(device), r["median_s"])
     return rows

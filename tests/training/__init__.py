@@ -71,7 +71,8 @@ HOST_SYNC_OPS = frozenset({
 })  # fmt: skip
 
 
-SIZE_SYNC_OPS = frozenset({"aten.repeat_interleave.Tensor", "aten.repeat_interleave.self_Tensor"})
+# (``x.repeat_interleave(repeats)`` reaches the tracer as this op: its self_Tensor form decomposes into it)
+SIZE_SYNC_OPS = frozenset({"aten.repeat_interleave.Tensor"})
 
 
 class SyncOpTrace(TorchDispatchMode):
