@@ -11,6 +11,11 @@ there already is read, not repeated, so an interrupted table resumes. The table 
 per set and arm: the seeds, Succ, the chosen metrics (mean ± std over seeds of each seed's set mean;
 ddof 0), frames tracked, and the falls per seed (clips whose failure includes the root-height check).
 The arms are what `examples/gpu_pipeline.sh ablation` trains; any checkpoints fit.
+
+`--curves RUNS` also plots each arm's training success against the iteration, mean ± std over its
+seeds, into OUT/curves.png: a checkpoint ``abl_com_s0.pt`` reads the TensorBoard folders
+``RUNS/*_abl_com_s0`` (the stage's run folders, one per resumed chunk, in order), and the curve is the
+mean of the last ``--smooth`` iterations.
 """
 
 from __future__ import annotations
@@ -86,6 +91,35 @@ def table(by_set: dict[str, dict[str, list[MotionSetResult]]], metrics: tuple[st
     return "\n".join(lines)
 
 
+def run_curve(runs: Path, stem: str, tag: str, smooth: int) -> tuple[np.ndarray, np.ndarray]:
+    """``tag`` of the run a checkpoint named ``stem`` came from: its chunk folders ``runs/*_<stem>``
+    joined in order (a later chunk wins an iteration both logged), then a trailing ``smooth``-mean."""
+    from fast_warp.eval.report import read_scalars
+
+    chunks = sorted(p for p in runs.glob(f"*_{stem}") if p.is_dir())
+    if not chunks:
+        raise SystemExit(f"eval_ablation: no run folder {runs}/*_{stem} for the curves")
+    by_step: dict[int, float] = {}
+    for folder in chunks:
+        steps, values = read_scalars(folder, [tag]).get(tag, ([], []))
+        by_step.update(zip(np.asarray(steps).tolist(), np.asarray(values).tolist(), strict=True))
+    if not by_step:
+        raise SystemExit(f"eval_ablation: no scalar {tag} in {runs}/*_{stem}")
+    steps = np.array(sorted(by_step))
+    values = np.array([by_step[k] for k in steps])
+    k = max(1, min(smooth, len(values)))
+    return steps[k - 1 :], np.convolve(values, np.ones(k) / k, mode="valid")
+
+
+def plot_arm_curves(arms: list[tuple[str, list[Path]]], runs: Path, out: Path, tag: str, smooth: int) -> Path:
+    """Each arm's ``tag`` (mean ± std over its seeds) against the iteration, into ``out``."""
+    from fast_warp.adapt_report import plot_curves
+
+    curves = {label: [run_curve(runs, c.stem, tag, smooth) for c in ckpts] for label, ckpts in arms}
+    title = f"{tag}, {smooth}-iteration mean (mean ± std over seeds)"
+    return plot_curves(curves, out, title, tag.rsplit("/", 1)[-1])
+
+
 def evaluate(ckpt: Path, spec: str, out: Path, args: argparse.Namespace, name: str) -> MotionSetResult:
     """``fast_warp.eval`` of one checkpoint on one set into ``out``, or its results.json if there."""
     done = out / "results.json"
@@ -112,7 +146,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--metrics", default=",".join(METRICS), help=f"columns (default {','.join(METRICS)})")
     ap.add_argument("--device", default=None, help="fast_warp.eval's --device")
     ap.add_argument("--out", type=Path, default=Path("logs/eval/ablation"))
+    ap.add_argument("--curves", type=Path, default=None, help="folder of the arms' run folders: plot them")
+    ap.add_argument("--curve-tag", default="Episode/success_rate", help="the scalar --curves plots")
+    ap.add_argument("--smooth", type=int, default=25, help="--curves: trailing mean over N iterations")
     args = ap.parse_args(argv)
+    if args.smooth < 1:
+        ap.error(f"--smooth {args.smooth}: must be >= 1")
+    if args.curves is not None and not args.curves.is_dir():
+        ap.error(f"--curves {args.curves}: not a folder")
     metrics = tuple(m.strip() for m in args.metrics.split(",") if m.strip())
     if not metrics or set(metrics) - set(LABELS) - {"succ"} or "succ" in metrics:
         ap.error(f"--metrics {args.metrics}: choose from {', '.join(k for k in LABELS if k != 'succ')}")
@@ -135,6 +176,9 @@ def main(argv: list[str] | None = None) -> int:
     atomic_write_text(args.out / "table.md", text + "\n")
     print(text)
     print(f"\ntable written to {args.out / 'table.md'}")
+    if args.curves is not None:
+        path = plot_arm_curves(args.arms, args.curves, args.out / "curves.png", args.curve_tag, args.smooth)
+        print(f"curves written to {path}")
     return 0
 
 

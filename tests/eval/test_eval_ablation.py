@@ -95,3 +95,37 @@ def test_two_arms_under_one_label_or_an_unknown_metric_are_refused(load_example,
     with pytest.raises(SystemExit):
         mod.main([a, "--motions", "corpus:g1moves_m", "--metrics", "mpd,speed"])
     assert "--metrics mpd,speed: choose from" in capsys.readouterr().err
+
+
+def write_chunk(folder: Path, steps: range, value) -> None:
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(folder)) as w:
+        for i in steps:
+            w.add_scalar("Episode/success_rate", value(i), i)
+
+
+def test_a_runs_curve_joins_its_resumed_chunks_and_smooths(load_example, tmp_path):
+    mod = load_example("eval_ablation")
+    write_chunk(tmp_path / "20260101_000000_abl_com_s0", range(0, 5), float)
+    write_chunk(tmp_path / "20260101_010000_abl_com_s0", range(4, 10), lambda i: 2.0 * i)  # 4 again: wins
+    write_chunk(tmp_path / "20260101_000000_abl_nocom_s0", range(0, 3), lambda i: 99.0)  # another run
+    steps, values = mod.run_curve(tmp_path, "abl_com_s0", "Episode/success_rate", 1)
+    assert steps.tolist() == list(range(10)) and values.tolist() == [0, 1, 2, 3, 8, 10, 12, 14, 16, 18]
+    steps, values = mod.run_curve(tmp_path, "abl_com_s0", "Episode/success_rate", 4)
+    assert steps.tolist() == list(range(3, 10)) and values[0] == pytest.approx(1.5)
+    with pytest.raises(SystemExit, match="no run folder"):
+        mod.run_curve(tmp_path, "abl_com_s1", "Episode/success_rate", 1)
+
+
+def test_curves_are_plotted_per_arm(load_example, tmp_path, arms, monkeypatch):
+    mod = load_example("eval_ablation")
+    runs, out = tmp_path / "runs", tmp_path / "t2"
+    for arm, ckpts in arms.items():
+        for c in ckpts:
+            write_chunk(runs / f"20260101_000000_{c.stem}", range(0, 30), lambda i: i / 30)
+            write_report([result(50.0, 0.04, [""])], out / "g1moves_m" / arm / c.stem)
+    monkeypatch.setattr(mod.subprocess, "run", lambda *a, **k: pytest.fail("evaluated again"))
+    args = ["com=" + ",".join(map(str, arms["com"])), "nocom=" + ",".join(map(str, arms["nocom"])),
+            "--motions", "corpus:g1moves_m", "--out", str(out), "--curves", str(runs)]  # fmt: skip
+    assert mod.main(args) == 0 and (out / "curves.png").stat().st_size > 0
