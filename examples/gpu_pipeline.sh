@@ -165,11 +165,15 @@ ablation() {
   # Returns each run's slim checkpoint (abl_<arm>_s<seed>.pt: more than 7 runs return more than 8
   # files) and one archive of their curves and logs (ablation_logs.tar.xz); examples/eval_ablation.py
   # makes Table 2 from the checkpoints.
-  local arm seed name last done_it out_abs i
+  local arm seed name last done_it out_abs i status failed=0
   local -a arms seeds extras iters pids=() names=()
+  local -A seen=()
+  if [ -z "${MOTIONS:-}" ]; then echo "ablation: set MOTIONS (the folder of the motion sources)" >&2; return 2; fi
   IFS=, read -ra arms <<< "${ABL_ARMS:-com,nocom}"
   IFS=, read -ra seeds <<< "${ABL_SEEDS:-0,1}"
-  for arm in "${arms[@]}"; do  # every arm and seed checked before any run starts
+  for arm in "${arms[@]}"; do  # every arm, seed and the budget checked before any run starts
+    if [ -n "${seen[arm_$arm]:-}" ]; then echo "ablation: arm '$arm' given twice" >&2; return 2; fi
+    seen[arm_$arm]=1
     case $arm in
       com) extras+=("") ;;
       nocom) extras+=("--env.com_aware false") ;;
@@ -181,10 +185,12 @@ ablation() {
          return 2 ;;
     esac
   done
-  for seed in "${seeds[@]}"; do
-    if ! [[ $seed =~ ^[0-9]+$ ]]; then echo "ablation: seed '$seed' is not a whole number" >&2; return 2; fi
+  for seed in "${seeds[@]}"; do  # decimal, no leading zero (bash would read 010 as octal)
+    if ! [[ $seed =~ ^(0|[1-9][0-9]*)$ ]]; then echo "ablation: seed '$seed' is not a whole number" >&2; return 2; fi
+    if [ -n "${seen[seed_$seed]:-}" ]; then echo "ablation: seed '$seed' given twice" >&2; return 2; fi
+    seen[seed_$seed]=1
   done
-  if [ -n "${ABL_ITERS:-}" ] && ! [[ $ABL_ITERS =~ ^[0-9]+$ ]]; then
+  if [ -n "${ABL_ITERS:-}" ] && ! [[ $ABL_ITERS =~ ^[1-9][0-9]*$ ]]; then
     echo "ablation: ABL_ITERS '$ABL_ITERS' is not a whole number" >&2; return 2
   fi
   for i in "${!arms[@]}"; do
@@ -201,19 +207,24 @@ ablation() {
       mkdir -p "$RESULTS/$name"
       (PRETRAIN_NAME=$name PRETRAIN_FROM="" PRETRAIN_INIT="" RESULTS=$RESULTS/$name \
         PRETRAIN_ARGS="${extras[$i]} --env.seed $seed --train.seed $((seed + 1)) ${iters[*]} ${ABL_ARGS:-}" \
-        pretrain) > "$RUNS/$name.out" 2>&1 &
+        pretrain) >> "$RUNS/$name.out" 2>&1 &
       pids+=($!) names+=("$name")
     done
   done
-  for i in "${!pids[@]}"; do wait "${pids[$i]}" || echo "ablation: ${names[$i]} stopped with status $?"; done
+  for i in "${!pids[@]}"; do  # 130/143: stopped by a signal after writing its checkpoint
+    status=0; wait "${pids[$i]}" || status=$?
+    case $status in 0) ;; 130|143) echo "ablation: ${names[$i]} was stopped ($status)" ;;
+      *) echo "ablation: ${names[$i]} failed with status $status"; failed=1 ;; esac
+  done
   for name in "${names[@]}"; do
     tail -n 3 "$RUNS/$name.out" | sed "s/^/[$name] /"
     mv "$RESULTS/$name/$name.pt" "$RESULTS/" 2>/dev/null || echo "ablation: $name wrote no checkpoint"
     rm -rf "${RESULTS:?}/$name"  # its per-run log and curves: in the archive below
   done
   out_abs=$(cd "$RESULTS" && pwd)
-  (cd "$RUNS" && tar cJf "$out_abs/ablation_logs.tar.xz" *_abl_*/events.out.tfevents.* abl_*.out 2>/dev/null) \
-    || true
+  (cd "$RUNS" && tar cJf "$out_abs/ablation_logs.tar.xz" *_abl_*/events.out.tfevents.* *_abl_*/train_log.txt \
+    abl_*.out 2>/dev/null) || true
+  return "$failed"
 }
 
 evalreal() {

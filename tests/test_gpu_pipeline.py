@@ -147,7 +147,7 @@ if [ "$2" = fast_warp.train ]; then
   while [ $# -gt 0 ]; do case $1 in --out) out=$2 ;; --name) name=$2 ;; esac; shift; done
   mkdir -p "$out/20260101_000000_$name" && echo "$name" > "$out/20260101_000000_$name/model_$STUB_IT.pt"
   echo "training log line"
-  exit 0
+  exit "${STUB_STATUS:-0}"
 fi
 if [ "$2" = fast_warp.training.checkpoint ]; then cp "$4" "$5"; exit 0; fi
 exit 9
@@ -199,9 +199,19 @@ def test_ablation_resumes_each_run_up_to_the_same_iteration(tmp_path):
 @pytest.mark.parametrize(
     "extra, message",
     [({"ABL_ARMS": "com,nocomm"}, "unknown arm 'nocomm'"), ({"ABL_SEEDS": "0,a"}, "seed 'a' is not"),
-     ({"ABL_ITERS": "4e2"}, "ABL_ITERS '4e2' is not")],
+     ({"ABL_SEEDS": "08"}, "seed '08' is not"), ({"ABL_ITERS": "4e2"}, "ABL_ITERS '4e2' is not"),
+     ({"ABL_ARMS": "com,nocom,com"}, "arm 'com' given twice"), ({"ABL_SEEDS": "1,1"}, "seed '1' given twice"),
+     ({"MOTIONS": ""}, "ablation: set MOTIONS")],
 )  # fmt: skip
 def test_ablation_refuses_a_bad_arm_seed_or_budget_before_starting_any_run(tmp_path, extra, message):
     done, calls = run_ablation(tmp_path, **extra)
     assert done.returncode == 2 and message in done.stderr
     assert calls == [] and not list((tmp_path / "runs").glob("*_abl_*"))  # none started, not even com's
+
+
+@pytest.mark.parametrize("status, rc", [(143, 0), (1, 1)])
+def test_ablation_fails_when_a_run_fails_but_not_when_one_was_stopped(tmp_path, status, rc):
+    done, calls = run_ablation(tmp_path, ABL_ARMS="com", ABL_SEEDS="0", STUB_STATUS=str(status))
+    assert done.returncode == rc and len(calls) == 1, done.stdout + done.stderr
+    assert ("failed with status 1" in done.stdout) == (rc == 1)
+    assert (tmp_path / "results" / "abl_com_s0.pt").exists() == (rc == 0)  # a stopped run is still slimmed

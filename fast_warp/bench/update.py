@@ -139,7 +139,7 @@ class UpdateProfile:
     """Where one profiled update's time goes."""
 
     wall_ms: float
-    busy_ms: float  # summed self time of the operators: their kernels' device time on a GPU
+    busy_ms: float  # device time of every kernel on a GPU; summed operator self time on a CPU
     kernels: int  # device activities (kernels, copies, sets) on a GPU; operator calls on a CPU
     ops: list[OpRow]  # every operator, most self time first
 
@@ -166,15 +166,21 @@ def profile_update(alg, device: torch.device) -> UpdateProfile:
     host = torch.autograd.DeviceType.CPU
     self_us = (lambda e: e.self_device_time_total) if cuda else (lambda e: e.self_cpu_time_total)
     avgs = [e for e in prof.key_averages() if getattr(e, "device_type", host) == host and self_us(e) > 0]
-    busy = sum(self_us(e) for e in avgs)
+    rows = [(e.key, e.count, self_us(e)) for e in avgs]
     if cuda:  # kernels, memcpys and memsets on the device; not the annotations' spans
-        kernels = sum(getattr(e, "device_type", host) != host and not getattr(e, "is_user_annotation", False)
-                      for e in prof.events())  # fmt: skip
+
+        def on_gpu(e) -> bool:
+            return getattr(e, "device_type", host) != host and not getattr(e, "is_user_annotation", False)
+
+        gpu_events = [e for e in prof.events() if on_gpu(e)]
+        busy, kernels = sum(e.self_device_time_total for e in gpu_events), len(gpu_events)
+        unattributed = busy - sum(us for _, _, us in rows)  # kernels no host operator claimed
+        if unattributed > 1e-3 * busy:
+            rows.append(("(kernels of no operator)", 0, unattributed))
     else:
-        kernels = sum(e.count for e in avgs)
+        busy, kernels = sum(us for _, _, us in rows), sum(n for _, n, _ in rows)
     ops = sorted(
-        (OpRow(e.key, e.count, self_us(e) / 1e3, self_us(e) / busy if busy else 0.0) for e in avgs),
-        key=lambda r: -r.ms,
+        (OpRow(k, n, us / 1e3, us / busy if busy else 0.0) for k, n, us in rows), key=lambda r: -r.ms
     )
     return UpdateProfile(wall_ms=wall * 1e3, busy_ms=busy / 1e3, kernels=kernels, ops=ops)
 
@@ -191,6 +197,8 @@ def print_profile(name: str, p: UpdateProfile, top: int, device: torch.device, m
         f"({p.busy_share:.2f} of the profiled wall, {p.busy_ms / (1e3 * median_s):.2f} of the unprofiled "
         f"median), {p.kernels} {calls}\n"
     )
+    if cuda and p.kernels == 0:
+        print("no device activity was recorded: the profiler could not trace the GPU (CUPTI)")
     print("| operator | calls | self ms | share |")
     print("|---|---:|---:|---:|")
     for r in p.ops[:top]:
@@ -218,6 +226,7 @@ def time_variant(
         _sync(dev)
         times.append(time.perf_counter() - t0)
     syncs = count_syncs(alg)
+    lr = alg.learning_rate  # before the profiled update, which may move an adaptive schedule
     prof = None
     if profile_top > 0:
         try:  # the profile must not cost the timed row
@@ -234,7 +243,7 @@ def time_variant(
         median_s=statistics.median(times),
         min_s=min(times),
         syncs=syncs,
-        lr=alg.learning_rate,
+        lr=lr,
         profile=prof,
     )
     del alg
