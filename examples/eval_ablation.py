@@ -151,19 +151,12 @@ def plot_arm_curves(arms: list[tuple[str, list[Path]]], runs: Path, out: Path, t
     return plot_curves(curves, out, title, tag.rsplit("/", 1)[-1])
 
 
-def sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
-
-
 def evaluate(ckpt: Path, spec: str, out: Path, args: argparse.Namespace, name: str) -> MotionSetResult:
     """``fast_warp.eval`` of one checkpoint on one set into ``out``, unless ``out`` holds that very
     evaluation already (same checkpoint bytes, set and settings)."""
     done, record = out / "results.json", out / SETTINGS
-    settings = {"checkpoint_sha256": sha256(ckpt), "motions": spec, "protocol": args.protocol,
+    sha = hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    settings = {"checkpoint_sha256": sha, "motions": spec, "protocol": args.protocol,
                 "segment_s": args.segment_s, "motion_root": args.motion_root}  # fmt: skip
     old = json.loads(record.read_text()) if record.is_file() else None
     if not done.is_file() or old != settings:

@@ -13,10 +13,12 @@ from __future__ import annotations
 import torch
 from rsl_rl.modules import distribution as rsl_distribution
 
+CLASS_NAME = "fast_warp.training.distribution:GaussianDistribution"  # as rsl-rl's distribution_cfg names it
+
 
 class GaussianDistribution(rsl_distribution.GaussianDistribution):
     """rsl-rl's ``GaussianDistribution`` (same parameters, state dict and log-probabilities) whose
-    ``sample`` makes no host read; name it ``fast_warp.training.distribution:GaussianDistribution``."""
+    ``sample`` makes no host read; a ``distribution_cfg`` names it by ``CLASS_NAME``."""
 
     def sample(self) -> torch.Tensor:
         """A sample of N(mean, std²) per element: ``mean + std * ε``, ε ~ N(0, 1)."""

@@ -24,6 +24,7 @@ from fast_warp.training.config import (  # noqa: F401 (re-exported)
     TrainConfig,
     train_preset,
 )
+from fast_warp.training.distribution import CLASS_NAME as DISTRIBUTION_CLASS
 from fast_warp.training.progress import (
     ProgressLogger,
     StopOnSignal,
@@ -55,7 +56,7 @@ def build_train_cfg(cfg: TrainConfig) -> dict:
     """The rsl-rl 5.5 ``train_cfg`` dict for ``OnPolicyRunner`` (actor on "policy", critic on "critic")."""
     actor = _model_cfg(cfg.actor)
     actor["distribution_cfg"] = {
-        "class_name": "fast_warp.training.distribution:GaussianDistribution",  # samples without a host read
+        "class_name": DISTRIBUTION_CLASS,  # samples without a host read
         "init_std": cfg.init_noise_std,
         "std_type": "scalar",
     }

@@ -62,13 +62,14 @@ def fresh_actor(small: bool = True, seed: int = 0):
     from tensordict import TensorDict
 
     from fast_warp.training.config import OBS_GROUPS
+    from fast_warp.training.distribution import CLASS_NAME as DISTRIBUTION_CLASS
     from fast_warp.training.moe import MoEModel
 
     torch.manual_seed(seed)
     dim = layout_dim(ACTOR_LAYOUT)
     obs = TensorDict({"policy": torch.zeros(2, dim)}, [2])
     hidden, experts = ((64, 32, 16), 4) if small else ((512, 256, 128), 12)
-    gauss = {"class_name": "fast_warp.training.distribution:GaussianDistribution", "init_std": 1.0}
+    gauss = {"class_name": DISTRIBUTION_CLASS, "init_std": 1.0}
     return MoEModel(obs, OBS_GROUPS, "actor", robot.NUM_JOINTS, hidden_dims=hidden,
                     num_experts=experts, distribution_cfg=gauss)  # fmt: skip
 
