@@ -165,6 +165,7 @@ _BOOKKEEPING = frozenset({
     "env.fast_reset", "env.sim.use_graph", "env.sim.per_world_model", "train.max_iterations",
     "train.save_interval", "train.device", "train.experiment_name", "train.tf32", "train.bf16",
     "train.sync_free_update", "train.fused_adam", "train.torch_compile_mode", "train.sync_free_collection",
+    "train.cuda_graph_update",
 })  # fmt: skip
 
 

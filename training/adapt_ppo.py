@@ -98,6 +98,11 @@ class AdaptPPO(FastPPO):
             "grad_norm_parseval": norm(self.parseval_coef * terms["parseval_loss"]),
         }
 
+    def _graph_key(self) -> tuple:
+        """FastPPO's, and the adaptation terms' coefficients (constants of a captured update)."""
+        coefs = (self.parseval_coef, self.parseval_scale, self.kl_coef, self.log_grad_norms)
+        return (*super()._graph_key(), *coefs)
+
     def _extra_losses(
         self, minibatch: int, ppo_losses: dict[str, torch.Tensor]
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor], dict[str, torch.Tensor]]:

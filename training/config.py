@@ -64,6 +64,9 @@ class TrainConfig:
     # per-step reads)
     sync_free_collection: bool = True
     torch_compile_mode: str | None = None  # e.g. "default"; None disables torch.compile
+    # the whole update (every epoch and minibatch) as one CUDA graph, replayed each iteration: same math,
+    # far fewer launches (training/update_graph.py); CUDA, sync-free update, one GPU, no torch_compile_mode
+    cuda_graph_update: bool = False
     init_at_random_ep_len: bool = False  # randomise episode_length_buf at start
     seed: int = 1  # torch seed for network init and sampling
     device: str | None = None  # training device; None = the env's device

@@ -31,6 +31,7 @@ from fast_warp.training.progress import (
     TimeBudgetReached,
 )
 from fast_warp.training.safe_classes import allowed_config
+from fast_warp.training.update_graph import UpdateGraph
 
 
 def _model_cfg(m: ModelConfig) -> dict:
@@ -93,6 +94,7 @@ def build_train_cfg(cfg: TrainConfig) -> dict:
             "sync_free_update": cfg.sync_free_update,
             "fused_adam": cfg.fused_adam,
             "sync_free_collection": cfg.sync_free_collection,
+            "cuda_graph_update": cfg.cuda_graph_update,
         },
     }
 
@@ -142,6 +144,7 @@ class FastPPO(PPO):
         sync_free_update: bool = True,
         fused_adam: bool = True,
         sync_free_collection: bool = True,
+        cuda_graph_update: bool = False,
         **kwargs,
     ) -> None:
         self._lr_bounds = (min_lr, max_lr)
@@ -163,6 +166,11 @@ class FastPPO(PPO):
                 raise ValueError(f"{type(self).__name__}: {reason}")
             warnings.warn(f"sync_free_update: {reason}; using rsl-rl's PPO.update", stacklevel=2)
             self.sync_free_update = False
+        self._update_graph: UpdateGraph | None = None
+        if cuda_graph_update:
+            if reason := self._graph_unsupported():
+                raise ValueError(f"cuda_graph_update: {reason}")
+            self._update_graph = UpdateGraph(self)
         self._configure_optimizer()
 
     @property
@@ -186,6 +194,29 @@ class FastPPO(PPO):
             return f"optimizer {type(self.optimizer).__name__} is not supported (Adam only)"
         return None
 
+    def _graph_unsupported(self) -> str | None:
+        """Why the update cannot be captured as a CUDA graph here (None: it can)."""
+        if torch.device(self.device).type != "cuda":
+            return f"needs a CUDA device, not {self.device!r}"
+        if not self.sync_free_update:
+            return "needs the sync-free update (train.sync_free_update true, Adam, no RND / symmetry / RNN)"
+        if self.is_multi_gpu:
+            return "one GPU only (the gradient all-reduce is not captured)"
+        return None
+
+    def _graph_key(self) -> tuple:
+        """The settings a captured update bakes in as constants (``UpdateGraph`` captures again when
+        they change); subclasses with loss terms of their own add their coefficients."""
+        return (self.clip_param, self.value_loss_coef, self.entropy_coef, self.max_grad_norm, self.desired_kl,
+                self.schedule, self.use_clipped_value_loss, self.normalize_advantage_per_mini_batch,
+                self.use_mixed_precision, self._lr_bounds, self.is_multi_gpu)  # fmt: skip
+
+    def compile(self, mode: str | None = None) -> None:
+        """rsl-rl's ``torch.compile`` of actor and critic; refused beside ``cuda_graph_update``."""
+        if mode is not None and self._update_graph is not None:
+            raise ValueError("cuda_graph_update and torch_compile_mode exclude each other: choose one")
+        super().compile(mode)
+
     def _configure_optimizer(self) -> None:
         """Set Adam's ``fused`` / ``capturable`` flags for this update path and put each ``step`` counter
         where they want it (the device, or the CPU for plain Adam). Also run after ``load()``:
@@ -194,7 +225,8 @@ class FastPPO(PPO):
             return
         cuda = torch.device(self.device).type == "cuda"
         fused = self.fused_adam or (self.sync_free_update and not cuda)  # capturable is CUDA-only
-        capturable = self.sync_free_update and not fused
+        # a captured Adam step must be capturable, fused or not (torch checks during capture)
+        capturable = (self.sync_free_update and not fused) or self._update_graph is not None
         for group in self.optimizer.param_groups:
             group["fused"], group["capturable"] = (True if fused else None), capturable
             if fused:
@@ -275,7 +307,10 @@ class FastPPO(PPO):
         """One PPO update (sync-free, or rsl-rl's with ``sync_free_update=False``); returns the loss dict
         and refreshes ``last_stats`` (rollout KL / gate statistics).
         """
-        loss_dict = self._sync_free_update() if self.sync_free_update else super().update()
+        if self._update_graph is not None:
+            loss_dict = self._graphed_update()
+        else:
+            loss_dict = self._sync_free_update() if self.sync_free_update else super().update()
         self.last_stats = self.rollout_stats()
         return loss_dict
 
@@ -290,96 +325,123 @@ class FastPPO(PPO):
         # What Adam reads: CUDA's fused / capturable kernels want float32; CPU Adam computes in double,
         # so there the float64 tensor itself (bit-identical to rsl-rl's Python float).
         lr_adam = lr if lr.device.type == "cpu" else lr.float()
-        sums: dict[str, torch.Tensor] = {}  # float64 sums over the minibatches of the logged means
-        once: dict[str, torch.Tensor] = {}  # logged as given (``_extra_losses``' third dict)
-        adaptive = self.desired_kl is not None and self.schedule == "adaptive"
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr_adam
+        self._set_adam_lr(lr_adam)
         try:
             generator = self.storage.mini_batch_generator(self.num_mini_batches, self.num_learning_epochs)
-            for minibatch, batch in enumerate(generator):
-                if self.normalize_advantage_per_mini_batch:
-                    with torch.no_grad():
-                        adv = batch.advantages
-                        batch.advantages = (adv - adv.mean()) / (adv.std() + 1e-8)  # type: ignore
-                with torch.amp.autocast(  # type: ignore
-                    device_type=torch.device(self.device).type,
-                    enabled=self.use_mixed_precision,
-                    dtype=torch.bfloat16,
-                ):
-                    self.actor(
-                        batch.observations,
-                        masks=batch.masks,
-                        hidden_state=batch.hidden_states[0],
-                        stochastic_output=True,
-                    )
-                    actions_log_prob = self.actor.get_output_log_prob(batch.actions)  # type: ignore
-                    values = self.critic(
-                        batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1]
-                    )
-                    distribution_params = self.actor.output_distribution_params
-                    entropy = self.actor.output_entropy
-
-                    if adaptive:
-                        self._adapt_learning_rate_on_device(
-                            batch.old_distribution_params, distribution_params, lr
-                        )
-                        if lr_adam is not lr:
-                            lr_adam.copy_(lr)
-
-                    # Surrogate loss
-                    ratio = torch.exp(actions_log_prob - torch.squeeze(batch.old_actions_log_prob))  # type: ignore
-                    surrogate = -torch.squeeze(batch.advantages) * ratio  # type: ignore
-                    surrogate_clipped = -torch.squeeze(batch.advantages) * torch.clamp(  # type: ignore
-                        ratio, 1.0 - self.clip_param, 1.0 + self.clip_param
-                    )
-                    surrogate_loss = torch.max(surrogate, surrogate_clipped).mean()
-
-                    # Value function loss
-                    if self.use_clipped_value_loss:
-                        value_clipped = batch.values + (values - batch.values).clamp(
-                            -self.clip_param, self.clip_param
-                        )
-                        value_losses = (values - batch.returns).pow(2)
-                        value_losses_clipped = (value_clipped - batch.returns).pow(2)
-                        value_loss = torch.max(value_losses, value_losses_clipped).mean()
-                    else:
-                        value_loss = (batch.returns - values).pow(2).mean()
-
-                    entropy_mean = entropy.mean()
-                    loss = (
-                        surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
-                    )
-                    logged = {"value": value_loss, "surrogate": surrogate_loss, "entropy": entropy_mean}
-                    extra_loss, extra_means, extra_once = self._extra_losses(minibatch, logged)
-                    if extra_loss is not None:
-                        loss = loss + extra_loss
-
-                self.optimizer.zero_grad()
-                loss.backward()
-                if self.is_multi_gpu:
-                    self.reduce_parameters()
-                nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)  # no sync
-                nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
-                self.optimizer.step()
-
-                for key, term in {**logged, **extra_means}.items():
-                    term = term.detach().to(torch.float64)  # exact, as float() of rsl-rl's .item()
-                    sums[key] = sums[key] + term if key in sums else term
-                once.update({key: term.detach().to(torch.float64) for key, term in extra_once.items()})
-
-            obs = self.storage.observations.flatten(0, 1)
-            self.actor.update_normalization(obs)  # type: ignore
-            self.critic.update_normalization(obs)  # type: ignore
-            read = torch.stack([*sums.values(), *once.values(), lr]).tolist()  # the read
-            self.learning_rate = read.pop()
+            sums, once = self._minibatch_steps(generator, lr, lr_adam)
+            return self._end_update(list(sums), list(once), torch.stack([*sums.values(), *once.values(), lr]))
         finally:
-            for group in self.optimizer.param_groups:
-                group["lr"] = self.learning_rate  # a float again: state_dict / checkpoints as before
+            self._set_adam_lr(self.learning_rate)  # a float again: state_dict / checkpoints as before
+
+    def _graphed_update(self) -> dict[str, float]:
+        """``_sync_free_update``'s loop replayed from a CUDA graph (``training/update_graph.py``)."""
+        self._set_adam_lr(self._update_graph.lr_adam)  # the tensor the captured Adam steps read
+        try:
+            return self._end_update(*self._update_graph.run())
+        finally:
+            self._set_adam_lr(self.learning_rate)
+
+    def _set_adam_lr(self, lr: float | torch.Tensor) -> None:
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+
+    def _minibatch_steps(
+        self, batches, lr: torch.Tensor, lr_adam: torch.Tensor, autocast_cache: bool = True
+    ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
+        """The update's minibatch loop over ``batches``: per minibatch the forward passes, the KL-adaptive
+        step of ``lr`` (float64, in place; ``lr_adam``, what Adam reads, follows), the losses, backward,
+        clipping and the Adam step. Returns the float64 sums over minibatches of the logged loss means
+        and ``_extra_losses``' values logged as given, all on the device. ``autocast_cache=False`` for a
+        CUDA graph capture (autocast's weight cache would outlive the graph's memory)."""
+        sums: dict[str, torch.Tensor] = {}
+        once: dict[str, torch.Tensor] = {}
+        adaptive = self.desired_kl is not None and self.schedule == "adaptive"
+        for minibatch, batch in enumerate(batches):
+            if self.normalize_advantage_per_mini_batch:
+                with torch.no_grad():
+                    adv = batch.advantages
+                    batch.advantages = (adv - adv.mean()) / (adv.std() + 1e-8)  # type: ignore
+            with torch.amp.autocast(  # type: ignore
+                device_type=torch.device(self.device).type,
+                enabled=self.use_mixed_precision,
+                dtype=torch.bfloat16,
+                cache_enabled=autocast_cache,
+            ):
+                self.actor(
+                    batch.observations,
+                    masks=batch.masks,
+                    hidden_state=batch.hidden_states[0],
+                    stochastic_output=True,
+                )
+                actions_log_prob = self.actor.get_output_log_prob(batch.actions)  # type: ignore
+                values = self.critic(
+                    batch.observations, masks=batch.masks, hidden_state=batch.hidden_states[1]
+                )
+                distribution_params = self.actor.output_distribution_params
+                entropy = self.actor.output_entropy
+
+                if adaptive:
+                    self._adapt_learning_rate_on_device(
+                        batch.old_distribution_params, distribution_params, lr
+                    )
+                    if lr_adam is not lr:
+                        lr_adam.copy_(lr)
+
+                # Surrogate loss
+                ratio = torch.exp(actions_log_prob - torch.squeeze(batch.old_actions_log_prob))  # type: ignore
+                surrogate = -torch.squeeze(batch.advantages) * ratio  # type: ignore
+                surrogate_clipped = -torch.squeeze(batch.advantages) * torch.clamp(  # type: ignore
+                    ratio, 1.0 - self.clip_param, 1.0 + self.clip_param
+                )
+                surrogate_loss = torch.max(surrogate, surrogate_clipped).mean()
+
+                # Value function loss
+                if self.use_clipped_value_loss:
+                    value_clipped = batch.values + (values - batch.values).clamp(
+                        -self.clip_param, self.clip_param
+                    )
+                    value_losses = (values - batch.returns).pow(2)
+                    value_losses_clipped = (value_clipped - batch.returns).pow(2)
+                    value_loss = torch.max(value_losses, value_losses_clipped).mean()
+                else:
+                    value_loss = (batch.returns - values).pow(2).mean()
+
+                entropy_mean = entropy.mean()
+                loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy_mean
+                logged = {"value": value_loss, "surrogate": surrogate_loss, "entropy": entropy_mean}
+                extra_loss, extra_means, extra_once = self._extra_losses(minibatch, logged)
+                if extra_loss is not None:
+                    loss = loss + extra_loss
+
+            self.optimizer.zero_grad()
+            loss.backward()
+            if self.is_multi_gpu:
+                self.reduce_parameters()
+            nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)  # no sync
+            nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+            self.optimizer.step()
+
+            for key, term in {**logged, **extra_means}.items():
+                term = term.detach().to(torch.float64)  # exact, as float() of rsl-rl's .item()
+                sums[key] = sums[key] + term if key in sums else term
+            once.update({key: term.detach().to(torch.float64) for key, term in extra_once.items()})
+        return sums, once
+
+    def _end_update(
+        self, sum_keys: list[str], once_keys: list[str], values: torch.Tensor
+    ) -> dict[str, float]:
+        """After the minibatch loop: the normalisers learn the rollout, the update's one read (``values``:
+        the sums of ``sum_keys``, the values of ``once_keys``, the learning rate last) and the storage is
+        rewound. Returns the loss dict (sums as means over the minibatches)."""
+        obs = self.storage.observations.flatten(0, 1)
+        self.actor.update_normalization(obs)  # type: ignore
+        self.critic.update_normalization(obs)  # type: ignore
+        read = values.tolist()  # the read
+        self.learning_rate = read.pop()
         self.storage.clear()
         num_updates = self.num_learning_epochs * self.num_mini_batches
-        means = [val / num_updates for val in read[: len(sums)]]
-        return dict(zip([*sums, *once], means + read[len(sums) :], strict=True))
+        means = [val / num_updates for val in read[: len(sum_keys)]]
+        return dict(zip([*sum_keys, *once_keys], means + read[len(sum_keys) :], strict=True))
 
     def _extra_losses(
         self, minibatch: int, ppo_losses: dict[str, torch.Tensor]

@@ -124,12 +124,18 @@ def main(argv: list[str] | None = None) -> None:
 
         (bench_task if args.what == "task" else bench_env)(worlds, steps, args.device)
     elif args.what == "update":
-        from fast_warp.bench.update import VARIANTS, bench_update
+        import torch
+
+        from fast_warp.bench.update import VARIANTS, bench_update, graph_unavailable
 
         variants = [v.strip() for v in args.variants.split(",")] if args.variants else None
         names = [v.name for v in VARIANTS]
         if variants is not None and (not variants or set(variants) - set(names)):
             ap.error(f"--variants {args.variants}: choose from {','.join(names)}")
+        graphed = [v.name for v in VARIANTS if v.cuda_graph_update and v.name in (variants or ())]
+        device = args.device or ("cuda" if torch.cuda.is_available() else "cpu")
+        if graphed and (reason := graph_unavailable(device, args.torch_compile_mode)):
+            ap.error(f"--variants {','.join(graphed)}: {reason}")
         bench_update(worlds, args.updates, args.device, args.preset, args.warmup, variants,
                      args.torch_compile_mode, args.top if args.profile else 0)  # fmt: skip
     elif args.what == "profile":

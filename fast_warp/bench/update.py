@@ -3,14 +3,25 @@ sizes, on a rollout storage filled with synthetic data (no simulator), for each 
 
 Rows (``VARIANTS``): rsl-rl's ``PPO.update`` (``--train.sync_free_update false``) with plain Adam (torch's
 default: foreach on CUDA), and the sync-free update with fused Adam or foreach ``capturable`` Adam (which a
-device-tensor learning rate needs; on CPU always fused), in TF32 and in bf16 autocast. Every row builds a
+device-tensor learning rate needs; on CPU always fused), in TF32 and in bf16 autocast, and the sync-free
+update captured as one CUDA graph (``--train.cuda_graph_update``, fused Adam, TF32 or bf16: rows "graphed"
+and "graphed-bf16"; CUDA only, without ``--torch_compile_mode``: skipped with a printed reason otherwise,
+refused if named in ``variants``). Every row builds a
 fresh algorithm from the same seed, fills the storage with the same synthetic rollout (``act()`` on random
 observations of the env's widths, random rewards and dones, ``compute_returns``), runs ``warmup`` untimed
 updates, then times ``updates`` updates with ``torch.cuda.synchronize`` before and after each; the table
 gives the median and the minimum. A timed update is what the runner's ``learn_time`` covers after
 ``compute_returns``: the minibatch loop, the normaliser update and ``rollout_stats``. On CUDA one more,
 untimed, update runs under ``torch.cuda.set_sync_debug_mode("warn")``: the ``syncs`` column counts the
-synchronising CUDA calls of ``PPO.update`` / ``_sync_free_update`` (without ``rollout_stats``).
+synchronising CUDA calls of the row's update path, ``PPO.update`` / ``_sync_free_update`` /
+``_graphed_update`` (without ``rollout_stats``; a graphed row's is a replay once ``warmup + updates`` >= 2).
+
+The ``parity vs eager`` column, for graphed rows (``n/a`` for the others): before timing, the graphed
+algorithm and an eager sync-free twin (the same ``TrainConfig`` but ``cuda_graph_update=False``, the same
+seed and synthetic rollout) each run 3 updates, ``torch.manual_seed(100 + k)`` before update k (the same
+shuffles and action samples); it gives max over the actor's and critic's parameters of
+max|θ_graph − θ_eager| / max|θ_eager| after them and whether the two loss dicts of update 3 agree to
+1e-3 relative (a warm-up, a capture and a replay: an update the graph got wrong shows here).
 
 ``--profile`` then records one more update of each row with ``torch.profiler`` and prints where it goes:
 the update's wall time, the device time of its kernels (on a GPU; the CPU time of its ops on a CPU) and
@@ -26,6 +37,7 @@ import io
 import statistics
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from types import SimpleNamespace
 
@@ -40,12 +52,13 @@ from fast_warp.training.config import TrainConfig, train_preset
 
 @dataclass(frozen=True)
 class Variant:
-    """One row: which update, which Adam, which precision."""
+    """One row: which update, which Adam, which precision, whether the update is one CUDA graph."""
 
     name: str
     sync_free_update: bool
     fused_adam: bool
     bf16: bool
+    cuda_graph_update: bool = False
 
 
 VARIANTS = (
@@ -55,7 +68,20 @@ VARIANTS = (
     Variant("sync-free-fused", sync_free_update=True, fused_adam=True, bf16=False),
     Variant("sync-free-bf16", sync_free_update=True, fused_adam=False, bf16=True),
     Variant("sync-free-bf16-fused", sync_free_update=True, fused_adam=True, bf16=True),
+    Variant("graphed", sync_free_update=True, fused_adam=True, bf16=False, cuda_graph_update=True),
+    Variant("graphed-bf16", sync_free_update=True, fused_adam=True, bf16=True, cuda_graph_update=True),
 )
+PARITY_UPDATES = 3  # warm-up, capture, replay
+PARITY_LOSS_RTOL = 1e-3
+
+
+def graph_unavailable(device: str, torch_compile_mode: str | None) -> str | None:
+    """Why the graphed rows cannot run here (None: they can)."""
+    if torch.device(device).type != "cuda":
+        return f"cuda_graph_update needs a CUDA device, not {device!r}"
+    if torch_compile_mode is not None:
+        return "cuda_graph_update and torch_compile_mode exclude each other"
+    return None
 
 
 def obs_dims(env: EnvConfig | None = None) -> tuple[int, int, int]:
@@ -107,13 +133,20 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def count_syncs(alg) -> int | None:
-    """Synchronising CUDA calls in one update without ``rollout_stats`` (None off CUDA)."""
+def update_path(alg) -> Callable[[], dict[str, float]]:
+    """The update ``alg.update()`` runs, without ``rollout_stats``: graphed, sync-free or rsl-rl's."""
     from rsl_rl.algorithms import PPO
 
+    if alg._update_graph is not None:
+        return alg._graphed_update
+    return alg._sync_free_update if alg.sync_free_update else lambda: PPO.update(alg)
+
+
+def count_syncs(alg) -> int | None:
+    """Synchronising CUDA calls in one update of ``alg``'s path without ``rollout_stats`` (None off CUDA)."""
     if torch.device(alg.device).type != "cuda":
         return None
-    update = alg._sync_free_update if alg.sync_free_update else lambda: PPO.update(alg)
+    update = update_path(alg)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         torch.cuda.set_sync_debug_mode("warn")
@@ -122,6 +155,43 @@ def count_syncs(alg) -> int | None:
         finally:
             torch.cuda.set_sync_debug_mode("default")
     return sum("synchroniz" in str(w.message) for w in caught)
+
+
+def _losses_agree(a: dict[str, float], b: dict[str, float], rtol: float = PARITY_LOSS_RTOL) -> bool:
+    return a.keys() == b.keys() and all(abs(a[k] - b[k]) <= rtol * abs(b[k]) + 1e-12 for k in b)
+
+
+def _max_rel_diff(alg, ref) -> float:
+    """max over the actor's and critic's parameters of max|θ − θ_ref| / max(max|θ_ref|, 1e-12)."""
+    pairs = [*zip(alg.actor.parameters(), ref.actor.parameters(), strict=True),
+             *zip(alg.critic.parameters(), ref.critic.parameters(), strict=True)]  # fmt: skip
+    with torch.no_grad():
+        rel = [(p - q).abs().max() / q.abs().max().clamp_min(1e-12) for p, q in pairs]
+        return torch.stack(rel).max().item()
+
+
+def check_parity(train: TrainConfig, num_envs: int, device: str) -> dict:
+    """The graphed update vs an eager sync-free twin from seed 0, ``PARITY_UPDATES`` updates each:
+    ``max_rel_diff`` of the parameters after them and ``losses_agree`` (the last update's loss dicts)."""
+    graphed = build_algorithm(train, num_envs, device, seed=0)
+    eager = build_algorithm(replace(train, cuda_graph_update=False), num_envs, device, seed=0)
+    losses = []
+    for alg in (graphed, eager):
+        for k in range(PARITY_UPDATES):
+            torch.manual_seed(100 + k)  # the same shuffle and action samples for both
+            last = alg.update()
+        losses.append(last)
+    out = dict(max_rel_diff=_max_rel_diff(graphed, eager), losses_agree=_losses_agree(*losses))
+    del graphed, eager
+    if torch.device(device).type == "cuda":
+        torch.cuda.empty_cache()
+    return out
+
+
+def _parity_cell(row: dict) -> str:
+    if row.get("max_rel_diff") is None:
+        return "n/a"
+    return f"{row['max_rel_diff']:.1e}, losses {'agree' if row['losses_agree'] else 'DIFFER'}"
 
 
 @dataclass
@@ -205,15 +275,24 @@ def print_profile(name: str, p: UpdateProfile, top: int, device: torch.device, m
         print(f"| {r.name} | {r.calls} | {r.ms:.2f} | {100 * r.share:.1f} % |")
 
 
+def _update_label(alg) -> str:
+    if alg._update_graph is not None:
+        return "sync-free, CUDA graph"
+    return "sync-free" if alg.sync_free_update else "rsl-rl PPO.update"
+
+
 def time_variant(
     variant: Variant, train: TrainConfig, num_envs: int, device: str, updates: int, warmup: int,
     profile_top: int = 0,
 ) -> dict:  # fmt: skip
-    """Median / min seconds per ``alg.update()`` for one variant, and its sync count; with
+    """Median / min seconds per ``alg.update()`` for one variant, its sync count and, for a graphed
+    variant, its parity with the eager update (``check_parity``, run first, untimed); with
     ``profile_top`` > 0 also one profiled update (``profile_update``), printed and under "profile"."""
     tc = replace(
-        train, sync_free_update=variant.sync_free_update, fused_adam=variant.fused_adam, bf16=variant.bf16
-    )
+        train, sync_free_update=variant.sync_free_update, fused_adam=variant.fused_adam, bf16=variant.bf16,
+        cuda_graph_update=variant.cuda_graph_update,
+    )  # fmt: skip
+    parity = check_parity(tc, num_envs, device) if variant.cuda_graph_update else {}  # untimed
     alg = build_algorithm(tc, num_envs, device)
     dev = torch.device(device)
     for _ in range(warmup):
@@ -237,7 +316,7 @@ def time_variant(
     adam = "fused" if group.get("fused") else "capturable" if group.get("capturable") else "plain"
     row = dict(
         name=variant.name,
-        update="sync-free" if alg.sync_free_update else "rsl-rl PPO.update",
+        update=_update_label(alg),
         adam=adam,
         precision=("bf16 autocast" if variant.bf16 else "TF32" if dev.type == "cuda" and tc.tf32 else "FP32"),
         median_s=statistics.median(times),
@@ -245,11 +324,33 @@ def time_variant(
         syncs=syncs,
         lr=lr,
         profile=prof,
+        max_rel_diff=parity.get("max_rel_diff"),
+        losses_agree=parity.get("losses_agree"),
     )
     del alg
     if dev.type == "cuda":
         torch.cuda.empty_cache()
     return row
+
+
+def _chosen(variants: list[str] | None) -> list[Variant]:
+    chosen = [v for v in VARIANTS if variants is None or v.name in variants]
+    unknown = set(variants or ()) - {v.name for v in VARIANTS}
+    if unknown or not chosen:
+        raise ValueError(f"unknown variants {sorted(unknown)}; choose from {[v.name for v in VARIANTS]}")
+    return chosen
+
+
+def _runnable(chosen: list[Variant], variants: list[str] | None, reason: str | None) -> list[Variant]:
+    """``chosen`` less the graphed rows when they cannot run (``reason``): skipped with a printed line,
+    or a ValueError if ``variants`` named one."""
+    graphed = [v.name for v in chosen if v.cuda_graph_update]
+    if reason is None or not graphed:
+        return chosen
+    if variants is not None:
+        raise ValueError(f"variants {graphed}: {reason}")
+    print(f"skipping {', '.join(graphed)}: {reason}")
+    return [v for v in chosen if not v.cuda_graph_update]
 
 
 def bench_update(
@@ -266,10 +367,7 @@ def bench_update(
     one markdown table per count, and with ``profile_top`` > 0 each row's profile after it."""
     device = device or ("cuda" if torch.cuda.is_available() else "cpu")
     train = replace(train_preset(preset), torch_compile_mode=torch_compile_mode, device=device)
-    chosen = [v for v in VARIANTS if variants is None or v.name in variants]
-    unknown = set(variants or ()) - {v.name for v in VARIANTS}
-    if unknown or not chosen:
-        raise ValueError(f"unknown variants {sorted(unknown)}; choose from {[v.name for v in VARIANTS]}")
+    chosen = _runnable(_chosen(variants), variants, graph_unavailable(device, torch_compile_mode))
     card = torch.cuda.get_device_name(torch.device(device)) if device.startswith("cuda") else "cpu"
     a_dim, c_dim, n_act = obs_dims()
     m = train.actor
@@ -283,8 +381,9 @@ def bench_update(
             f"{list(m.hidden_dims)}, obs {a_dim}/{c_dim}, {n_act} actions; compile {torch_compile_mode}; "
             f"{warmup} warm-up + {updates} timed updates\n"
         )
-        print("| variant | update | Adam | precision | median s | min s | vs first row | syncs |")
-        print("|---|---|---|---|---|---|---|---|")
+        print("| variant | update | Adam | precision | median s | min s | vs first row | syncs | "
+              "parity vs eager |")  # fmt: skip
+        print("|---|---|---|---|---|---|---|---|---|")
         base = None
         for v in chosen:
             r = time_variant(v, train, n, device, updates, warmup, profile_top)
@@ -294,7 +393,7 @@ def bench_update(
             syncs = "n/a" if r["syncs"] is None else str(r["syncs"])
             print(
                 f"| {r['name']} | {r['update']} | {r['adam']} | {r['precision']} | {r['median_s']:.4f} | "
-                f"{r['min_s']:.4f} | {r['speedup']:.2f}x | {syncs} |",
+                f"{r['min_s']:.4f} | {r['speedup']:.2f}x | {syncs} | {_parity_cell(r)} |",
                 flush=True,
             )
         for r in rows:
