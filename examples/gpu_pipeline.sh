@@ -48,16 +48,19 @@ bench() {
 }
 
 e2e() {
-  # End-to-end PPO throughput (the gpu preset, 25 iterations per run, from scratch), the sync-free rollout
-  # against rsl-rl's per-step NaN check and episode bookkeeping: a same-run pair at each world count.
-  # The training summary of each run gives collection + update per iteration (medians after the first).
-  local worlds
+  # End-to-end PPO throughput (the gpu preset, 25 iterations per run, from scratch): a same-run pair at each
+  # world count, E2E_FLAG (default train.sync_free_collection: the sync-free rollout against rsl-rl's
+  # per-step NaN check and episode bookkeeping) true, then false; E2E_ARGS are given to both runs, e.g.
+  # E2E_FLAG=train.cuda_graph_update E2E_ARGS="--train.bf16 true". The training summary of each run gives
+  # collection + update per iteration (medians after the first).
+  local worlds flag=${E2E_FLAG:-train.sync_free_collection}
+  if ! [[ $flag =~ ^train\.[a-z_]+$ ]]; then echo "e2e: E2E_FLAG '$flag' is not a train.<bool field>" >&2; return 2; fi
   {
   for worlds in ${E2E_WORLDS:-4096 8192}; do
-    for sync_free in true false; do
-      echo "== $worlds worlds, train.sync_free_collection $sync_free"
+    for value in true false; do
+      echo "== $worlds worlds, $flag $value${E2E_ARGS:+, $E2E_ARGS}"
       "$PYTHON" -m fast_warp.train --preset gpu --env.num_worlds "$worlds" --max_iterations 25 \
-        --train.sync_free_collection "$sync_free" --out "$RUNS/e2e" --name "e2e_${worlds}_$sync_free" \
+        --"$flag" "$value" ${E2E_ARGS:-} --out "$RUNS/e2e" --name "e2e_${worlds}_${flag#train.}_$value" \
         --export_onnx false ${MOTIONS:+--env.motions corpus:g1moves_train --env.motion_root "$MOTIONS"}
     done
   done
@@ -159,7 +162,8 @@ ablation() {
   # (--env.com_aware false: no CoM rewards, no CoM observations, as the paper's variant), exp_shape
   # (--env.rewards.balance_shape exp: the paper's printed exponent with its sign fixed, against com's
   # squared excess); and, to compare curves against com's TF32 eager update, bf16
-  # (--train.bf16 true), compiled (--train.torch_compile_mode default) and bf16_compiled. Arms side by
+  # (--train.bf16 true), compiled (--train.torch_compile_mode default), bf16_compiled and bf16_graphed
+  # (--train.bf16 true --train.cuda_graph_update true). Arms side by
   # side share the GPU, so compare them by iteration, not by speed. ABL_SEEDS: env seed K, torch seed
   # K + 1. ABL_ITERS stops every run at the same iteration (equal env steps); TRAIN_MIN stops each call.
   # Returns each run's slim checkpoint (abl_<arm>_s<seed>.pt: more than 7 runs return more than 8
@@ -181,7 +185,9 @@ ablation() {
       bf16) extras+=("--train.bf16 true") ;;
       compiled) extras+=("--train.torch_compile_mode default") ;;
       bf16_compiled) extras+=("--train.bf16 true --train.torch_compile_mode default") ;;
-      *) echo "ablation: unknown arm '$arm' (com, nocom, exp_shape, bf16, compiled, bf16_compiled)" >&2
+      bf16_graphed) extras+=("--train.bf16 true --train.cuda_graph_update true") ;;
+      *) echo "ablation: unknown arm '$arm' (com, nocom, exp_shape, bf16, compiled, bf16_compiled," \
+           "bf16_graphed)" >&2
          return 2 ;;
     esac
   done

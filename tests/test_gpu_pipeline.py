@@ -139,6 +139,32 @@ def test_e2e_runs_each_world_count_with_and_without_the_sync_free_rollout(tmp_pa
     assert log.count("summary of") == 4 and "== 1024 worlds, train.sync_free_collection false" in log
 
 
+def test_e2e_pairs_any_train_flag_with_extra_arguments_and_refuses_a_bad_flag(tmp_path):
+    """E2E_FLAG=train.cuda_graph_update E2E_ARGS="--train.bf16 true": the pair toggles that flag, both
+    runs get the extra arguments; a flag that is not a train field is refused before any run."""
+    stub, calls = tmp_path / "python", tmp_path / "calls.txt"
+    stub.write_text('#!/usr/bin/env bash\necho "$*" >> "$CALLS"\n[ "$1" = -c ] && exit 1\necho "summary"\n')
+    stub.chmod(0o755)
+    env = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "RESULTS": str(tmp_path / "results"),
+           "RUNS": str(tmp_path / "runs"), "E2E_WORLDS": "4096", "E2E_FLAG": "train.cuda_graph_update",
+           "E2E_ARGS": "--train.bf16 true"}  # fmt: skip
+    script = str(REPO / "examples/gpu_pipeline.sh")
+    done = subprocess.run(["bash", script, "e2e"], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    lines = [c for c in calls.read_text().splitlines() if c.startswith("-m fast_warp.train")]
+    assert len(lines) == 2
+    for line, value in zip(lines, ("true", "false"), strict=True):
+        assert f"--train.cuda_graph_update {value} --train.bf16 true --out" in line
+        assert f"--name e2e_4096_cuda_graph_update_{value}" in line
+    log = (tmp_path / "results" / "e2e.log").read_text()
+    assert "== 4096 worlds, train.cuda_graph_update false, --train.bf16 true" in log
+    calls.unlink()
+    bad = subprocess.run(["bash", script, "e2e"], env={**env, "E2E_FLAG": "bf16"}, capture_output=True,
+                         text=True, timeout=60)  # fmt: skip
+    assert bad.returncode == 2 and "E2E_FLAG 'bf16' is not a train.<bool field>" in bad.stderr
+    assert not calls.exists()
+
+
 ABLATION_STUB = """#!/usr/bin/env bash
 # stand-in for python: `-m fast_warp.train` appends its arguments to $CALLS and writes model_$STUB_IT.pt;
 # `-m fast_warp.training.checkpoint slim SRC DST` copies SRC to DST
@@ -176,9 +202,12 @@ def test_ablation_runs_every_arm_and_seed_with_its_flags_and_returns_their_check
     assert "--env.rewards.balance_shape exp" in by_name["abl_exp_shape_s0"]
     assert "com_aware" not in by_name["abl_com_s0"] and "balance_shape" not in by_name["abl_com_s0"]
     assert "--env.seed 1 --train.seed 2" in by_name["abl_com_s1"]
-    done, calls = run_ablation(tmp_path, ABL_ARMS="bf16_compiled", ABL_SEEDS="3")
-    assert done.returncode == 0 and len(calls) == 1, done.stderr
-    assert "--train.bf16 true --train.torch_compile_mode default --env.seed 3 --train.seed 4" in calls[0]
+    done, calls = run_ablation(tmp_path, ABL_ARMS="bf16_compiled,bf16_graphed", ABL_SEEDS="3")
+    assert done.returncode == 0 and len(calls) == 2, done.stderr
+    by_name = {c.split("--name ")[1].split()[0]: c for c in calls}  # side by side: any order
+    compiled, graphed = by_name["abl_bf16_compiled_s3"], by_name["abl_bf16_graphed_s3"]
+    assert "--train.bf16 true --train.torch_compile_mode default --env.seed 3 --train.seed 4" in compiled
+    assert "--train.bf16 true --train.cuda_graph_update true --env.seed 3 --train.seed 4" in graphed
     assert all("--resume" not in c and "--init_from" not in c for c in calls)  # from scratch
     results = tmp_path / "results"
     assert (results / "abl_nocom_s1.pt").read_text() == "abl_nocom_s1\n"
