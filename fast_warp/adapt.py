@@ -150,7 +150,7 @@ class AdaptRun(AdaptConfig):
 
 # --------------------------------------------------------------------------------- models
 # TrainConfig fields that choose an implementation of the same computation (tested equal to rsl-rl's)
-SAME_MATH_FIELDS = ("sync_free_update", "fused_adam", "sync_free_collection")
+SAME_MATH_FIELDS = ("sync_free_update", "fused_adam", "sync_free_collection", "cuda_graph_update")
 
 
 def base_configs(data: dict, preset: str) -> tuple[TrainConfig, EnvConfig]:

@@ -75,6 +75,28 @@ def make_env(cfg: EnvConfig) -> TrackingEnv:
         return TrackingEnv(cfg)
 
 
+def _graph_update_conflicts(cfg: RunConfig) -> list[str]:
+    """--train.cuda_graph_update's refusals (FastPPO's), before the env is built and a run folder made."""
+    t = cfg.train
+    if not t.cuda_graph_update:
+        return []
+    device = t.device or cfg.env.device
+    if device is None:  # the env's default: CUDA when available
+        import torch
+
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    bad = (
+        []
+        if str(device).startswith("cuda")
+        else [f"--train.cuda_graph_update: needs a CUDA device, not {device}"]
+    )
+    if not t.sync_free_update:
+        bad.append("--train.cuda_graph_update needs --train.sync_free_update true")
+    if t.torch_compile_mode is not None:
+        bad.append("--train.cuda_graph_update and --train.torch_compile_mode exclude each other: choose one")
+    return bad
+
+
 def check_args(cfg: RunConfig) -> None:
     """Refuse values that would fail late (after the env is built) or train nothing."""
     from fast_warp.motions.corpus import is_corpus_spec
@@ -106,6 +128,7 @@ def check_args(cfg: RunConfig) -> None:
         if m.gate_hidden_dim is not None and (m.gate_hidden_dim < 1 or m.kind != "moe"):
             bad.append(f"--train.{name}.gate_hidden_dim {m.gate_hidden_dim}: must be >= 1, and "
                        f"--train.{name}.kind moe")  # fmt: skip
+    bad += _graph_update_conflicts(cfg)
     if cfg.resume and cfg.init_from:
         bad.append("--resume and --init_from: give one of them (--resume continues a run exactly, "
                    "--init_from warm-starts a new one)")  # fmt: skip

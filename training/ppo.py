@@ -346,13 +346,16 @@ class FastPPO(PPO):
             group["lr"] = lr
 
     def _minibatch_steps(
-        self, batches, lr: torch.Tensor, lr_adam: torch.Tensor, autocast_cache: bool = True
+        self, batches, lr: torch.Tensor, lr_adam: torch.Tensor, autocast_cache: bool | None = None
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """The update's minibatch loop over ``batches``: per minibatch the forward passes, the KL-adaptive
         step of ``lr`` (float64, in place; ``lr_adam``, what Adam reads, follows), the losses, backward,
         clipping and the Adam step. Returns the float64 sums over minibatches of the logged loss means
-        and ``_extra_losses``' values logged as given, all on the device. ``autocast_cache=False`` for a
-        CUDA graph capture (autocast's weight cache would outlive the graph's memory)."""
+        and ``_extra_losses``' values logged as given, all on the device. ``autocast_cache``: autocast's
+        weight cache (None: autocast's default); ``UpdateGraph`` turns it off, as torch advises for graph
+        capture. That is the same math wherever no weight is cast twice in one minibatch (the MoE casts
+        each once; AdaptPPO's Parseval term casts the residual's weights twice, and bf16 rounds the two
+        paths' gradient sums differently, which is one reason adaptation never captures its update)."""
         sums: dict[str, torch.Tensor] = {}
         once: dict[str, torch.Tensor] = {}
         adaptive = self.desired_kl is not None and self.schedule == "adaptive"

@@ -17,12 +17,15 @@ A replay is the same update only if everything it reads sits where the capture f
 - **what shapes the graph** (sizes, coefficients, precision, and the parameter and Adam-state tensors
   themselves) makes its key: when the key changes (a resume loads new Adam state) the graph is dropped.
 
-The first update of a key runs eagerly on a side stream, which makes Adam's state and cuBLAS'
-workspaces outside any capture; the next update is captured, then replayed.
+The first update of a key runs eagerly on a side stream (as torch's capture recipe warms up), which makes
+Adam's state outside any capture; the next update is captured, then replayed. Everything runs with the
+algorithm's device current, which a capture on another device than the current one would otherwise miss.
 """
 
 from __future__ import annotations
 
+import contextlib
+import weakref
 from collections.abc import Callable, Iterator
 from typing import TYPE_CHECKING
 
@@ -53,7 +56,7 @@ class UpdateGraph:
     """
 
     def __init__(self, alg: FastPPO, capture: Capture = capture_cuda_graph) -> None:
-        self.alg = alg
+        self.alg = weakref.proxy(alg)  # alg holds this graph: no reference cycle keeping both alive
         self._capture = capture
         self.captures = 0  # graphs captured so far (a changed key captures again)
         self.lr = torch.zeros((), dtype=torch.float64, device=alg.device)
@@ -179,6 +182,11 @@ class UpdateGraph:
 
     def run(self) -> tuple[list[str], list[str], torch.Tensor]:
         """One update's minibatch loop: eager for a new key, captured at the second, replayed after."""
+        device = self.lr.device
+        with torch.cuda.device(device) if device.type == "cuda" else contextlib.nullcontext():
+            return self._run()
+
+    def _run(self) -> tuple[list[str], list[str], torch.Tensor]:
         if self._key_now() != self._key:
             self._allocate()
             self._stage()

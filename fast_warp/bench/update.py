@@ -18,10 +18,12 @@ synchronising CUDA calls of the row's update path, ``PPO.update`` / ``_sync_free
 
 The ``parity vs eager`` column, for graphed rows (``n/a`` for the others): before timing, the graphed
 algorithm and an eager sync-free twin (the same ``TrainConfig`` but ``cuda_graph_update=False``, the same
-seed and synthetic rollout) each run 3 updates, ``torch.manual_seed(100 + k)`` before update k (the same
-shuffles and action samples); it gives max over the actor's and critic's parameters of
-max|θ_graph − θ_eager| / max|θ_eager| after them and whether the two loss dicts of update 3 agree to
-1e-3 relative (a warm-up, a capture and a replay: an update the graph got wrong shows here).
+seed and synthetic rollout) each run 3 updates, each after the first on a new synthetic rollout (drawn
+alike for both: what the graph must restage, with the normalisers' rebound std), with
+``torch.manual_seed(100 + k)`` before update k (the same shuffles and action samples). It gives the max
+over the actor's and critic's parameters of max|θ_graph − θ_eager| / max|θ_eager| after them, and whether
+the two loss dicts of update 3 agree to 1e-3 relative (a warm-up, a capture and a replay: an update the
+graph got wrong shows here).
 
 ``--profile`` then records one more update of each row with ``torch.profiler`` and prints where it goes:
 the update's wall time, the device time of its kernels (on a GPU; the CPU time of its ops on a CPU) and
@@ -96,36 +98,44 @@ def build_algorithm(train: TrainConfig, num_envs: int, device: str, seed: int = 
     from fast_warp.training.ppo import FastPPO, build_train_cfg
 
     a_dim, c_dim, n_act = obs_dims()
-    gen = torch.Generator(device=device).manual_seed(seed)
-
-    def observations() -> TensorDict:
-        return TensorDict(
-            {
-                "policy": torch.randn(num_envs, a_dim, device=device, generator=gen),
-                "critic": torch.randn(num_envs, c_dim, device=device, generator=gen),
-            },
-            batch_size=[num_envs],
-            device=device,
-        )
-
     torch.manual_seed(seed)
-    obs = observations()
+    gen = torch.Generator(device=device).manual_seed(seed)
     env = SimpleNamespace(num_envs=num_envs, num_actions=n_act)
     cfg = build_train_cfg(train)
     cfg["multi_gpu"] = None
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both module trees
-        alg = FastPPO.construct_algorithm(obs, env, cfg, device)
+        alg = FastPPO.construct_algorithm(_observations(num_envs, device, gen), env, cfg, device)
     alg.train_mode()
+    fill_rollout(alg, gen)
+    return alg
+
+
+def _observations(num_envs: int, device: str, gen: torch.Generator) -> TensorDict:
+    a_dim, c_dim, _ = obs_dims()
+    return TensorDict(
+        {
+            "policy": torch.randn(num_envs, a_dim, device=device, generator=gen),
+            "critic": torch.randn(num_envs, c_dim, device=device, generator=gen),
+        },
+        batch_size=[num_envs],
+        device=device,
+    )
+
+
+def fill_rollout(alg, gen: torch.Generator) -> None:
+    """One synthetic rollout into ``alg``'s storage (``act()`` on random observations, random rewards
+    and dones), then ``compute_returns`` (which rebinds ``storage.advantages``), all drawn from ``gen``."""
+    num_envs, device = alg.storage.num_envs, alg.device
+    obs = _observations(num_envs, device, gen)
     with torch.inference_mode():
-        for _ in range(train.num_steps_per_env):
+        for _ in range(alg.storage.num_transitions_per_env):
             alg.act(obs)
-            obs = observations()
+            obs = _observations(num_envs, device, gen)
             rewards = torch.rand(num_envs, device=device, generator=gen)
             dones = torch.rand(num_envs, device=device, generator=gen) < 0.02
             time_outs = dones & (torch.rand(num_envs, device=device, generator=gen) < 0.5)
             alg.process_env_step(obs, rewards, dones, {"time_outs": time_outs})
         alg.compute_returns(obs)
-    return alg
 
 
 def _sync(device: torch.device) -> None:
@@ -178,6 +188,9 @@ def check_parity(train: TrainConfig, num_envs: int, device: str) -> dict:
     losses = []
     for alg in (graphed, eager):
         for k in range(PARITY_UPDATES):
+            if k:  # a new rollout: the graph must restage it (and the normalisers' rebound std)
+                torch.manual_seed(200 + k)
+                fill_rollout(alg, torch.Generator(device=device).manual_seed(200 + k))
             torch.manual_seed(100 + k)  # the same shuffle and action samples for both
             last = alg.update()
         losses.append(last)

@@ -261,3 +261,16 @@ def test_every_env_flag_reaches_the_built_env():
             assert got == _get(cfg, path) != _get(DEFAULT, path), path
     assert env.rewards.cfg.dt == pytest.approx(env.dt) and env.randomizer.cfg.pushes is False
     assert env.sim.mjm.opt.timestep == pytest.approx(ref.sim.scene.timestep)
+
+
+def test_cuda_graph_update_is_refused_before_the_env_where_it_cannot_act(capsys):
+    """On this CPU, with rsl-rl's update, or with torch.compile: refused by check_args (no run folder yet)."""
+    argv = ["--train.cuda_graph_update", "true", "--env.device", "cpu"]
+    with pytest.raises(SystemExit):
+        train.check_args(train.parse(argv + ["--train.sync_free_update", "false",
+                                             "--train.torch_compile_mode", "default"]))  # fmt: skip
+    err = capsys.readouterr().err
+    assert "--train.cuda_graph_update: needs a CUDA device, not cpu" in err
+    assert "needs --train.sync_free_update true" in err and "exclude each other" in err
+    cuda = ["--train.cuda_graph_update", "true", "--env.device", "cuda:0", "--train.bf16", "true"]
+    assert train._graph_update_conflicts(train.parse(cuda)) == []  # what the GPU runs take

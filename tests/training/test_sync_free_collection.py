@@ -274,11 +274,13 @@ def test_adaptation_computes_with_this_versions_implementation():
     """A base trained with rsl-rl's per-step reads (or its update) does not make adaptation use them: the
     fields that choose an implementation of the same computation take this version's defaults."""
     from fast_warp.adapt import SAME_MATH_FIELDS, base_configs
+    from fast_warp.training.config import TrainConfig
 
-    old = {f: False for f in SAME_MATH_FIELDS}
+    defaults = TrainConfig()
+    old = {f: not getattr(defaults, f) for f in SAME_MATH_FIELDS}  # e.g. a base trained as a CUDA graph
     data = {"config": {"train": {**old, "learning_rate": 3e-4}, "env": {}}}
     train, _ = base_configs(data, "cpu")
-    assert all(getattr(train, f) is True for f in SAME_MATH_FIELDS)
+    assert {f: getattr(train, f) for f in SAME_MATH_FIELDS} == {f: getattr(defaults, f) for f in old}
     assert train.learning_rate == 3e-4  # what the base learnt with is kept
 
 

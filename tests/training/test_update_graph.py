@@ -8,6 +8,7 @@ back, a new key captured again) against an un-graphed twin, update after update.
 """
 
 import copy
+import weakref
 from collections.abc import Callable
 from dataclasses import replace
 
@@ -179,8 +180,12 @@ def test_flag_needs_cuda_and_excludes_torch_compile(monkeypatch):
         _filled(True, {"cuda_graph_update": True})
     monkeypatch.setattr(FastPPO, "_graph_unsupported", lambda self: None)
     alg = _filled(True, {"cuda_graph_update": True})
-    assert isinstance(alg._update_graph, UpdateGraph) and alg._update_graph.alg is alg
+    assert isinstance(alg._update_graph, UpdateGraph) and alg._update_graph.alg.device == alg.device
     assert all(g["capturable"] and g["fused"] for g in alg.optimizer.param_groups)  # a capturable step
+    ref = weakref.ref(alg)
+    del alg
+    assert ref() is None  # the graph holds no strong reference back: freed without the cycle collector
+    alg = _filled(True, {"cuda_graph_update": True})
     alg.compile(None)  # no compile: fine
     with pytest.raises(ValueError, match="cuda_graph_update and torch_compile_mode"):
         alg.compile("default")
