@@ -11,6 +11,7 @@ torchrun --standalone --nproc-per-node 2 -m fast_warp.train --preset gpu --env.n
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import sys
 import time
@@ -94,6 +95,8 @@ def _graph_update_conflicts(cfg: RunConfig) -> list[str]:
         bad.append("--train.cuda_graph_update needs --train.sync_free_update true")
     if t.torch_compile_mode is not None:
         bad.append("--train.cuda_graph_update and --train.torch_compile_mode exclude each other: choose one")
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun: the gradient all-reduce is not captured
+        bad.append("--train.cuda_graph_update: one GPU only, not under torchrun with several processes")
     return bad
 
 

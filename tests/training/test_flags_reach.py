@@ -263,7 +263,7 @@ def test_every_env_flag_reaches_the_built_env():
     assert env.sim.mjm.opt.timestep == pytest.approx(ref.sim.scene.timestep)
 
 
-def test_cuda_graph_update_is_refused_before_the_env_where_it_cannot_act(capsys):
+def test_cuda_graph_update_is_refused_before_the_env_where_it_cannot_act(capsys, monkeypatch):
     """On this CPU, with rsl-rl's update, or with torch.compile: refused by check_args (no run folder yet)."""
     argv = ["--train.cuda_graph_update", "true", "--env.device", "cpu"]
     with pytest.raises(SystemExit):
@@ -274,3 +274,7 @@ def test_cuda_graph_update_is_refused_before_the_env_where_it_cannot_act(capsys)
     assert "needs --train.sync_free_update true" in err and "exclude each other" in err
     cuda = ["--train.cuda_graph_update", "true", "--env.device", "cuda:0", "--train.bf16", "true"]
     assert train._graph_update_conflicts(train.parse(cuda)) == []  # what the GPU runs take
+    monkeypatch.setenv("WORLD_SIZE", "2")  # under torchrun
+    assert train._graph_update_conflicts(train.parse(cuda)) == [
+        "--train.cuda_graph_update: one GPU only, not under torchrun with several processes"
+    ]
