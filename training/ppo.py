@@ -5,12 +5,14 @@ runner subclass with the progress bar of ``training/progress.py`` and atomic, va
 from __future__ import annotations
 
 import contextlib
+import functools
 import io
 import os
 import signal
 import sys
 import time
 import warnings
+from collections.abc import Callable
 
 import torch
 import torch.nn as nn
@@ -304,15 +306,19 @@ class FastPPO(PPO):
             raise ValueError("; ".join(found) + ". This rollout is not learnt from.")
 
     def update(self) -> dict[str, float]:
-        """One PPO update (sync-free, or rsl-rl's with ``sync_free_update=False``); returns the loss dict
-        and refreshes ``last_stats`` (rollout KL / gate statistics).
+        """One PPO update (``update_path``); returns the loss dict and refreshes ``last_stats`` (rollout
+        KL / gate statistics).
         """
-        if self._update_graph is not None:
-            loss_dict = self._graphed_update()
-        else:
-            loss_dict = self._sync_free_update() if self.sync_free_update else super().update()
+        loss_dict = self.update_path()()
         self.last_stats = self.rollout_stats()
         return loss_dict
+
+    def update_path(self) -> Callable[[], dict[str, float]]:
+        """The update without ``rollout_stats``, by this instance's path: the CUDA graph
+        (``cuda_graph_update``), the sync-free loop, or rsl-rl's ``PPO.update``."""
+        if self._update_graph is not None:
+            return self._graphed_update
+        return self._sync_free_update if self.sync_free_update else functools.partial(PPO.update, self)
 
     def _sync_free_update(self) -> dict[str, float]:
         """rsl-rl 5.5.1 ``PPO.update`` (no RND / symmetry / recurrent models) without a host sync in the

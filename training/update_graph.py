@@ -1,8 +1,9 @@
 """The PPO update as one CUDA graph (``train.cuda_graph_update``).
 
-At the paper's sizes the sync-free update (``FastPPO._sync_free_update``) is bound by the host: each of
-its 20 minibatch steps launches about two thousand small kernels (twelve experts, actor and critic,
-forward, backward, clipping, Adam), so the GPU waits on Python between them. ``UpdateGraph`` captures
+Each of the sync-free update's (``FastPPO._sync_free_update``) 20 minibatch steps launches some 300
+kernels (twelve experts, actor and critic, forward, backward, clipping, Adam). Where those kernels are
+short (bf16 at 4,096 worlds) the GPU waits on Python between them; in TF32 they keep it busy, and the
+graph gains little (BENCHMARKS.md, 2026-12-25 fifth session). ``UpdateGraph`` captures
 every epoch and minibatch of one update (forward passes, losses, backward, gradient clipping, the
 KL-adaptive learning rate and the Adam steps) as one CUDA graph and replays it for each later update:
 the same kernels on the same addresses, launched at once.
@@ -100,12 +101,10 @@ class UpdateGraph:
         and the module buffers the graph reads bound back."""
         for dst, src in zip(self._rollout, self._sources(), strict=True):
             dst.copy_(src)
-        st, alg = self.alg.storage, self.alg
-        mini = st.num_envs * st.num_transitions_per_env // alg.num_mini_batches
+        n = self._indices.numel()  # type: ignore[union-attr]
         # rsl-rl's generator draws exactly this (one shuffle per update, reused by every epoch)
-        perm = torch.randperm(alg.num_mini_batches * mini, requires_grad=False, device=alg.device)
-        self._indices.copy_(perm)  # type: ignore[union-attr]
-        self.lr.fill_(alg.learning_rate)
+        self._indices.copy_(torch.randperm(n, requires_grad=False, device=self.alg.device))  # type: ignore[union-attr]
+        self.lr.fill_(self.alg.learning_rate)
         self._rebind_buffers()
 
     def _module_buffers(self) -> list[tuple[torch.nn.Module, str, torch.Tensor]]:

@@ -97,7 +97,7 @@ def build_algorithm(train: TrainConfig, num_envs: int, device: str, seed: int = 
     """A ``FastPPO`` for ``train`` whose storage holds one synthetic rollout of ``num_envs`` worlds."""
     from fast_warp.training.ppo import FastPPO, build_train_cfg
 
-    a_dim, c_dim, n_act = obs_dims()
+    n_act = obs_dims()[2]
     torch.manual_seed(seed)
     gen = torch.Generator(device=device).manual_seed(seed)
     env = SimpleNamespace(num_envs=num_envs, num_actions=n_act)
@@ -144,12 +144,8 @@ def _sync(device: torch.device) -> None:
 
 
 def update_path(alg) -> Callable[[], dict[str, float]]:
-    """The update ``alg.update()`` runs, without ``rollout_stats``: graphed, sync-free or rsl-rl's."""
-    from rsl_rl.algorithms import PPO
-
-    if alg._update_graph is not None:
-        return alg._graphed_update
-    return alg._sync_free_update if alg.sync_free_update else lambda: PPO.update(alg)
+    """The update ``alg.update()`` runs, without ``rollout_stats`` (``FastPPO.update_path``)."""
+    return alg.update_path()
 
 
 def count_syncs(alg) -> int | None:
