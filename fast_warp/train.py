@@ -77,27 +77,20 @@ def make_env(cfg: EnvConfig) -> TrackingEnv:
 
 
 def _graph_update_conflicts(cfg: RunConfig) -> list[str]:
-    """--train.cuda_graph_update's refusals (FastPPO's), before the env is built and a run folder made."""
+    """--train.cuda_graph_update's refusals (FastPPO's rules), before the env and the run folder exist."""
     t = cfg.train
     if not t.cuda_graph_update:
         return []
+    from fast_warp.training.update_graph import graph_refusals
+
     device = t.device or cfg.env.device
     if device is None:  # the env's default: CUDA when available
         import torch
 
         device = "cuda" if torch.cuda.is_available() else "cpu"
-    bad = (
-        []
-        if str(device).startswith("cuda")
-        else [f"--train.cuda_graph_update: needs a CUDA device, not {device}"]
-    )
-    if not t.sync_free_update:
-        bad.append("--train.cuda_graph_update needs --train.sync_free_update true")
-    if t.torch_compile_mode is not None:
-        bad.append("--train.cuda_graph_update and --train.torch_compile_mode exclude each other: choose one")
-    if int(os.environ.get("WORLD_SIZE", "1")) > 1:  # torchrun: the gradient all-reduce is not captured
-        bad.append("--train.cuda_graph_update: one GPU only, not under torchrun with several processes")
-    return bad
+    multi_gpu = int(os.environ.get("WORLD_SIZE", "1")) > 1  # torchrun
+    refusals = graph_refusals(device, t.sync_free_update, t.torch_compile_mode, multi_gpu)
+    return [f"--train.cuda_graph_update: {r}" for r in refusals]
 
 
 def check_args(cfg: RunConfig) -> None:

@@ -33,7 +33,7 @@ from fast_warp.training.progress import (
     TimeBudgetReached,
 )
 from fast_warp.training.safe_classes import allowed_config
-from fast_warp.training.update_graph import UpdateGraph
+from fast_warp.training.update_graph import EXCLUDES_COMPILE, UpdateGraph, graph_refusals
 
 
 def _model_cfg(m: ModelConfig) -> dict:
@@ -197,14 +197,9 @@ class FastPPO(PPO):
         return None
 
     def _graph_unsupported(self) -> str | None:
-        """Why the update cannot be captured as a CUDA graph here (None: it can)."""
-        if torch.device(self.device).type != "cuda":
-            return f"needs a CUDA device, not {self.device!r}"
-        if not self.sync_free_update:
-            return "needs the sync-free update (train.sync_free_update true, Adam, no RND / symmetry / RNN)"
-        if self.is_multi_gpu:
-            return "one GPU only (the gradient all-reduce is not captured)"
-        return None
+        """Why the update cannot be captured as a CUDA graph here (None: it can); ``compile`` refuses
+        torch_compile_mode on its own, since rsl-rl compiles after construction."""
+        return "; ".join(graph_refusals(self.device, self.sync_free_update, None, self.is_multi_gpu)) or None
 
     def _graph_key(self) -> tuple:
         """The settings a captured update bakes in as constants (``UpdateGraph`` captures again when
@@ -216,7 +211,7 @@ class FastPPO(PPO):
     def compile(self, mode: str | None = None) -> None:
         """rsl-rl's ``torch.compile`` of actor and critic; refused beside ``cuda_graph_update``."""
         if mode is not None and self._update_graph is not None:
-            raise ValueError("cuda_graph_update and torch_compile_mode exclude each other: choose one")
+            raise ValueError(f"cuda_graph_update: {EXCLUDES_COMPILE}")
         super().compile(mode)
 
     def _configure_optimizer(self) -> None:

@@ -40,6 +40,26 @@ if TYPE_CHECKING:
 Capture = Callable[[Callable[[], None]], Callable[[], None]]  # records a body, returns its replay
 
 
+EXCLUDES_COMPILE = "excludes torch_compile_mode (choose one)"
+
+
+def graph_refusals(
+    device: str | torch.device, sync_free_update: bool, torch_compile_mode: str | None, multi_gpu: bool
+) -> list[str]:
+    """Why the update cannot be one CUDA graph with these settings ([]: it can). The one set of rules
+    that ``FastPPO``, ``fast_warp.train``'s early check and ``bench update`` apply."""
+    bad = []
+    if torch.device(device).type != "cuda":
+        bad.append(f"needs a CUDA device, not {str(device)!r}")
+    if not sync_free_update:
+        bad.append("needs the sync-free update (train.sync_free_update true, Adam, no RND / symmetry / RNN)")
+    if torch_compile_mode is not None:
+        bad.append(EXCLUDES_COMPILE)
+    if multi_gpu:
+        bad.append("one GPU only (the gradient all-reduce is not captured), not several processes")
+    return bad
+
+
 def capture_cuda_graph(body: Callable[[], None]) -> Callable[[], None]:
     """Capture ``body`` (nothing runs) as a CUDA graph; returns the graph's replay."""
     graph = torch.cuda.CUDAGraph()

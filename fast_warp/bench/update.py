@@ -97,12 +97,11 @@ PARITY_LOSS_RTOL = 1e-3
 
 
 def graph_unavailable(device: str, torch_compile_mode: str | None) -> str | None:
-    """Why the graphed rows cannot run here (None: they can)."""
-    if torch.device(device).type != "cuda":
-        return f"cuda_graph_update needs a CUDA device, not {device!r}"
-    if torch_compile_mode is not None:
-        return "cuda_graph_update and torch_compile_mode exclude each other"
-    return None
+    """Why the graphed rows cannot run here (None: they can): ``graph_refusals``, the training's rules."""
+    from fast_warp.training.update_graph import graph_refusals
+
+    refusals = graph_refusals(device, True, torch_compile_mode, False)
+    return f"cuda_graph_update {'; '.join(refusals)}" if refusals else None
 
 
 def obs_dims(env: EnvConfig | None = None) -> tuple[int, int, int]:

@@ -270,11 +270,13 @@ def test_cuda_graph_update_is_refused_before_the_env_where_it_cannot_act(capsys,
         train.check_args(train.parse(argv + ["--train.sync_free_update", "false",
                                              "--train.torch_compile_mode", "default"]))  # fmt: skip
     err = capsys.readouterr().err
-    assert "--train.cuda_graph_update: needs a CUDA device, not cpu" in err
-    assert "needs --train.sync_free_update true" in err and "exclude each other" in err
+    assert "--train.cuda_graph_update: needs a CUDA device, not 'cpu'" in err
+    assert "needs the sync-free update (train.sync_free_update true" in err
+    assert "--train.cuda_graph_update: excludes torch_compile_mode" in err
     cuda = ["--train.cuda_graph_update", "true", "--env.device", "cuda:0", "--train.bf16", "true"]
     assert train._graph_update_conflicts(train.parse(cuda)) == []  # what the GPU runs take
     monkeypatch.setenv("WORLD_SIZE", "2")  # under torchrun
     assert train._graph_update_conflicts(train.parse(cuda)) == [
-        "--train.cuda_graph_update: one GPU only, not under torchrun with several processes"
+        "--train.cuda_graph_update: one GPU only (the gradient all-reduce is not captured), "
+        "not several processes"
     ]

@@ -187,7 +187,7 @@ def test_flag_needs_cuda_and_excludes_torch_compile(monkeypatch):
     assert ref() is None  # the graph holds no strong reference back: freed without the cycle collector
     alg = _filled(True, {"cuda_graph_update": True})
     alg.compile(None)  # no compile: fine
-    with pytest.raises(ValueError, match="cuda_graph_update and torch_compile_mode"):
+    with pytest.raises(ValueError, match="cuda_graph_update: excludes torch_compile_mode"):
         alg.compile("default")
     with pytest.raises(ValueError, match="torch_compile_mode"):  # construct_algorithm compiles
         _filled(True, {"cuda_graph_update": True, "torch_compile_mode": "default"})
@@ -208,12 +208,16 @@ def test_update_bench_skips_graphed_rows_off_cuda_and_refuses_them_by_name(capsy
     from fast_warp.bench.update import VARIANTS, bench_update, graph_unavailable
 
     graphed = {v.name: v for v in VARIANTS if v.cuda_graph_update}
-    assert set(graphed) == {"graphed", "graphed-bf16"}
+    assert set(graphed) == {"graphed", "graphed-bf16", "graphed-bmm", "graphed-bf16-bmm"}
     assert all(v.sync_free_update and v.fused_adam for v in graphed.values())
     assert graphed["graphed-bf16"].bf16 and not graphed["graphed"].bf16
+    assert graphed["graphed-bf16-bmm"].bf16 and not graphed["graphed-bmm"].bf16
+    assert {v.first_layout for v in VARIANTS} == {"addmm", "bmm"}
+    assert [v.name for v in VARIANTS if v.first_layout == "bmm"] == ["graphed-bmm", "graphed-bf16-bmm"]
     rows = bench_update([8], updates=1, device="cpu", preset="cpu", warmup=0)
     out = capsys.readouterr().out
-    assert "skipping graphed, graphed-bf16: cuda_graph_update needs a CUDA device, not 'cpu'" in out
+    assert ("skipping graphed, graphed-bf16, graphed-bmm, graphed-bf16-bmm: cuda_graph_update needs a CUDA "
+            "device, not 'cpu'") in out  # fmt: skip
     assert [r["name"] for r in rows] == [v.name for v in VARIANTS if not v.cuda_graph_update]
     assert "| syncs | parity vs eager |" in out and "| n/a | n/a |" in out
     with pytest.raises(ValueError, match=r"\['graphed'\]: cuda_graph_update needs a CUDA device"):
