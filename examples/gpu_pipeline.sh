@@ -135,7 +135,8 @@ pretrain() {
   if [ -n "${PRETRAIN_FROM:-}" ] && [ -n "${PRETRAIN_INIT:-}" ]; then
     echo "pretrain: set PRETRAIN_FROM (same layout) or PRETRAIN_INIT (another layout), not both" >&2; return 2
   fi
-  last=$(ls -t "$RUNS"/*_"$name"/model_*.pt 2>/dev/null | head -1 || true)
+  # the run folders are <stamp>_<name>, or <stamp>_<name>_2 ... when two started in the same second
+  last=$(ls -t "$RUNS"/*_"$name"{,_[0-9]}/model_*.pt 2>/dev/null | head -1 || true)
   resume=()
   if [ -n "$last" ]; then resume=(--resume "$last")
   elif [ -n "${PRETRAIN_FROM:-}" ]; then resume=(--resume "$PRETRAIN_FROM")
@@ -146,12 +147,12 @@ pretrain() {
     --max_minutes "$TRAIN_MIN" --out "$RUNS" --name "$name" "${resume[@]}" ${PRETRAIN_ARGS:-} 2>&1 \
     | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/pretrain_$name.log" || status=$?
   case $status in 0|130|143) ;; *) return "$status" ;; esac
-  run=$(ls -d "$RUNS"/*_"$name" | tail -1)
-  ckpt=$(ls -t "$run"/model_*.pt | head -1)
+  ckpt=$(ls -t "$RUNS"/*_"$name"{,_[0-9]}/model_*.pt 2>/dev/null | head -1 || true)
+  if [ -z "$ckpt" ]; then echo "pretrain: the run left no checkpoint in $RUNS/*_$name" >&2; return 1; fi
   "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$RESULTS/$name.pt"
   out_abs=$(cd "$RESULTS" && pwd)
-  (cd "$RUNS" && tar cf "$out_abs/pretrain_events_$name.tar" *_"$name"/events.out.tfevents.* \
-    *_"$name"/train_log.txt 2>/dev/null) || true
+  (cd "$RUNS" && tar cf "$out_abs/pretrain_events_$name.tar" *_"$name"{,_[0-9]}/events.out.tfevents.* \
+    *_"$name"{,_[0-9]}/train_log.txt 2>/dev/null) || true
   return "$status"
 }
 
@@ -204,7 +205,8 @@ ablation() {
       name=abl_${arms[$i]}_s$seed
       iters=()
       if [ -n "${ABL_ITERS:-}" ]; then  # the iterations left to ABL_ITERS in all (model_N.pt: N + 1 done)
-        last=$(ls -t "$RUNS"/*_"$name"/model_*.pt 2>/dev/null | head -1 || true)
+        # the run folders are <stamp>_<name>, or <stamp>_<name>_2 ... when two started in the same second
+  last=$(ls -t "$RUNS"/*_"$name"{,_[0-9]}/model_*.pt 2>/dev/null | head -1 || true)
         done_it=0
         if [ -n "$last" ]; then last=${last##*model_}; done_it=$((${last%.pt} + 1)); fi
         if [ "$done_it" -ge "$ABL_ITERS" ]; then echo "ablation: $name has its $ABL_ITERS iterations"; continue; fi
@@ -265,7 +267,7 @@ adaptreal() {
   # $RUNS/adapt_<target>_sweep_<FIELD>, e.g. ADAPT_VARIANTS=fast ADAPT_SWEEP=kl_coef=1e-2,1e-1,1,10.
   # Folders made before the measured coefficients became the default (2026-12-25) resume only with
   # ADAPT_ARGS="--coefficients paper" (fast_warp.adapt names the coefficient that differs).
-  base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real/model_*.pt 2>/dev/null | head -1 || true)}
+  base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real{,_[0-9]}/model_*.pt 2>/dev/null | head -1 || true)}
   base=${base:-$RESULTS/base_real.pt}
   IFS=, read -ra seeds <<< "${ADAPT_SEEDS:-0}"
   procs=${ADAPT_PROCS:-1}

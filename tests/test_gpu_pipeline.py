@@ -17,9 +17,10 @@ STUB = """#!/usr/bin/env bash
 # stand-in for python: `-m fast_warp.train ... --out RUNS --name NAME` writes a checkpoint and exits
 # $TRAIN_STATUS; `-m fast_warp.training.checkpoint slim SRC DST` copies SRC to DST
 if [ "$2" = fast_warp.train ]; then
+  args="$*"
   while [ $# -gt 0 ]; do case $1 in --out) out=$2 ;; --name) name=$2 ;; esac; shift; done
   mkdir -p "$out/20260101_000000_$name" && echo weights > "$out/20260101_000000_$name/model_7.pt"
-  echo "training log line"
+  echo "training log line: $args"
   exit "$TRAIN_STATUS"
 fi
 if [ "$2" = fast_warp.training.checkpoint ]; then cp "$4" "$5"; exit 0; fi
@@ -45,6 +46,16 @@ def test_a_finished_or_signalled_run_is_slimmed_and_its_status_kept(tmp_path, st
     assert done.returncode == status, done.stderr
     assert (results / "base_real.pt").read_text() == "weights\n"
     assert "training log line" in (results / "pretrain_base_real.log").read_text()
+
+
+def test_pretrain_resumes_a_run_folder_with_a_same_second_suffix(tmp_path):
+    """train.new_run_dir names a second run started in the same second <stamp>_<name>_2: still this name's."""
+    earlier = tmp_path / "runs" / "20251231_235959_base_real_2"
+    earlier.mkdir(parents=True)
+    (earlier / "model_9.pt").write_text("older weights\n")
+    done, results = run_pretrain(tmp_path, 0)
+    assert done.returncode == 0, done.stderr
+    assert f"--resume {earlier / 'model_9.pt'}" in (results / "pretrain_base_real.log").read_text()
 
 
 def test_a_failed_run_is_not_slimmed(tmp_path):
