@@ -44,22 +44,12 @@ class ExpertLinear(nn.Module):
         """x: (E, B, in) -> (E, B, out)."""
         return torch.baddbmm(self.bias, x, self.weight)
 
-    def forward_shared(self, x: torch.Tensor, layout: str = "addmm") -> torch.Tensor:
-        """Same input for every expert, x: (B, in) -> (E, B, out).
-
-        ``addmm``: one (B, in) @ (in, E*out) matmul, returned as a strided (E, B, out) view; its backward
-        copies the (E, B, out) gradient into that layout. ``bmm``: one batched matmul over ``x`` expanded
-        to (E, B, in) without a copy (batch stride 0); the output is contiguous and the backward makes no
-        layout copy. The same numbers either way (to float rounding)."""
+    def forward_shared(self, x: torch.Tensor) -> torch.Tensor:
+        """Same input for every expert, x: (B, in) -> (E, B, out) as a single (B, in) @ (in, E*out) matmul."""
         e, i, o = self.weight.shape
-        if layout == "bmm":
-            return torch.baddbmm(self.bias, x.unsqueeze(0).expand(e, -1, -1), self.weight)
         w = self.weight.permute(1, 0, 2).reshape(i, e * o)
         y = torch.addmm(self.bias.reshape(e * o), x, w)  # fused bias; bf16 under autocast
         return y.reshape(x.shape[0], e, o).transpose(0, 1)  # strided view, bmm-compatible without a copy
-
-
-FIRST_LAYOUTS = ("addmm", "bmm")  # ExpertLinear.forward_shared's layouts, for MixtureOfExperts.first_layout
 
 
 class MixtureOfExperts(nn.Module):
@@ -81,7 +71,6 @@ class MixtureOfExperts(nn.Module):
         self.num_experts = num_experts
         dims = [input_dim, *hidden_dims]
         self.first = ExpertLinear(num_experts, dims[0], dims[1])
-        self.first_layout = "addmm"  # how the first layer runs (FIRST_LAYOUTS); the bench compares them
         self.hidden = nn.ModuleList(
             [ExpertLinear(num_experts, a, b) for a, b in zip(dims[1:-1], dims[2:], strict=True)]
         )
@@ -103,7 +92,7 @@ class MixtureOfExperts(nn.Module):
 
     def expert_outputs(self, x: torch.Tensor) -> torch.Tensor:
         """Every expert's output, (E, B, out)."""
-        h = self.act(self.first.forward_shared(x, self.first_layout))
+        h = self.act(self.first.forward_shared(x))
         for layer in self.hidden:
             h = self.act(layer(h))
         return self.head(h)

@@ -5,26 +5,25 @@ Rows (``VARIANTS``): rsl-rl's ``PPO.update`` (``--train.sync_free_update false``
 default: foreach on CUDA), and the sync-free update with fused Adam or foreach ``capturable`` Adam (which a
 device-tensor learning rate needs; on CPU always fused), in TF32 and in bf16 autocast, and the sync-free
 update captured as one CUDA graph (``--train.cuda_graph_update``, fused Adam, TF32 or bf16: rows "graphed"
-and "graphed-bf16"; "graphed-bmm" and "graphed-bf16-bmm" run the MoE's first layer as one batched matmul,
-``MixtureOfExperts.first_layout = "bmm"``, whose backward makes no layout copy; CUDA only, without
-``--torch_compile_mode``: skipped with a printed reason otherwise, refused if named in ``variants``).
-Every row builds a fresh algorithm from the same seed, fills the storage with the same synthetic rollout
-(``act()`` on random observations of the env's widths, random rewards and dones, ``compute_returns``), runs
-``warmup`` untimed updates, then times ``updates`` updates with ``torch.cuda.synchronize`` before and after
-each; the table gives the median and the minimum. A timed update is what the runner's ``learn_time`` covers
-after ``compute_returns``: the minibatch loop, the normaliser update and ``rollout_stats``. On CUDA one
-more, untimed, update runs under ``torch.cuda.set_sync_debug_mode("warn")``: the ``syncs`` column counts the
+and "graphed-bf16"; CUDA only, without ``--torch_compile_mode``: skipped with a printed reason otherwise,
+refused if named in ``variants``). Every row builds a
+fresh algorithm from the same seed, fills the storage with the same synthetic rollout (``act()`` on random
+observations of the env's widths, random rewards and dones, ``compute_returns``), runs ``warmup`` untimed
+updates, then times ``updates`` updates with ``torch.cuda.synchronize`` before and after each; the table
+gives the median and the minimum. A timed update is what the runner's ``learn_time`` covers after
+``compute_returns``: the minibatch loop, the normaliser update and ``rollout_stats``. On CUDA one more,
+untimed, update runs under ``torch.cuda.set_sync_debug_mode("warn")``: the ``syncs`` column counts the
 synchronising CUDA calls of the row's update path, ``PPO.update`` / ``_sync_free_update`` /
 ``_graphed_update`` (without ``rollout_stats``; a graphed row's is a replay once ``warmup + updates`` >= 2).
 
 The ``parity vs eager`` column, for graphed rows (``n/a`` for the others): before timing, the graphed
 algorithm and an eager sync-free twin (the same ``TrainConfig`` but ``cuda_graph_update=False``, the same
-seed and synthetic rollout; always the "addmm" first layer, so a "-bmm" row's parity includes the layout's)
-each run 3 updates, each after the first on a new synthetic rollout (drawn alike for both: what the graph
-must restage, with the normalisers' rebound std), with ``torch.manual_seed(100 + k)`` before update k (the
-same shuffles and action samples). It gives the max over the actor's and critic's parameters of max|θ_graph
-− θ_eager| / max|θ_eager| after them, and whether the two loss dicts of update 3 agree to 1e-3 relative (a
-warm-up, a capture and a replay: an update the graph got wrong shows here).
+seed and synthetic rollout) each run 3 updates, each after the first on a new synthetic rollout (drawn
+alike for both: what the graph must restage, with the normalisers' rebound std), with
+``torch.manual_seed(100 + k)`` before update k (the same shuffles and action samples). It gives the max
+over the actor's and critic's parameters of max|θ_graph − θ_eager| / max|θ_eager| after them, and whether
+the two loss dicts of update 3 agree to 1e-3 relative (a warm-up, a capture and a replay: an update the
+graph got wrong shows here).
 
 ``--profile`` then records one more update of each row with ``torch.profiler`` and prints where it goes:
 the update's wall time, the device time of its kernels (on a GPU; the CPU time of its ops on a CPU) and
@@ -55,15 +54,13 @@ from fast_warp.training.config import TrainConfig, train_preset
 
 @dataclass(frozen=True)
 class Variant:
-    """One row: which update, which Adam, which precision, whether the update is one CUDA graph, and how
-    the MoE's first layer runs (``MixtureOfExperts.first_layout``)."""
+    """One row: which update, which Adam, which precision, whether the update is one CUDA graph."""
 
     name: str
     sync_free_update: bool
     fused_adam: bool
     bf16: bool
     cuda_graph_update: bool = False
-    first_layout: str = "addmm"
 
 
 VARIANTS = (
@@ -75,22 +72,6 @@ VARIANTS = (
     Variant("sync-free-bf16-fused", sync_free_update=True, fused_adam=True, bf16=True),
     Variant("graphed", sync_free_update=True, fused_adam=True, bf16=False, cuda_graph_update=True),
     Variant("graphed-bf16", sync_free_update=True, fused_adam=True, bf16=True, cuda_graph_update=True),
-    Variant(
-        "graphed-bmm",
-        sync_free_update=True,
-        fused_adam=True,
-        bf16=False,
-        cuda_graph_update=True,
-        first_layout="bmm",
-    ),  # fmt: skip
-    Variant(
-        "graphed-bf16-bmm",
-        sync_free_update=True,
-        fused_adam=True,
-        bf16=True,
-        cuda_graph_update=True,
-        first_layout="bmm",
-    ),  # fmt: skip
 )
 PARITY_UPDATES = 3  # warm-up, capture, replay
 PARITY_LOSS_RTOL = 1e-3
@@ -111,12 +92,8 @@ def obs_dims(env: EnvConfig | None = None) -> tuple[int, int, int]:
     return layout_dim(a), layout_dim(c), robot.NUM_JOINTS
 
 
-def build_algorithm(
-    train: TrainConfig, num_envs: int, device: str, seed: int = 0, first_layout: str = "addmm"
-):
-    """A ``FastPPO`` for ``train`` whose storage holds one synthetic rollout of ``num_envs`` worlds; its
-    MoE actor and critic run their first layer as ``first_layout``."""
-    from fast_warp.training.moe import MixtureOfExperts
+def build_algorithm(train: TrainConfig, num_envs: int, device: str, seed: int = 0):
+    """A ``FastPPO`` for ``train`` whose storage holds one synthetic rollout of ``num_envs`` worlds."""
     from fast_warp.training.ppo import FastPPO, build_train_cfg
 
     n_act = obs_dims()[2]
@@ -127,9 +104,6 @@ def build_algorithm(
     cfg["multi_gpu"] = None
     with contextlib.redirect_stdout(io.StringIO()):  # rsl-rl prints both module trees
         alg = FastPPO.construct_algorithm(_observations(num_envs, device, gen), env, cfg, device)
-    for module in [*alg.actor.modules(), *alg.critic.modules()]:
-        if isinstance(module, MixtureOfExperts):
-            module.first_layout = first_layout
     alg.train_mode()
     fill_rollout(alg, gen)
     return alg
@@ -201,11 +175,10 @@ def _max_rel_diff(alg, ref) -> float:
         return torch.stack(rel).max().item()
 
 
-def check_parity(train: TrainConfig, num_envs: int, device: str, first_layout: str = "addmm") -> dict:
-    """The graphed update vs an eager sync-free twin from seed 0 (the eager one always with the "addmm"
-    first layer), ``PARITY_UPDATES`` updates each: ``max_rel_diff`` of the parameters after them and
-    ``losses_agree`` (the last update's loss dicts)."""
-    graphed = build_algorithm(train, num_envs, device, seed=0, first_layout=first_layout)
+def check_parity(train: TrainConfig, num_envs: int, device: str) -> dict:
+    """The graphed update vs an eager sync-free twin from seed 0, ``PARITY_UPDATES`` updates each:
+    ``max_rel_diff`` of the parameters after them and ``losses_agree`` (the last update's loss dicts)."""
+    graphed = build_algorithm(train, num_envs, device, seed=0)
     eager = build_algorithm(replace(train, cuda_graph_update=False), num_envs, device, seed=0)
     losses = []
     for alg in (graphed, eager):
@@ -327,8 +300,8 @@ def time_variant(
         train, sync_free_update=variant.sync_free_update, fused_adam=variant.fused_adam, bf16=variant.bf16,
         cuda_graph_update=variant.cuda_graph_update,
     )  # fmt: skip
-    parity = check_parity(tc, num_envs, device, variant.first_layout) if variant.cuda_graph_update else {}
-    alg = build_algorithm(tc, num_envs, device, first_layout=variant.first_layout)
+    parity = check_parity(tc, num_envs, device) if variant.cuda_graph_update else {}  # untimed
+    alg = build_algorithm(tc, num_envs, device)
     dev = torch.device(device)
     for _ in range(warmup):
         alg.update()

@@ -91,23 +91,3 @@ def test_moe_model_keeps_rsl_rl_machinery():
     jit = torch.jit.script(actor.as_jit())
     torch.testing.assert_close(jit(obs["policy"]), mean)
     assert set(actor.gate_stats(obs)) >= {"gate_entropy", "expert_load_max"}
-
-
-def test_first_layer_layouts_agree_in_values_and_gradients():
-    """``first_layout`` "bmm" (expanded input, batched matmul) is the "addmm" layer exactly, forward and
-    backward, and its output is contiguous (the point of it: no layout copy in the backward)."""
-    torch.manual_seed(0)
-    moe = MixtureOfExperts(10, 3, (16, 8), num_experts=5).double()
-    x = torch.randn(7, 10, dtype=torch.float64)
-    results = {}
-    for layout in ("addmm", "bmm"):
-        moe.first_layout = layout
-        moe.zero_grad()
-        y = moe(x)
-        y.square().sum().backward()
-        results[layout] = (y.detach(), [p.grad.clone() for p in moe.parameters()])
-    assert moe.first.forward_shared(x, "bmm").is_contiguous()
-    assert not moe.first.forward_shared(x, "addmm").is_contiguous()
-    torch.testing.assert_close(results["bmm"][0], results["addmm"][0], rtol=1e-12, atol=1e-12)
-    for g_bmm, g_addmm in zip(results["bmm"][1], results["addmm"][1], strict=True):
-        torch.testing.assert_close(g_bmm, g_addmm, rtol=1e-12, atol=1e-12)

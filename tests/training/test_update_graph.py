@@ -208,16 +208,12 @@ def test_update_bench_skips_graphed_rows_off_cuda_and_refuses_them_by_name(capsy
     from fast_warp.bench.update import VARIANTS, bench_update, graph_unavailable
 
     graphed = {v.name: v for v in VARIANTS if v.cuda_graph_update}
-    assert set(graphed) == {"graphed", "graphed-bf16", "graphed-bmm", "graphed-bf16-bmm"}
+    assert set(graphed) == {"graphed", "graphed-bf16"}
     assert all(v.sync_free_update and v.fused_adam for v in graphed.values())
     assert graphed["graphed-bf16"].bf16 and not graphed["graphed"].bf16
-    assert graphed["graphed-bf16-bmm"].bf16 and not graphed["graphed-bmm"].bf16
-    assert {v.first_layout for v in VARIANTS} == {"addmm", "bmm"}
-    assert [v.name for v in VARIANTS if v.first_layout == "bmm"] == ["graphed-bmm", "graphed-bf16-bmm"]
     rows = bench_update([8], updates=1, device="cpu", preset="cpu", warmup=0)
     out = capsys.readouterr().out
-    assert ("skipping graphed, graphed-bf16, graphed-bmm, graphed-bf16-bmm: cuda_graph_update needs a CUDA "
-            "device, not 'cpu'") in out  # fmt: skip
+    assert "skipping graphed, graphed-bf16: cuda_graph_update needs a CUDA device, not 'cpu'" in out
     assert [r["name"] for r in rows] == [v.name for v in VARIANTS if not v.cuda_graph_update]
     assert "| syncs | parity vs eager |" in out and "| n/a | n/a |" in out
     with pytest.raises(ValueError, match=r"\['graphed'\]: cuda_graph_update needs a CUDA device"):
