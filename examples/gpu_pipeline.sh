@@ -86,8 +86,7 @@ train() {
 
 adapt() {
   # base: this machine's pretraining run if there is one, else the bundled base policy. Results made
-  # before the measured coefficients became the default (2026-12-25) resume only with
-  # ADAPT_ARGS="--coefficients paper".
+  # while λ_k = 0.1 was the default (2026-12-25) resume only with ADAPT_ARGS="--coefficients retain".
   base=$(cat "$RUNS/base_checkpoint" 2>/dev/null || echo fast_warp/data/checkpoints/base.pt)
   dir="$RUNS/adapt_all"
   resume=false
@@ -265,8 +264,8 @@ adaptreal() {
   # resumes only its own seeds. ADAPT_ARGS="--max_minutes M" stops each before a run it cannot finish.
   # ADAPT_SWEEP=FIELD=V1,V2 sweeps one coefficient (`fast_warp.adapt --sweep`) into its own folder,
   # $RUNS/adapt_<target>_sweep_<FIELD>, e.g. ADAPT_VARIANTS=fast ADAPT_SWEEP=kl_coef=1e-2,1e-1,1,10.
-  # Folders made before the measured coefficients became the default (2026-12-25) resume only with
-  # ADAPT_ARGS="--coefficients paper" (fast_warp.adapt names the coefficient that differs).
+  # Folders made while λ_k = 0.1 was the default (2026-12-25) resume only with
+  # ADAPT_ARGS="--coefficients retain" (fast_warp.adapt names the coefficient that differs).
   base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real{,_[0-9]}/model_*.pt 2>/dev/null | head -1 || true)}
   base=${base:-$RESULTS/base_real.pt}
   IFS=, read -ra seeds <<< "${ADAPT_SEEDS:-0}"

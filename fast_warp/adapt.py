@@ -52,9 +52,9 @@ from fast_warp.cli_errors import fail, user_errors
 from fast_warp.config_cli import from_dict, parse_args, to_dict
 from fast_warp.training.adapt_config import (
     ALL_VARIANTS,
-    MEASURED_COEFS,
     PAPER_COEFS,
     RESIDUAL_VARIANTS,
+    RETAIN_COEFS,
     STD_MODES,
     VARIANTS,
     AdaptConfig,
@@ -78,9 +78,12 @@ PRESET_SIZES = {
     "cpu": {"num_worlds": ENV_PRESETS["cpu"]["num_worlds"], "eval_worlds": 16, "budget": 10},
     "gpu": {"num_worlds": ENV_PRESETS["gpu"]["num_worlds"], "eval_worlds": 1024, "budget": 50},
 }
-# --coefficients: (λ_p, λ_k) when --parseval_coef / --kl_coef are not given. "measured" (the default):
-# chosen from the GPU sweeps (MEASURED_COEFS says how); "paper": the paper's table.
-COEF_PRESETS = {"measured": dict(MEASURED_COEFS), "paper": dict(PAPER_COEFS)}
+# --coefficients: (λ_p, λ_k) when --parseval_coef / --kl_coef are not given. "paper" (the default): the
+# paper's table, which the measured comparison chose (PAPER_COEFS says how); "retain": λ_k = 0.1, where
+# the KL term binds and the source keeps its error (RETAIN_COEFS).
+COEF_PRESETS = {"paper": dict(PAPER_COEFS), "retain": dict(RETAIN_COEFS)}
+# A preset name of earlier versions, refused with what it became (its results resume with the new name).
+RENAMED_PRESETS = {"measured": "retain"}
 # --sweep FIELD=...: the AdaptConfig fields a sweep may vary, their aliases, and the variants they act on.
 SWEEP_FIELDS = {
     "kl_coef": ("kl", "fast"),
@@ -102,7 +105,7 @@ class AdaptRun(AdaptConfig):
     # residual hidden-layer init: auto (standard for residual, kl; orthogonal for parseval, fast), orthogonal,
     # standard; the last layer is always zero
     residual_init: Literal["auto", "orthogonal", "standard"] = "auto"
-    coefficients: str = "measured"  # preset of (λ_p, λ_k) for the coefficients not given (COEF_PRESETS)
+    coefficients: str = "paper"  # preset of (λ_p, λ_k) for the coefficients not given (COEF_PRESETS)
     seeds: tuple[int, ...] | None = None  # run every variant with each seed (comma list); none: --seed
     # FIELD=V1,V2,...: one run of --variant per value (and seed); FIELD kl_coef (alias kl), parseval_coef
     # (alias parseval) or std_mode; writes pareto.png
@@ -322,6 +325,10 @@ def parse_sweep(spec: str | None, variants: tuple[str, ...], args: AdaptRun) -> 
 
 def resolved_coefs(args: AdaptRun) -> dict[str, float]:
     """λ_p and λ_k: the flags if given, else the --coefficients preset's."""
+    if args.coefficients in RENAMED_PRESETS:
+        new = RENAMED_PRESETS[args.coefficients]
+        raise SystemExit(f"--coefficients {args.coefficients!r} is now called {new!r} (λ_k = 0.1; the "
+                         "default is the paper's)")  # fmt: skip
     if args.coefficients not in COEF_PRESETS:
         raise SystemExit(f"--coefficients {args.coefficients!r}: choose one of {', '.join(COEF_PRESETS)}")
     preset = COEF_PRESETS[args.coefficients]

@@ -18,23 +18,24 @@ VARIANTS = ("frozen", "scratch", "finetune", "residual", "parseval", "kl", "fast
 EXTRA_VARIANTS = ("residual_orth",)
 ALL_VARIANTS = VARIANTS + EXTRA_VARIANTS
 RESIDUAL_VARIANTS = ("residual", "residual_orth", "parseval", "kl", "fast")
-PAPER_COEFS = {"parseval_coef": 1e-7, "kl_coef": 1e-4}  # the paper's hyper-parameter table (λ_p, λ_k)
-# The defaults, chosen from the sweeps at the comparison's budget (H100, performer M, 3 seeds; BENCHMARKS
-# "Session 2026-12-25"; docs/adaptation.md says how). At the paper's values neither term acts. λ_k = 0.1:
-# the smallest value run (1e-3 and 1e-2 were not) at which the KL binds (the source error stays at the
-# base's). λ_p stays the paper's: no swept value (up to 1e-2) moved a task metric, only the weights.
-# This pair is one of the measured runs.
-MEASURED_COEFS = {"parseval_coef": 1e-7, "kl_coef": 0.1}
+# The defaults: the paper's hyper-parameter table (λ_p, λ_k). Chosen by target success at >= 95 % source
+# retention, measured at the comparison's budget (3 seeds; BENCHMARKS "Session 2026-12-25", docs/
+# adaptation.md): on performer M, FAST at these values reached 71.7 ± 2.4 % against 68.3 ± 2.4 at
+# λ_k = 0.1; on ASAP's videos, FAST at λ_k = 0.1 reached 57.1 ± 0.9 % against the residual's 66.0 ± 0.9.
+PAPER_COEFS = {"parseval_coef": 1e-7, "kl_coef": 1e-4}
+# The KL term binding (the sweeps on performer M: the smallest λ_k run at which the source joint error
+# stays at the base's; 1e-3 and 1e-2 did not run): keeps the source, costs target success.
+RETAIN_COEFS = {"parseval_coef": 1e-7, "kl_coef": 0.1}
 
 
 @dataclass
 class AdaptConfig:
-    """Adaptation settings. Coefficient defaults: MEASURED_COEFS (the paper's table is PAPER_COEFS)."""
+    """Adaptation settings. Coefficient defaults: PAPER_COEFS (the paper's table)."""
 
     variant: str = "fast"  # one of VARIANTS or EXTRA_VARIANTS (adapt.py also accepts "all")
-    parseval_coef: float = MEASURED_COEFS["parseval_coef"]  # λ_p
+    parseval_coef: float = PAPER_COEFS["parseval_coef"]  # λ_p
     parseval_scale: float = 2.0  # s
-    kl_coef: float = MEASURED_COEFS["kl_coef"]  # λ_k
+    kl_coef: float = PAPER_COEFS["kl_coef"]  # λ_k
     budget: int = 50  # PPO iterations, the same for every variant
     seed: int = 0
     residual_hidden_dims: tuple[int, ...] = (512, 256, 128)

@@ -28,10 +28,10 @@ import torch
 from fast_warp.training.adapt_config import (  # noqa: F401
     ALL_VARIANTS,
     EXTRA_VARIANTS,
-    MEASURED_COEFS,
     PAPER_COEFS,
     RESIDUAL_INITS,
     RESIDUAL_VARIANTS,
+    RETAIN_COEFS,
     STD_MODES,
     VARIANTS,
     AdaptConfig,

@@ -12,7 +12,7 @@ from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
-from fast_warp.training.adapt_ppo import EXTRA_VARIANTS, PAPER_COEFS, VARIANTS, AdaptConfig, AdaptPPO
+from fast_warp.training.adapt_ppo import EXTRA_VARIANTS, RETAIN_COEFS, VARIANTS, AdaptConfig, AdaptPPO
 from fast_warp.training.checkpoint import save_checkpoint
 from fast_warp.training.config import OBS_GROUPS as GROUPS
 from fast_warp.training.moe import MoEModel
@@ -88,9 +88,9 @@ def deterministic_task_loss(alg, g: torch.Generator) -> float:
 def test_adaptation_config_variants():
     assert VARIANTS == ("frozen", "scratch", "finetune", "residual", "parseval", "kl", "fast")
     coefs = {v: AdaptConfig(variant=v).coefs() for v in VARIANTS}
-    assert coefs["fast"] == (1e-7, 0.1) and coefs["residual"] == (0.0, 0.0)  # MEASURED_COEFS
-    assert coefs["parseval"] == (1e-7, 0.0) and coefs["kl"] == (0.0, 0.1)
-    assert AdaptConfig(variant="fast", **PAPER_COEFS).coefs() == (1e-7, 1e-4)
+    assert coefs["fast"] == (1e-7, 1e-4) and coefs["residual"] == (0.0, 0.0)  # PAPER_COEFS
+    assert coefs["parseval"] == (1e-7, 0.0) and coefs["kl"] == (0.0, 1e-4)
+    assert AdaptConfig(variant="fast", **RETAIN_COEFS).coefs() == (1e-7, 0.1)
     assert [v for v in VARIANTS if AdaptConfig(variant=v).is_residual] == [
         "residual",
         "parseval",
@@ -390,11 +390,13 @@ def test_sweep_helpers():
     assert adapt.parse_sweep("parseval_coef=1e-7", ("fast",), args) == ("parseval_coef", [1e-7])
     assert adapt.parse_sweep(None, ("fast",), args) == (None, [None])
     assert adapt.parse_variants("all,residual_orth") == (*VARIANTS, "residual_orth")
-    assert adapt.resolved_coefs(args) == {"parseval_coef": 1e-7, "kl_coef": 0.1}  # the measured default
-    assert adapt.resolved_coefs(adapt.AdaptRun(parseval_coef=0.5)) == {"parseval_coef": 0.5, "kl_coef": 0.1}
-    paper = adapt.AdaptRun(coefficients="paper")
-    assert adapt.resolved_coefs(paper) == {"parseval_coef": 1e-7, "kl_coef": 1e-4}
-    assert adapt.resolved_coefs(adapt.AdaptRun(coefficients="paper", kl_coef=0.5))["kl_coef"] == 0.5
+    assert adapt.resolved_coefs(args) == {"parseval_coef": 1e-7, "kl_coef": 1e-4}  # the paper's, the default
+    assert adapt.resolved_coefs(adapt.AdaptRun(parseval_coef=0.5)) == {"parseval_coef": 0.5, "kl_coef": 1e-4}
+    retain = adapt.AdaptRun(coefficients="retain")
+    assert adapt.resolved_coefs(retain) == {"parseval_coef": 1e-7, "kl_coef": 0.1}
+    assert adapt.resolved_coefs(adapt.AdaptRun(coefficients="retain", kl_coef=0.5))["kl_coef"] == 0.5
+    with pytest.raises(SystemExit, match="'measured' is now called 'retain'"):
+        adapt.resolved_coefs(adapt.AdaptRun(coefficients="measured"))
     assert adapt_report.run_name("kl", "kl_coef", 0.01, 2) == "kl_kl_coef=0.01_s2"
     order = [
         ("base (before)", None, None),
@@ -515,7 +517,7 @@ def test_end_to_end_adaptation_16_worlds(tmp_path, monkeypatch):
     assert frozen["method"] == "frozen_s0" and frozen["per_motion"] == rows[0]["target"]["per_motion"]
     assert saved["settings"]["num_worlds"] == 16 and len(saved["settings"]["base_sha256"]) == 64
     for flag, value, message in (("--budget", "3", "budget: 2 there, 3 now"),
-                                 ("--kl_coef", "0.01", "kl_coef: 0.1 there, 0.01 now"),
+                                 ("--kl_coef", "0.01", "kl_coef: 0.0001 there, 0.01 now"),
                                  ("--std_mode", "shared", "'base' there, 'shared' now")):  # fmt: skip
         with pytest.raises(SystemExit, match=message):
             adapt.main(common + [flag, value, "--resume", "true"])
