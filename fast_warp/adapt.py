@@ -105,7 +105,7 @@ class AdaptRun(AdaptConfig):
     # residual hidden-layer init: auto (standard for residual, kl; orthogonal for parseval, fast), orthogonal,
     # standard; the last layer is always zero
     residual_init: Literal["auto", "orthogonal", "standard"] = "auto"
-    coefficients: str = "paper"  # preset of (λ_p, λ_k) for the coefficients not given (COEF_PRESETS)
+    coefficients: str = "paper"  # (λ_p, λ_k) not given: paper (1e-7, 1e-4) or retain (1e-7, 0.1)
     seeds: tuple[int, ...] | None = None  # run every variant with each seed (comma list); none: --seed
     # FIELD=V1,V2,...: one run of --variant per value (and seed); FIELD kl_coef (alias kl), parseval_coef
     # (alias parseval) or std_mode; writes pareto.png
