@@ -24,7 +24,7 @@ def run(argv: list[str] | None = None) -> None:
     p.add_argument("--out", default="logs/eval/fast_adaptation")
     a = p.parse_args(argv)
     out = Path(a.out)
-    # the paper's Table 3: its coefficients, not the measured defaults
+    # the paper's Table 3 at its coefficients (also the default; named so that it stays the paper's)
     cmd = [sys.executable, "-m", "fast_warp.adapt", "--variant", "all", "--coefficients", "paper"]
     cmd += ["--motions", a.target]
     cmd += ["--source", a.source, "--out", str(out / "adapt")] + (["--base", a.base] if a.base else [])

@@ -31,6 +31,13 @@ PYTHON=${PYTHON:-$(command -v python3 || command -v python)}
 mkdir -p "$RESULTS" "$RUNS"
 export PYTHONUNBUFFERED=1 GIT_PYTHON_REFRESH=quiet
 
+# A run's folders in $RUNS: <stamp>_<name>, or <stamp>_<name>_2 ... _9 when runs of that name started in
+# the same second (fast_warp.train's new_run_dir); the stamp is %Y%m%d_%H%M%S, so no other name matches.
+STAMP='[0-9][0-9][0-9][0-9][0-9][0-9][0-9][0-9]_[0-9][0-9][0-9][0-9][0-9][0-9]'
+newest_checkpoint() {  # the newest model_*.pt of run name $1 ("" if there is none)
+  ls -t "$RUNS"/${STAMP}_"$1"{,_[0-9]}/model_*.pt 2>/dev/null | head -1 || true
+}
+
 bench() {
   run() { "$@" || echo "FAILED ($?): $*"; }
   {
@@ -77,8 +84,9 @@ e2e() {
 train() {
   "$PYTHON" -m fast_warp.train --preset gpu --max_minutes "$TRAIN_MIN" --out "$RUNS" --name gpu_base \
     2>&1 | tr '\r' '\n' | grep -v "^train: " | tee "$RESULTS/train.log"
-  run=$(ls -d "$RUNS"/*_gpu_base | tail -1)
-  ckpt=$(ls -t "$run"/model_*.pt | head -1)
+  ckpt=$(newest_checkpoint gpu_base)
+  if [ -z "$ckpt" ]; then echo "train: the run left no checkpoint in $RUNS" >&2; return 1; fi
+  run=$(dirname "$ckpt")
   "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$RESULTS/base_gpu.pt"
   cp "$run"/events.out.tfevents.* "$RESULTS/train.tfevents"
   echo "$ckpt" > "$RUNS/base_checkpoint"
@@ -134,8 +142,7 @@ pretrain() {
   if [ -n "${PRETRAIN_FROM:-}" ] && [ -n "${PRETRAIN_INIT:-}" ]; then
     echo "pretrain: set PRETRAIN_FROM (same layout) or PRETRAIN_INIT (another layout), not both" >&2; return 2
   fi
-  # the run folders are <stamp>_<name>, or <stamp>_<name>_2 ... when two started in the same second
-  last=$(ls -t "$RUNS"/*_"$name"{,_[0-9]}/model_*.pt 2>/dev/null | head -1 || true)
+  last=$(newest_checkpoint "$name")
   resume=()
   if [ -n "$last" ]; then resume=(--resume "$last")
   elif [ -n "${PRETRAIN_FROM:-}" ]; then resume=(--resume "$PRETRAIN_FROM")
@@ -146,12 +153,14 @@ pretrain() {
     --max_minutes "$TRAIN_MIN" --out "$RUNS" --name "$name" "${resume[@]}" ${PRETRAIN_ARGS:-} 2>&1 \
     | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/pretrain_$name.log" || status=$?
   case $status in 0|130|143) ;; *) return "$status" ;; esac
-  ckpt=$(ls -t "$RUNS"/*_"$name"{,_[0-9]}/model_*.pt 2>/dev/null | head -1 || true)
-  if [ -z "$ckpt" ]; then echo "pretrain: the run left no checkpoint in $RUNS/*_$name" >&2; return 1; fi
+  ckpt=$(newest_checkpoint "$name")
+  if [ -z "$ckpt" ]; then  # a run stopped before its first checkpoint keeps its status
+    echo "pretrain: run $name left no checkpoint in $RUNS" >&2; [ "$status" -ne 0 ] && return "$status"; return 1
+  fi
   "$PYTHON" -m fast_warp.training.checkpoint slim "$ckpt" "$RESULTS/$name.pt"
   out_abs=$(cd "$RESULTS" && pwd)
-  (cd "$RUNS" && tar cf "$out_abs/pretrain_events_$name.tar" *_"$name"{,_[0-9]}/events.out.tfevents.* \
-    *_"$name"{,_[0-9]}/train_log.txt 2>/dev/null) || true
+  (cd "$RUNS" && tar cf "$out_abs/pretrain_events_$name.tar" ${STAMP}_"$name"{,_[0-9]}/events.out.tfevents.* \
+    ${STAMP}_"$name"{,_[0-9]}/train_log.txt 2>/dev/null) || true
   return "$status"
 }
 
@@ -204,8 +213,7 @@ ablation() {
       name=abl_${arms[$i]}_s$seed
       iters=()
       if [ -n "${ABL_ITERS:-}" ]; then  # the iterations left to ABL_ITERS in all (model_N.pt: N + 1 done)
-        # the run folders are <stamp>_<name>, or <stamp>_<name>_2 ... when two started in the same second
-  last=$(ls -t "$RUNS"/*_"$name"{,_[0-9]}/model_*.pt 2>/dev/null | head -1 || true)
+        last=$(newest_checkpoint "$name")
         done_it=0
         if [ -n "$last" ]; then last=${last##*model_}; done_it=$((${last%.pt} + 1)); fi
         if [ "$done_it" -ge "$ABL_ITERS" ]; then echo "ablation: $name has its $ABL_ITERS iterations"; continue; fi
@@ -266,7 +274,7 @@ adaptreal() {
   # $RUNS/adapt_<target>_sweep_<FIELD>, e.g. ADAPT_VARIANTS=fast ADAPT_SWEEP=kl_coef=1e-2,1e-1,1,10.
   # Folders made while λ_k = 0.1 was the default (2026-12-25) resume only with
   # ADAPT_ARGS="--coefficients retain" (fast_warp.adapt names the coefficient that differs).
-  base=${ADAPT_BASE:-$(ls -t "$RUNS"/*_base_real{,_[0-9]}/model_*.pt 2>/dev/null | head -1 || true)}
+  base=${ADAPT_BASE:-$(newest_checkpoint base_real)}
   base=${base:-$RESULTS/base_real.pt}
   IFS=, read -ra seeds <<< "${ADAPT_SEEDS:-0}"
   procs=${ADAPT_PROCS:-1}

@@ -79,8 +79,8 @@ PRESET_SIZES = {
     "gpu": {"num_worlds": ENV_PRESETS["gpu"]["num_worlds"], "eval_worlds": 1024, "budget": 50},
 }
 # --coefficients: (λ_p, λ_k) when --parseval_coef / --kl_coef are not given. "paper" (the default): the
-# paper's table, which the measured comparison chose (PAPER_COEFS says how); "retain": λ_k = 0.1, where
-# the KL term binds and the source keeps its error (RETAIN_COEFS).
+# paper's table (PAPER_COEFS says why it is the default); "retain": λ_k = 0.1, where the KL term binds and
+# the source's joint error stays closest to the base's (RETAIN_COEFS).
 COEF_PRESETS = {"paper": dict(PAPER_COEFS), "retain": dict(RETAIN_COEFS)}
 # A preset name of earlier versions, refused with what it became (its results resume with the new name).
 RENAMED_PRESETS = {"measured": "retain"}
@@ -406,6 +406,10 @@ def resumed_rows(args: AdaptRun, settings: dict, path: Path) -> list[dict]:
     old, rows = read_results(path, "--resume")
     wrong = settings_differ(old, settings)
     if wrong:
+        coefs_there = {k: old.get(k) for k in ("parseval_coef", "kl_coef")}
+        named = [name for name, coefs in COEF_PRESETS.items() if coefs == coefs_there]
+        if named and coefs_there != {k: settings.get(k) for k in coefs_there}:  # say how to match them
+            wrong.append(f"its coefficients are --coefficients {named[0]}'s")
         raise SystemExit(f"--resume: {path} was made with other settings ({'; '.join(wrong)})")
     return rows
 

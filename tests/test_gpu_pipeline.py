@@ -19,7 +19,9 @@ STUB = """#!/usr/bin/env bash
 if [ "$2" = fast_warp.train ]; then
   args="$*"
   while [ $# -gt 0 ]; do case $1 in --out) out=$2 ;; --name) name=$2 ;; esac; shift; done
-  mkdir -p "$out/20260101_000000_$name" && echo weights > "$out/20260101_000000_$name/model_7.pt"
+  if [ -z "${NO_CKPT:-}" ]; then
+    mkdir -p "$out/20260101_000000_$name" && echo weights > "$out/20260101_000000_$name/model_7.pt"
+  fi
   echo "training log line: $args"
   exit "$TRAIN_STATUS"
 fi
@@ -28,13 +30,13 @@ exit 9
 """
 
 
-def run_pretrain(tmp_path: Path, status: int) -> tuple[subprocess.CompletedProcess, Path]:
+def run_pretrain(tmp_path: Path, status: int, **extra: str) -> tuple[subprocess.CompletedProcess, Path]:
     stub = tmp_path / "python"
     stub.write_text(STUB)
     stub.chmod(0o755)
     results = tmp_path / "results"
     env = {**os.environ, "PYTHON": str(stub), "TRAIN_STATUS": str(status), "MOTIONS": str(tmp_path),
-           "RESULTS": str(results), "RUNS": str(tmp_path / "runs")}  # fmt: skip
+           "RESULTS": str(results), "RUNS": str(tmp_path / "runs"), **extra}  # fmt: skip
     done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "pretrain"], env=env,
                           capture_output=True, text=True, timeout=60)  # fmt: skip
     return done, results
@@ -56,6 +58,26 @@ def test_pretrain_resumes_a_run_folder_with_a_same_second_suffix(tmp_path):
     done, results = run_pretrain(tmp_path, 0)
     assert done.returncode == 0, done.stderr
     assert f"--resume {earlier / 'model_9.pt'}" in (results / "pretrain_base_real.log").read_text()
+
+
+def test_pretrain_resumes_only_its_own_name(tmp_path):
+    """Another name that ends in this one (x_base_real), or this name with a suffix that is not a same-second
+    counter (base_real_s1), is another run: not resumed, even when newer."""
+    for other in ("20251231_235959_x_base_real", "20251231_235959_base_real_s1"):
+        (tmp_path / "runs" / other).mkdir(parents=True)
+        (tmp_path / "runs" / other / "model_9.pt").write_text("another run\n")
+    done, results = run_pretrain(tmp_path, 0)
+    assert done.returncode == 0, done.stderr
+    assert "--resume" not in (results / "pretrain_base_real.log").read_text()
+    assert (results / "base_real.pt").read_text() == "weights\n"
+
+
+@pytest.mark.parametrize("status, rc", [(0, 1), (143, 143)])
+def test_a_run_without_a_checkpoint_is_named_and_a_stopped_one_keeps_its_status(tmp_path, status, rc):
+    done, results = run_pretrain(tmp_path, status, NO_CKPT="1")
+    assert done.returncode == rc
+    assert "pretrain: run base_real left no checkpoint" in done.stderr
+    assert not (results / "base_real.pt").exists()
 
 
 def test_a_failed_run_is_not_slimmed(tmp_path):

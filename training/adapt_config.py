@@ -18,13 +18,14 @@ VARIANTS = ("frozen", "scratch", "finetune", "residual", "parseval", "kl", "fast
 EXTRA_VARIANTS = ("residual_orth",)
 ALL_VARIANTS = VARIANTS + EXTRA_VARIANTS
 RESIDUAL_VARIANTS = ("residual", "residual_orth", "parseval", "kl", "fast")
-# The defaults: the paper's hyper-parameter table (λ_p, λ_k). Chosen by target success at >= 95 % source
-# retention, measured at the comparison's budget (3 seeds; BENCHMARKS "Session 2026-12-25", docs/
-# adaptation.md): on performer M, FAST at these values reached 71.7 ± 2.4 % against 68.3 ± 2.4 at
-# λ_k = 0.1; on ASAP's videos, FAST at λ_k = 0.1 reached 57.1 ± 0.9 % against the residual's 66.0 ± 0.9.
+# The defaults: the paper's hyper-parameter table (λ_p, λ_k), by target success at >= 95 % source
+# retention at the comparison's budget (3 seeds; BENCHMARKS "Session 2026-12-25", docs/adaptation.md).
+# On performer M, FAST at these values reached 71.7 ± 2.4 % against 68.3 ± 2.4 at λ_k = 0.1 (within the
+# spread); on ASAP's videos FAST at λ_k = 0.1 reached 57.1 ± 0.9 % against the residual's 66.0 ± 0.9.
+# FAST at these values has not run on ASAP from the shipped base.
 PAPER_COEFS = {"parseval_coef": 1e-7, "kl_coef": 1e-4}
-# The KL term binding (the sweeps on performer M: the smallest λ_k run at which the source joint error
-# stays at the base's; 1e-3 and 1e-2 did not run): keeps the source, costs target success.
+# The KL term binding: the smallest λ_k of the sweeps on performer M (1e-4, 0.1, 1, 10) at which the
+# source joint error stayed at the base's. It was the default, chosen by that error, until ASAP's check.
 RETAIN_COEFS = {"parseval_coef": 1e-7, "kl_coef": 0.1}
 
 

@@ -49,7 +49,11 @@ def graph_refusals(
     """Why the update cannot be one CUDA graph with these settings ([]: it can). The one set of rules
     that ``FastPPO``, ``fast_warp.train``'s early check and ``bench update`` apply."""
     bad = []
-    if torch.device(device).type != "cuda":
+    try:
+        cuda = torch.device(device).type == "cuda"
+    except RuntimeError:  # not a device name at all ("gpu"): refused the same way
+        cuda = False
+    if not cuda:
         bad.append(f"needs a CUDA device, not {str(device)!r}")
     if not sync_free_update:
         bad.append("needs the sync-free update (train.sync_free_update true, Adam, no RND / symmetry / RNN)")

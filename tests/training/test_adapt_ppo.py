@@ -517,7 +517,8 @@ def test_end_to_end_adaptation_16_worlds(tmp_path, monkeypatch):
     assert frozen["method"] == "frozen_s0" and frozen["per_motion"] == rows[0]["target"]["per_motion"]
     assert saved["settings"]["num_worlds"] == 16 and len(saved["settings"]["base_sha256"]) == 64
     for flag, value, message in (("--budget", "3", "budget: 2 there, 3 now"),
-                                 ("--kl_coef", "0.01", "kl_coef: 0.0001 there, 0.01 now"),
+                                 ("--kl_coef", "0.01",
+                                  "kl_coef: 0.0001 there, 0.01 now; its coefficients are --coefficients pap"),
                                  ("--std_mode", "shared", "'base' there, 'shared' now")):  # fmt: skip
         with pytest.raises(SystemExit, match=message):
             adapt.main(common + [flag, value, "--resume", "true"])

@@ -273,6 +273,11 @@ def test_cuda_graph_update_is_refused_before_the_env_where_it_cannot_act(capsys,
     assert "--train.cuda_graph_update: needs a CUDA device, not 'cpu'" in err
     assert "needs the sync-free update (train.sync_free_update true" in err
     assert "--train.cuda_graph_update: excludes torch_compile_mode" in err
+    assert train._graph_update_conflicts(
+        train.parse(["--train.cuda_graph_update", "true", "--env.device", "gpu"])
+    ) == [
+        "--train.cuda_graph_update: needs a CUDA device, not 'gpu'"
+    ]  # not a device name: the same refusal, no traceback
     cuda = ["--train.cuda_graph_update", "true", "--env.device", "cuda:0", "--train.bf16", "true"]
     assert train._graph_update_conflicts(train.parse(cuda)) == []  # what the GPU runs take
     monkeypatch.setenv("WORLD_SIZE", "2")  # under torchrun
