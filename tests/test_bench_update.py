@@ -50,7 +50,7 @@ def test_profile_flags_are_refused_where_they_would_not_act(argv, message, capsy
     [(["update", "--device", "cpu", "--variants", "graphed"],
       "graphed: cuda_graph_update needs a CUDA device"),
      (["update", "--device", "cuda", "--variants", "rsl-rl,graphed-bf16", "--torch_compile_mode", "default"],
-      "graphed-bf16: cuda_graph_update excludes torch_compile_mode")],
+      "graphed-bf16: cuda_graph_update excludes train.torch_compile_mode")],
 )  # fmt: skip
 def test_graphed_rows_named_where_they_cannot_run_are_refused(argv, message, capsys):
     with pytest.raises(SystemExit):

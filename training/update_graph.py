@@ -40,7 +40,7 @@ if TYPE_CHECKING:
 Capture = Callable[[Callable[[], None]], Callable[[], None]]  # records a body, returns its replay
 
 
-EXCLUDES_COMPILE = "excludes torch_compile_mode (choose one)"
+EXCLUDES_COMPILE = "excludes train.torch_compile_mode (choose one)"
 
 
 def graph_refusals(
@@ -60,7 +60,7 @@ def graph_refusals(
     if torch_compile_mode is not None:
         bad.append(EXCLUDES_COMPILE)
     if multi_gpu:
-        bad.append("one GPU only (the gradient all-reduce is not captured), not several processes")
+        bad.append("one GPU only (the gradient all-reduce is not captured), not several processes (torchrun)")
     return bad
 
 

@@ -272,7 +272,7 @@ def test_cuda_graph_update_is_refused_before_the_env_where_it_cannot_act(capsys,
     err = capsys.readouterr().err
     assert "--train.cuda_graph_update: needs a CUDA device, not 'cpu'" in err
     assert "needs the sync-free update (train.sync_free_update true" in err
-    assert "--train.cuda_graph_update: excludes torch_compile_mode" in err
+    assert "--train.cuda_graph_update: excludes train.torch_compile_mode" in err
     assert train._graph_update_conflicts(
         train.parse(["--train.cuda_graph_update", "true", "--env.device", "gpu"])
     ) == [
@@ -283,5 +283,5 @@ def test_cuda_graph_update_is_refused_before_the_env_where_it_cannot_act(capsys,
     monkeypatch.setenv("WORLD_SIZE", "2")  # under torchrun
     assert train._graph_update_conflicts(train.parse(cuda)) == [
         "--train.cuda_graph_update: one GPU only (the gradient all-reduce is not captured), "
-        "not several processes"
+        "not several processes (torchrun)"
     ]

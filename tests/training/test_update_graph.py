@@ -187,7 +187,7 @@ def test_flag_needs_cuda_and_excludes_torch_compile(monkeypatch):
     assert ref() is None  # the graph holds no strong reference back: freed without the cycle collector
     alg = _filled(True, {"cuda_graph_update": True})
     alg.compile(None)  # no compile: fine
-    with pytest.raises(ValueError, match="cuda_graph_update: excludes torch_compile_mode"):
+    with pytest.raises(ValueError, match="cuda_graph_update: excludes train.torch_compile_mode"):
         alg.compile("default")
     with pytest.raises(ValueError, match="torch_compile_mode"):  # construct_algorithm compiles
         _filled(True, {"cuda_graph_update": True, "torch_compile_mode": "default"})
