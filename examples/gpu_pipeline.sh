@@ -272,15 +272,20 @@ adaptreal() {
   # resumes only its own seeds. ADAPT_ARGS="--max_minutes M" stops each before a run it cannot finish.
   # ADAPT_SWEEP=FIELD=V1,V2 sweeps one coefficient (`fast_warp.adapt --sweep`) into its own folder,
   # $RUNS/adapt_<target>_sweep_<FIELD>, e.g. ADAPT_VARIANTS=fast ADAPT_SWEEP=kl_coef=1e-2,1e-1,1,10.
+  # ADAPT_TAG=T keeps a comparison with other settings apart: $RUNS/adapt_<target>_T (results named so too),
+  # e.g. ADAPT_TAG=paper ADAPT_VARIANTS=fast beside a folder made with ADAPT_ARGS="--coefficients retain".
   # Folders made while λ_k = 0.1 was the default (2026-12-25) resume only with
   # ADAPT_ARGS="--coefficients retain" (fast_warp.adapt names the coefficient that differs).
+  if [ -n "${ADAPT_TAG:-}" ] && ! [[ $ADAPT_TAG =~ ^[A-Za-z0-9_.-]+$ ]]; then  # a folder-name part
+    echo "adaptreal: ADAPT_TAG '$ADAPT_TAG' may hold only letters, digits, '_', '.' and '-'" >&2; return 2
+  fi
   base=${ADAPT_BASE:-$(newest_checkpoint base_real)}
   base=${base:-$RESULTS/base_real.pt}
   IFS=, read -ra seeds <<< "${ADAPT_SEEDS:-0}"
   procs=${ADAPT_PROCS:-1}
   if [ "$procs" -gt "${#seeds[@]}" ]; then procs=${#seeds[@]}; fi
   for target in ${ADAPT_TARGETS:-asap_video g1moves_m}; do
-    dir="$RUNS/adapt_$target"
+    dir="$RUNS/adapt_$target${ADAPT_TAG:+_$ADAPT_TAG}"
     args=(--preset gpu --base "$base" --motions "corpus:$target" --source corpus:g1moves_bj
           --motion_root "${MOTIONS:?set MOTIONS}" --variant "$ADAPT_VARIANTS" --budget "$ADAPT_ITERS"
           --resume true)
@@ -293,7 +298,7 @@ adaptreal() {
     name=$(basename "$dir")
     if [ "$procs" -le 1 ]; then
       "$PYTHON" -m fast_warp.adapt "${args[@]}" --seeds "${ADAPT_SEEDS:-0}" --out "$dir" ${ADAPT_ARGS:-} 2>&1 \
-        | tr '\r' '\n' | grep -v "^train: " | tee -a "$RESULTS/adaptreal.log"
+        | tr '\r' '\n' | { grep -v "^train: " || true; } | tee -a "$RESULTS/adaptreal.log"
     else
       parts=() pids=()
       for k in $(seq 0 $((procs - 1))); do

@@ -144,6 +144,28 @@ def test_adaptreal_sweeps_into_their_own_folder(tmp_path):
     assert not (runs / "adapt_g1moves_m").exists()
 
 
+@pytest.mark.parametrize("tag, ok", [("paper", True), ("a/b", False)])
+def test_adaptreal_keeps_a_tagged_comparison_apart(tmp_path, tag, ok):
+    """ADAPT_TAG=paper: adapt_<target>_paper for the run, its results and curves; a tag that is no folder-name
+    part is refused before anything runs."""
+    stub, calls, runs = tmp_path / "python", tmp_path / "calls.txt", tmp_path / "runs"
+    stub.write_text(ADAPT_STUB)
+    stub.chmod(0o755)
+    env = {**os.environ, "PYTHON": str(stub), "CALLS": str(calls), "MOTIONS": str(tmp_path),
+           "RESULTS": str(tmp_path / "results"), "RUNS": str(runs), "ADAPT_TARGETS": "asap_video",
+           "ADAPT_VARIANTS": "fast", "ADAPT_TAG": tag}  # fmt: skip
+    done = subprocess.run(["bash", str(REPO / "examples/gpu_pipeline.sh"), "adaptreal"], env=env,
+                          capture_output=True, text=True, timeout=60)  # fmt: skip
+    if not ok:
+        assert done.returncode == 2 and "ADAPT_TAG 'a/b'" in done.stderr and not calls.exists()
+        return
+    assert done.returncode == 0, done.stderr
+    assert f"--out {runs / 'adapt_asap_video_paper'}" in calls.read_text()
+    assert (tmp_path / "results" / "adapt_asap_video_paper.md").read_text() == "table\n"
+    assert (tmp_path / "results" / "curves_asap_video_paper.png").is_file()
+    assert not (runs / "adapt_asap_video").exists()
+
+
 def test_e2e_runs_each_world_count_with_and_without_the_sync_free_rollout(tmp_path):
     """E2E_WORLDS="512 1024": four short gpu-preset runs, the sync-free one first at each count, on the
     real train split when MOTIONS is set; their logs go to one file."""
