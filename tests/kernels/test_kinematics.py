@@ -75,7 +75,11 @@ def test_matches_mujoco_warp(sim, rng):
         body_kinematics(sim.model, sim.data)
     got = _outputs(sim)
     for f in FIELDS:
-        np.testing.assert_allclose(got[f], want[f], atol=2e-6, rtol=1e-6, err_msg=f)
+        # cvel sums spatial velocities down chains of up to ~10 bodies in another order than mujoco-warp:
+        # |cvel| reaches ~10 here, so 10 float32 rounding steps give ~1e-5 (5e-6 was the worst of 41 random
+        # states; the other fields matched exactly)
+        atol = 2e-5 if f == "cvel" else 2e-6
+        np.testing.assert_allclose(got[f], want[f], atol=atol, rtol=1e-6, err_msg=f)
 
 
 def test_leaves_other_worlds_alone(sim, rng):
