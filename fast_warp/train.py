@@ -84,10 +84,10 @@ def _graph_update_conflicts(cfg: RunConfig) -> list[str]:
     from fast_warp.training.update_graph import graph_refusals
 
     device = t.device or cfg.env.device
-    if device is None:  # the env's default: CUDA when available
-        import torch
+    if device is None:  # the env's own default
+        from fast_warp.sim.batched import default_device
 
-        device = "cuda" if torch.cuda.is_available() else "cpu"
+        device = default_device()
     multi_gpu = int(os.environ.get("WORLD_SIZE", "1")) > 1  # torchrun
     refusals = graph_refusals(device, t.sync_free_update, t.torch_compile_mode, multi_gpu)
     return [f"--train.cuda_graph_update: {r}" for r in refusals]
